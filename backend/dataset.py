@@ -189,5 +189,5 @@ def _check(a, name, shape, dtype=None, kind="f", finite=True):
     if dtype is None and a.dtype.kind not in (kind + ("u" if kind == "i" else "")):
         raise DatasetError(f"{name}: dtype {a.dtype}, expected {'integer' if kind == 'i' else 'floating'} values")
     if finite and a.dtype.kind == "f" and not np.all(np.isfinite(a)):
-        bad = int(np.flatnonzero(~np.isfinite(a.reshape(len(a), -1)).any(axis=1))[0]) if a.ndim else 0
+        bad = int(np.flatnonzero((~np.isfinite(a.reshape(len(a), -1))).any(axis=1))[0]) if a.ndim else 0
         raise DatasetError(f"{name}: non-finite value (first at row {bad})")
