@@ -306,8 +306,8 @@ def _load_checked(fs, path: str, spec: _Spec, mmap: bool) -> np.ndarray:
     expected = tuple(shape if s is None else s for s, shape in zip(spec.shape, shape)) \
         if len(shape) == len(spec.shape) else spec.shape
     if tuple(shape) != tuple(expected):
-        want = tuple("*" if s is None else s for s in spec.shape)
-        raise DatasetError(f"{path}: shape {tuple(shape)}, expected {want}")
+        want = ", ".join("*" if s is None else str(s) for s in spec.shape) + ("," if len(spec.shape) == 1 else "")
+        raise DatasetError(f"{path}: shape {tuple(shape)}, expected ({want})")
     need = data_offset + int(np.prod(shape)) * dtype.itemsize
     if fs.size(path) < need:
         raise DatasetError(f"{path}: truncated ({fs.size(path)} bytes, header promises {need})")
@@ -485,14 +485,12 @@ class Store:
             ds.scans = Scans(pts, offsets, classes, inten)
         for part in _TRAJECTORY_PARTS:
             if part in wanted and part in have:
-                ts = load(f"{part}/timestamps.npy", np.float64, (None,))
+                ts = load(f"{part}/timestamps.npy", np.float64, (n,) if part == "truth" else (None,))
                 k = len(ts)
                 poses = load(f"{part}/poses.npy", np.float64, (k, 6))
                 idx = load(f"{part}/indices.npy", np.int64, (k,)) if opt(f"{part}/indices.npy") else None
                 meta = self._json(f(f"{part}/meta.json")) if opt(f"{part}/meta.json") else {}
                 ds_t = Trajectory(ts, poses, idx, name=str(meta.get("name", part)), meta=dict(meta.get("meta", {})))
-                if part == "truth" and k != n:
-                    raise DatasetError(f"{f('truth/poses.npy')}: {k} poses for {n} scans")
                 setattr(ds, part, ds_t)
         if "imu" in wanted and "imu" in have:
             ts = load("imu/timestamps.npy", np.float64, (None,))
