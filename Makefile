@@ -29,13 +29,14 @@ frontend:
 	@if [ -f frontend/package.json ]; then \
 	  if [ ! -d frontend/node_modules ] || [ frontend/package-lock.json -nt frontend/node_modules/.stamp ]; then \
 	    (cd frontend && npm ci --no-audit --no-fund && touch node_modules/.stamp); fi; \
-	  (cd frontend && npm run build --silent); \
+	  if [ -f frontend/index.html ]; then (cd frontend && npm run build --silent); fi; \
 	fi
 
 demo: setup
 	$(VENV)/bin/refpath demo
 
 test: setup
+	@if [ -f frontend/package.json ]; then (cd frontend && npm test --silent); fi
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 bench: setup
