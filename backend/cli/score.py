@@ -1,0 +1,152 @@
+"""`refpath ape`, `refpath rpe`, `refpath relations`, `refpath report`: scores on the command line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from ._common import err_console, print_json, user_errors
+
+STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max", "sse", "n")
+FORMATS_HELP = "tum|kitti|csv|frames|pose (default: detected from the file)"
+
+
+def _stats(s: dict) -> dict:
+    return {k: s[k] for k in STAT_KEYS}
+
+
+def _print_stats(title: str, stats: dict, unit: str) -> None:
+    typer.echo(title)
+    for k in STAT_KEYS:
+        v = stats[k]
+        u = f"{unit}^2" if k == "sse" else unit
+        typer.echo(f"  {k:>7}  {v}" if k == "n" else f"  {k:>7}  {v:.6f} {u}")
+
+
+def _read(path: Path, fmt: Optional[str]):
+    from ..formats.trajectories import read_trajectory
+
+    return read_trajectory(path, fmt)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def ape(
+        ref: Path = typer.Argument(..., help="reference trajectory file (or 3DTK folder)"),
+        est: Path = typer.Argument(..., help="estimated trajectory file (or 3DTK folder)"),
+        ref_format: Optional[str] = typer.Option(None, "--ref-format", help=FORMATS_HELP),
+        est_format: Optional[str] = typer.Option(None, "--est-format", help=FORMATS_HELP),
+        align: str = typer.Option("se3", "--align", help="start|se2|se3|sim3|none (start = the paper's way: "
+                                  "move the estimate so that its first pose is the reference's)"),
+        by: str = typer.Option("time", "--by", help="associate poses by 'time' or scan 'index'"),
+        max_diff: float = typer.Option(0.01, "--max-diff", help="max. time difference for association (s)"),
+        n_to_align: int = typer.Option(-1, "--n-to-align", help="use only the first N poses for Umeyama"),
+        rotation: bool = typer.Option(False, "--rotation", help="also the rotation part (angle, degrees)"),
+        as_json: bool = typer.Option(False, "--json", help="one JSON object on stdout"),
+    ) -> None:
+        """Absolute pose error (evo's APE): translation part in metres, rotation angle in degrees."""
+        from ..algorithms import metrics
+
+        with user_errors():
+            r = metrics.ape(_read(ref, ref_format), _read(est, est_format), align, by, max_diff,
+                            None if n_to_align < 0 else n_to_align)
+        al = r["alignment"]
+        out = dict(_stats(r["translation"]), unit="m", align=align, scale=al["scale"],
+                   alignment_matrix=al["matrix"], max_diff=max_diff, by=by)
+        if rotation:
+            out["rotation"] = dict(_stats(r["rotation_deg"]), unit="deg")
+        if as_json:
+            print_json(out)
+            return
+        _print_stats(f"APE, translation part ({align} alignment)", r["translation"], "m")
+        if rotation:
+            _print_stats("APE, rotation angle", r["rotation_deg"], "deg")
+
+    @app.command()
+    def rpe(
+        ref: Path = typer.Argument(..., help="reference trajectory"),
+        est: Path = typer.Argument(..., help="estimated trajectory"),
+        ref_format: Optional[str] = typer.Option(None, "--ref-format", help=FORMATS_HELP),
+        est_format: Optional[str] = typer.Option(None, "--est-format", help=FORMATS_HELP),
+        delta: float = typer.Option(1.0, "--delta", help="pose distance of a pair"),
+        delta_unit: str = typer.Option("frames", "--delta-unit", help="frames|m"),
+        all_pairs: bool = typer.Option(False, "--all-pairs", help="every pair at that distance, not consecutive"),
+        align: str = typer.Option("none", "--align", help="start|se2|se3|sim3|none"),
+        by: str = typer.Option("time", "--by", help="time|index"),
+        max_diff: float = typer.Option(0.01, "--max-diff", help="max. time difference for association (s)"),
+        as_json: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """Relative pose error (evo's RPE): translation (m) and rotation angle (deg) of pose pairs."""
+        from ..algorithms import metrics
+
+        with user_errors():
+            r = metrics.rpe(_read(ref, ref_format), _read(est, est_format), delta, delta_unit, all_pairs,
+                            align_method=align, by=by, max_diff=max_diff)
+        out = dict(_stats(r["translation"]), unit="m", rotation=dict(_stats(r["rotation_deg"]), unit="deg"),
+                   delta=delta, delta_unit=delta_unit, all_pairs=all_pairs, align=align)
+        if as_json:
+            print_json(out)
+            return
+        _print_stats(f"RPE, translation part (delta {delta} {delta_unit})", r["translation"], "m")
+        _print_stats("RPE, rotation angle", r["rotation_deg"], "deg")
+
+    @app.command()
+    def relations(
+        log: Path = typer.Argument(..., help="CARMEN log (.clf, .gz, .bz2): its timestamps and odometry"),
+        relations_file: Path = typer.Argument(..., metavar="RELATIONS", help="Kümmerle et al. relations file"),
+        trajectory: Optional[Path] = typer.Option(None, "--trajectory", help="score this trajectory "
+                                                  "instead of the log's odometry"),
+        traj_format: Optional[str] = typer.Option(None, "--traj-format", help=FORMATS_HELP),
+        lookup: str = typer.Option("interpolate", "--lookup", help="interpolate|nearest: the pose at t1, t2"),
+        max_diff: float = typer.Option(0.01, "--max-diff", help="for --lookup nearest (s)"),
+        as_json: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """The relation metric of Kümmerle et al. 2009 for the log's odometry or a given trajectory."""
+        from ..algorithms import metrics
+        from ..formats.carmen import read_carmen, read_relations
+
+        with user_errors():
+            rel = read_relations(relations_file)
+            if trajectory is None:
+                lg = read_carmen(log)
+                # The laser records carry the odometry pose at the scan's own timestamp, the
+                # timestamps the relations refer to.
+                traj = metrics.planar_trajectory(lg.laser_timestamps, lg.robot_poses, name="odometry")
+                source = "log odometry (laser records)"
+            else:
+                traj = _read(trajectory, traj_format)
+                source = str(trajectory)
+            r = metrics.relation_errors(traj, rel, lookup=lookup, max_diff=max_diff)
+        out = {k: v for k, v in r.items() if k not in ("trans_errors", "rot_errors_deg")}
+        out["trajectory"] = source
+        if as_json:
+            print_json(out)
+            return
+        typer.echo(f"relations: {r['n']} scored ({r['n_skipped']} outside the trajectory), {source}")
+        typer.echo(f"  translational error  {r['trans_mean']:.6f} ± {r['trans_std']:.6f} m")
+        typer.echo(f"  rotational error     {r['rot_mean_deg']:.6f} ± {r['rot_std_deg']:.6f} deg")
+        typer.echo(f"  squared translational {r['trans2_mean']:.6f} ± {r['trans2_std']:.6f} m^2")
+        typer.echo(f"  squared rotational   {r['rot2_mean_deg2']:.6f} ± {r['rot2_std_deg2']:.6f} deg^2")
+
+    @app.command()
+    def report(
+        dataset: str = typer.Argument(..., help="dataset: store name or dataset folder"),
+        out: Path = typer.Option(..., "--out", help="folder for the tables and figures"),
+        wrap_yaw: bool = typer.Option(True, "--wrap-yaw/--no-wrap-yaw", help="yaw errors in [0, 180] deg, "
+                                      "or followed continuously (the paper's maxima exceed 180)"),
+        as_json: bool = typer.Option(False, "--json", help="print the scores as one JSON object"),
+    ) -> None:
+        """Score every trajectory of a dataset against its reference; write tables and plots."""
+        from ..reports.dataset_report import build_report
+        from ..formats.report_files import write_report
+
+        with user_errors():
+            rep = build_report(dataset, progress=lambda msg: err_console.print(msg, highlight=False))
+            written = write_report(rep, out)
+        if as_json:
+            print_json(dict(rep.summary(), files=[str(p) for p in written]))
+            return
+        for p in written:
+            typer.echo(str(p))
