@@ -30,6 +30,7 @@ import os
 import re
 import shutil
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -713,3 +714,20 @@ def resolve_dataset(arg, store: Store | None = None) -> tuple[Store, str]:
         hint = f"; known: {', '.join(known[:20])}" if known else " (the store is empty)"
         raise DatasetError(f"no dataset {s!r} in store {store.url}{hint}")
     return store, s
+
+
+@contextmanager
+def atomic_output_dir(path, overwrite: bool = False):
+    """Yield a temporary sibling folder; on success it replaces `path` in one rename, on any
+    error it is removed, so an export folder appears complete or not at all."""
+    fs, target = _LocalFS(), os.path.abspath(os.fspath(path))
+    if fs.exists(target) and not overwrite:
+        raise DatasetError(f"{target}: already exists (use overwrite)")
+    w = _FolderWriter(fs, target)
+    try:
+        yield w.tmp
+        if fs.exists(target) and not fs.isdir(target):
+            raise DatasetError(f"{target}: exists and is not a folder")
+        w.commit(overwrite=True)
+    finally:
+        w.abort()

@@ -1,0 +1,288 @@
+"""`refpath import`, `refpath datasets`, `refpath export`: files in and out of the store."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+from ._common import err_console, print_json, user_errors
+
+TRAJECTORIES = ("truth", "odometry", "odometry_gyro")
+
+
+@contextmanager
+def _progress(description: str, enabled: bool = True):
+    """Yields `update(done, total)`; a rich bar on stderr that appears once the total is known."""
+    if not enabled:
+        yield lambda done, total: None
+        return
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn,
+                               TimeElapsedColumn, TimeRemainingColumn)
+
+    with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=True) as p:
+        task = p.add_task(description, total=None)
+        yield lambda done, total: p.update(task, completed=done, total=total)
+
+
+def _summary(d: dict) -> dict:
+    prov = d.get("provenance", {})
+    return {"name": d["name"], "n_scans": d["n_scans"], "sensors": d["sensors"], "simulated": d["simulated"],
+            "scan_kind": d.get("scan_kind"), "crs": d["crs"], "offset": d["offset"],
+            "source": prov.get("source") or prov.get("world") or prov.get("command"),
+            "format": prov.get("format"), "created": prov.get("imported") or prov.get("created")}
+
+
+def _parse_scan_ranges(text: str, n: int) -> np.ndarray:
+    """'1-10,20,30-40' (1-based, inclusive) -> sorted 0-based indices."""
+    from ..algorithms.ranges import mask_from_ranges
+
+    ranges = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        a, _, b = part.partition("-")
+        try:
+            first, last = int(a), int(b) if b else int(a)
+        except ValueError:
+            raise ValueError(f"--scans: {part!r} is not a scan number or a range like 10-20") from None
+        ranges.append((first, last))
+    if not ranges:
+        raise ValueError("--scans: no scan numbers given")
+    return np.flatnonzero(mask_from_ranges(ranges, n))
+
+
+def _pick_trajectory(ds, which: str | None, required: bool = True):
+    if which is not None:
+        if which not in TRAJECTORIES:
+            raise ValueError(f"--trajectory must be one of {', '.join(TRAJECTORIES)}, not {which!r}")
+        t = getattr(ds, which)
+        if t is None:
+            raise ValueError(f"dataset {ds.manifest.name!r} has no {which} trajectory "
+                             f"(it has: {', '.join(ds.present_parts()) or 'nothing'})")
+        return which, t
+    for name in TRAJECTORIES:
+        if getattr(ds, name) is not None:
+            return name, getattr(ds, name)
+    if required:
+        raise ValueError(f"dataset {ds.manifest.name!r} has no trajectory (truth, odometry or odometry_gyro)")
+    return None, None
+
+
+def _poses_at_scans(ds, traj):
+    """(n, 6) poses of a trajectory at the dataset's scan times (exact when it has one per scan)."""
+    from ..algorithms.trajectory import Trajectory
+
+    n = ds.manifest.n_scans
+    if traj.indices is not None and len(traj) == n and np.array_equal(traj.indices, np.arange(n)):
+        poses = traj.poses
+    elif traj.indices is None and len(traj) == n and np.array_equal(traj.timestamps, ds.scan_timestamps):
+        poses = traj.poses
+    else:
+        # streams may repeat a timestamp (aces: once); interpolation needs strictly increasing times
+        keep = np.concatenate([np.diff(traj.timestamps) > 0, [True]]) if len(traj) else np.zeros(0, bool)
+        if len(traj) and not np.all(np.diff(traj.timestamps[keep]) > 0):
+            raise ValueError(f"trajectory {traj.name!r}: timestamps are not in time order")
+        poses = traj.subset(keep).at_times(ds.scan_timestamps)
+    return Trajectory(ds.scan_timestamps, poses, indices=np.arange(n), name=traj.name, meta={})
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("import")
+    def import_(
+        fmt: str = typer.Argument(..., metavar="FORMAT", help="carmen | rosbag | uos | rts | map"),
+        path: Path = typer.Argument(..., help="the log, bag, scan folder or map file"),
+        name: str = typer.Option(..., "--name", help="dataset name in the store"),
+        crs: Optional[str] = typer.Option(None, "--crs", help="map frame CRS, e.g. EPSG:31467"),
+        offset: Optional[tuple[float, float]] = typer.Option(None, "--offset", metavar="E N",
+                                                             help="easting northing subtracted in the map frame"),
+        map_file: Optional[Path] = typer.Option(None, "--map", help="attach a reference map file"),
+        map_format: Optional[str] = typer.Option(None, "--map-format", help="osm | geojson | dxf | segments | csv"),
+        max_range: Optional[float] = typer.Option(None, "--max-range", help="carmen: drop readings at or beyond (m)"),
+        overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing dataset of that name"),
+        store_root: Optional[str] = typer.Option(None, "--store", help="store folder or URL (default: settings)"),
+        json_out: bool = typer.Option(False, "--json", help="print the imported dataset as JSON"),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+    ) -> None:
+        """Import a recording or a map into the dataset store (all or nothing)."""
+        from ..importers import IMPORT_FORMATS, import_dataset
+        from ..store import Store
+
+        with user_errors():
+            if fmt.lower() not in IMPORT_FORMATS:
+                raise ValueError(f"unknown import format {fmt!r}; known: {', '.join(IMPORT_FORMATS)}")
+            store = Store(store_root)
+            if store.exists(name) and not overwrite:
+                raise ValueError(f"dataset {name!r} already exists in {store.url} (use --overwrite)")
+            options = {"max_range": max_range} if max_range is not None else {}
+            if max_range is not None and fmt.lower() != "carmen":
+                raise ValueError("--max-range applies to carmen imports only")
+            with _progress(f"importing {path.name}", progress) as update:
+                ds = import_dataset(fmt, path, name, crs=crs, offset=offset, map_path=map_file,
+                                    map_format=map_format, progress=update, **options)
+                ds.manifest.provenance.setdefault("command", _command_line())
+                update(0, None)
+                store.write_dataset(ds, overwrite=overwrite)
+            info = store.describe(name)
+        if json_out:
+            print_json(info)
+        else:
+            err_console.print(f"imported [bold]{name}[/]: {info['n_scans']} scans, {info['n_points']} points, "
+                              f"parts {', '.join(info['sensors']) or '-'} -> {info['path']}", highlight=False)
+
+    @app.command("datasets")
+    def datasets(
+        store_root: Optional[str] = typer.Option(None, "--store", help="store folder or URL (default: settings)"),
+        json_out: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """List the datasets in the store."""
+        from ..store import Store
+
+        with user_errors():
+            store = Store(store_root)
+            rows, broken = [], []
+            for name, m in store.list_entries():
+                if isinstance(m, Exception):
+                    broken.append({"name": name, "error": str(m)})
+                else:
+                    rows.append(_summary(m.to_json()))
+        if json_out:
+            print_json({"store": store.url, "datasets": rows, "broken": broken})
+            return
+        from rich.console import Console
+        from rich.table import Table
+
+        table = Table(title=f"datasets in {store.url}")
+        for col in ("name", "scans", "parts", "simulated", "source"):
+            table.add_column(col)
+        for r in rows:
+            table.add_row(r["name"], str(r["n_scans"]), ", ".join(r["sensors"]), "yes" if r["simulated"] else "",
+                          str(r["source"] or ""))
+        Console().print(table)
+        for b in broken:
+            err_console.print(f"[yellow]broken:[/] {b['name']}: {b['error']}", highlight=False)
+
+    @app.command("export")
+    def export(
+        dataset: str = typer.Argument(..., help="dataset name in the store, or a dataset folder"),
+        out: Path = typer.Argument(..., help="output file or folder"),
+        what: str = typer.Option(..., "--what", help="trajectory | map | scans"),
+        fmt: Optional[str] = typer.Option(None, "--format",
+                                          help="trajectory: tum|kitti|csv|frames|pose; map: geojson|segments|csv; "
+                                               "scans: uos|xyz|ply|pcd|las (default: from OUT's extension)"),
+        trajectory: Optional[str] = typer.Option(None, "--trajectory",
+                                                 help="truth | odometry | odometry_gyro (default: the first present)"),
+        at_scans: bool = typer.Option(False, "--at-scans", help="trajectory: resample at the scan times"),
+        scans: Optional[str] = typer.Option(None, "--scans", help="scans: 1-based inclusive, e.g. 1-10,20"),
+        merge: bool = typer.Option(False, "--merge", help="scans: one file, all scans moved by --trajectory"),
+        overwrite: bool = typer.Option(False, "--overwrite"),
+        json_out: bool = typer.Option(False, "--json"),
+        progress: bool = typer.Option(True, "--progress/--no-progress"),
+    ) -> None:
+        """Export a dataset's trajectory, map or scans to files."""
+        from ..store import resolve_dataset
+
+        with user_errors():
+            if what not in ("trajectory", "map", "scans"):
+                raise ValueError(f"--what must be trajectory, map or scans, not {what!r}")
+            if out.exists() and not overwrite:
+                raise ValueError(f"{out}: already exists (use --overwrite)")
+            store, name = resolve_dataset(dataset)
+            if what == "trajectory":
+                result = _export_trajectory(store, name, out, fmt, trajectory, at_scans)
+            elif what == "map":
+                result = _export_map(store, name, out, fmt)
+            else:
+                with _progress(f"exporting {name}", progress) as update:
+                    result = _export_scans(store, name, out, fmt, trajectory, scans, merge, overwrite, update)
+        if json_out:
+            print_json({"dataset": name, "what": what, **result})
+        else:
+            err_console.print(f"exported {what} of [bold]{name}[/] -> {result['path']}", highlight=False)
+
+
+def _command_line() -> str:
+    import shlex
+    import sys
+
+    return " ".join(shlex.quote(a) for a in ["refpath", *sys.argv[1:]])
+
+
+def _export_trajectory(store, name, out: Path, fmt, which, at_scans) -> dict:
+    from ..formats.trajectories import write_trajectory
+
+    ds = store.read_dataset(name, parts=list(TRAJECTORIES))
+    which, traj = _pick_trajectory(ds, which)
+    fmt = fmt.lower() if fmt else None
+    if at_scans or fmt in ("frames", "pose"):  # 3DTK folders hold one file per scan
+        traj = _poses_at_scans(ds, traj)
+    path = write_trajectory(traj, out, fmt=fmt)
+    return {"path": str(path), "trajectory": which, "n_poses": len(traj), "format": fmt}
+
+
+def _export_map(store, name, out: Path, fmt) -> dict:
+    from ..formats.maps import write_map
+
+    ds = store.read_dataset(name, parts=["map"])
+    if ds.map is None:
+        raise ValueError(f"dataset {name!r} has no reference map")
+    crs, offset = ds.manifest.crs, ds.manifest.offset
+    if (fmt or "").lower() == "geojson" or (fmt is None and out.suffix.lower() in (".geojson", ".json")):
+        if crs in ("", "local"):
+            raise ValueError(f"dataset {name!r} has no geo-referenced CRS ({crs!r}): GeoJSON needs one; "
+                             "use --format segments or csv")
+    path = write_map(ds.map, out, fmt=fmt.lower() if fmt else None, crs=crs, offset=offset)
+    return {"path": str(path), "n_segments": int(len(ds.map.segments)), "n_buildings": ds.map.n_buildings,
+            "format": fmt}
+
+
+_SCAN_EXT = {"uos": ".3d", "xyz": ".xyz", "ply": ".ply", "pcd": ".pcd", "las": ".las"}
+
+
+def _export_scans(store, name, out: Path, fmt, which, scans_arg, merge, overwrite, update) -> dict:
+    from ..algorithms import geometry
+    from ..formats.pointclouds import write_pointcloud
+    from ..store import atomic_output_dir
+
+    ds = store.read_dataset(name, parts=["scans", *TRAJECTORIES])
+    if ds.scans is None:
+        raise ValueError(f"dataset {name!r} has no scans")
+    n = ds.manifest.n_scans
+    sel = _parse_scan_ranges(scans_arg, n) if scans_arg else np.arange(n)
+    fmt = (fmt or (out.suffix.lower().lstrip(".") if merge else "uos")).lower()
+    if fmt == "3d":
+        fmt = "uos"
+    if fmt not in _SCAN_EXT:
+        raise ValueError(f"--format for scans must be one of {', '.join(_SCAN_EXT)}, not {fmt!r}")
+    which, traj = _pick_trajectory(ds, which, required=merge)
+    poses = _poses_at_scans(ds, traj).poses if traj is not None else None
+    if merge:
+        if fmt == "uos":
+            raise ValueError("--merge writes one xyz, ply, pcd or las file, not uos")
+        T = geometry.pose_to_matrix(poses[sel])
+        pts = [geometry.transform_points(T[k], np.asarray(ds.scans[i], np.float64)) for k, i in enumerate(sel)]
+        inten = None
+        if ds.scans.intensity is not None:
+            inten = np.concatenate([ds.scans.intensity_of(i) for i in sel])
+        update(len(sel), len(sel))
+        allpts = np.concatenate(pts) if pts else np.zeros((0, 3))
+        path = write_pointcloud(out, allpts, fmt=fmt, intensity=inten)
+        return {"path": str(path), "n_scans": int(len(sel)), "n_points": int(len(allpts)), "format": fmt,
+                "trajectory": which}
+    total = 0
+    with atomic_output_dir(out, overwrite=overwrite) as tmp:
+        for k, i in enumerate(sel):
+            pts = np.asarray(ds.scans[i])
+            kw = {"intensity": ds.scans.intensity_of(i)}
+            if fmt == "uos":
+                kw["pose"] = poses[i] if poses is not None else None
+            # 3DTK pairs scanNNN.3d with scanNNN.pose/.frames by number: NNN is the 0-based index
+            write_pointcloud(Path(tmp) / f"scan{int(i):03d}{_SCAN_EXT[fmt]}", pts, fmt=fmt, **kw)
+            total += len(pts)
+            update(k + 1, len(sel))
+    return {"path": str(out), "n_scans": int(len(sel)), "n_points": int(total), "format": fmt, "trajectory": which}
