@@ -179,7 +179,7 @@ def read_rts_scan(path) -> PointCloud:
     bad = np.flatnonzero(flags != np.round(flags))
     if len(bad):
         no = int(data_line_numbers(path)[bad[0]])
-        raise FormatError(path, f"column 4 (type flag): {flags[bad[0]]!r} is not an integer", line=no)
+        raise FormatError(path, f"column 4 (type flag): {float(flags[bad[0]])!r} is not an integer", line=no)
     valid = (flags.astype(np.int64) & RTS_INVALID) == 0
     t = table[valid]
     uos_cm = np.stack([t[:, 1] / 10.0, -t[:, 2] / 10.0, t[:, 0] / 10.0], axis=1)

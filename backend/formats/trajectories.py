@@ -178,7 +178,7 @@ def read_csv_trajectory(path) -> Trajectory:
         bad = np.flatnonzero((raw != np.round(raw)) | (raw < 1))
         if len(bad):
             lines = data_line_numbers(path, skip_lines=header_no)
-            raise FormatError(path, f"index {raw[bad[0]]!r} is not a scan number (integer >= 1)",
+            raise FormatError(path, f"index {float(raw[bad[0]])!r} is not a scan number (integer >= 1)",
                               line=int(lines[bad[0]]), field="index")
         indices = ranges.scan_index(raw.astype(np.int64))
     if "timestamp" in col:
