@@ -222,7 +222,9 @@ def paper_scores(ref: Trajectory, est: Trajectory, valid_mask=None, wrap_yaw: bo
     reference poses (`ref_index`, position in ref) and `valid` (mask over those), and the
     scores rms_pos (the paper's sigma), max_pos, mean_pos, median_pos, rms_yaw_deg,
     max_yaw_deg, mean_yaw_deg, median_yaw_deg, n (counted scans), n_valid (valid scans of the
-    reference) and coverage = n / n_valid.
+    reference) and coverage = n / n_valid; `aligned_xy` are the estimate's aligned positions.
+    wrap_yaw=False follows the yaw difference continuously along the scans instead of
+    wrapping it (the paper's Odometry yaw error reaches 256.6 deg).
     """
     i_ref, i_est = associate_indices(ref, est, by, max_diff)
     r, e = ref.subset(i_ref), est.subset(i_est)
@@ -250,7 +252,7 @@ def paper_scores(ref: Trajectory, est: Trajectory, valid_mask=None, wrap_yaw: bo
         return float(f(a)) if a.size else nan
 
     return dict(
-        e_pos=e_pos, e_yaw=e_yaw, ref_index=i_ref, est_index=i_est, valid=valid,
+        e_pos=e_pos, e_yaw=e_yaw, ref_index=i_ref, est_index=i_est, valid=valid, aligned_xy=e.poses[:, :2],
         rms_pos=_s(p, lambda a: np.sqrt(np.mean(a * a))), max_pos=_s(p, np.max),
         mean_pos=_s(p, np.mean), median_pos=_s(p, np.median),
         rms_yaw_deg=_s(y, lambda a: np.sqrt(np.mean(a * a))), max_yaw_deg=_s(y, np.max),

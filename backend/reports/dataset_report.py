@@ -1,0 +1,239 @@
+"""The report of a dataset: every trajectory scored against every reference, as tables and figures.
+
+References: the exact truth of simulated data ("truth") and the supervised MCL reference
+path when an MCL run is stored ("MCL", the paper's reference). Trajectories: the baselines
+computed from the dataset's streams (Odometry, OdometryGyro, GPS; backend.algorithms.
+baselines) and every stored run artifact that holds a `poses` array (SLAM strategies, map
+ICP, MCL itself).
+
+Artifact convention read here: arrays `poses` ((n, 6) x y z roll pitch yaw, or (n, 3)
+x y yaw), optional `indices` (0-based scan indices, default 0..n-1), `timestamps`
+(default the scans' timestamps) and, for a reference, `valid` (bool per scan: the
+supervised mask); meta may name the method (`name` or `strategy`) and its frame (`frame`:
+"map" for paths already in the map frame, which are then not moved). Paths in their own
+frame are moved by the known start pose, as in the paper. A separate artifact of kind
+`supervision` with a `valid` array overrides the MCL run's mask.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..algorithms import metrics, ranges
+from ..algorithms.trajectory import Trajectory
+from . import figures, tables
+
+REFERENCE_KINDS = ("mcl",)
+VALIDATION_KINDS = ("mcl", "map_icp", "map-icp", "metascan_map_icp")
+BASELINE_NAMES = {"odometry": "Odometry", "odometry-gyro": "OdometryGyro", "gps": "GPS"}
+
+
+@dataclass
+class Reference:
+    name: str
+    trajectory: Trajectory
+    valid: np.ndarray  # (n_scans,) bool over the reference's poses
+
+    @property
+    def invalid_ranges(self) -> list[tuple[int, int]]:
+        return ranges.ranges_from_mask(~self.valid)
+
+
+@dataclass
+class Report:
+    dataset: str
+    scores: dict[str, dict[str, dict]]  # reference -> method -> paper_scores result
+    tables: dict[str, tables.Table] = field(default_factory=dict)  # file stem -> table
+    figures: dict[str, object] = field(default_factory=dict)  # file stem -> matplotlib Figure
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        """The scores without per-scan arrays: JSON-ready, for the CLI, the API and the UI."""
+        keep = ("rms_pos", "max_pos", "mean_pos", "median_pos", "rms_yaw_deg", "max_yaw_deg", "mean_yaw_deg",
+                "median_yaw_deg", "n", "n_valid", "coverage", "wrap_yaw")
+        out = {}
+        for ref, by_method in self.scores.items():
+            out[ref] = {}
+            for m, s in by_method.items():
+                row = {}
+                for k in keep:
+                    v = s[k]
+                    row[k] = None if isinstance(v, float) and not np.isfinite(v) else v
+                row["alignment"] = s["alignment"]["method"]
+                out[ref][m] = row
+        return {"dataset": self.dataset, "scores": out, "tables": sorted(self.tables),
+                "figures": sorted(self.figures), "notes": list(self.notes)}
+
+    def per_scan_csv(self, reference: str) -> str:
+        """Per-scan errors against one reference: scan, valid, then e_pos/e_yaw_deg per method."""
+        by_method = self.scores[reference]
+        n = max((int(s["ref_index"].max()) + 1 for s in by_method.values() if len(s["ref_index"])), default=0)
+        cols, header = [], ["scan", "valid"]
+        valid = np.zeros(n, bool)
+        for name, s in by_method.items():
+            pos, yaw = np.full(n, np.nan), np.full(n, np.nan)
+            pos[s["ref_index"]], yaw[s["ref_index"]] = s["e_pos"], np.degrees(s["e_yaw"])
+            valid[s["ref_index"][s["valid"]]] = True
+            cols += [pos, yaw]
+            header += [f"{name} e_pos [m]", f"{name} e_yaw [deg]"]
+        lines = [",".join(f'"{h}"' if "," in h else h for h in header)]
+        for i in range(n):
+            vals = [str(ranges.scan_number(i)), "1" if valid[i] else "0"]
+            vals += ["" if not np.isfinite(c[i]) else f"{c[i]:.6f}" for c in cols]
+            lines.append(",".join(vals))
+        return "\n".join(lines) + "\n"
+
+
+def frame_alignment(traj: Trajectory) -> str:
+    """'none' for paths already in the map frame, else the paper's start-pose alignment."""
+    return "none" if traj.meta.get("frame") == "map" else "start"
+
+
+def score_all(reference: Reference, methods: Mapping[str, Trajectory], wrap_yaw: bool = True) -> dict[str, dict]:
+    out = {}
+    for name, t in methods.items():
+        try:
+            out[name] = metrics.paper_scores(reference.trajectory, t, reference.valid, wrap_yaw=wrap_yaw,
+                                             align_method=frame_alignment(t), by="index")
+        except ValueError as e:  # no common scans: say so in the notes, keep the others
+            out[name] = {"error": str(e)}
+    return out
+
+
+def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajectory], segments=None,
+             validation: Mapping[str, Trajectory] | None = None, wrap_yaw: bool = True) -> Report:
+    """Scores, tables and figures from in-memory trajectories (no store needed)."""
+    rep = Report(dataset, {})
+    for ref in refs:
+        # A reference is not scored against itself.
+        ms = {k: v for k, v in methods.items() if k != ref.name}
+        sc = score_all(ref, ms, wrap_yaw)
+        for k in [k for k, v in sc.items() if "error" in v]:
+            rep.notes.append(f"{k} vs {ref.name}: {sc.pop(k)['error']}")
+        rep.scores[ref.name] = sc
+        slug = tables._slug(ref.name)
+        rep.tables[f"table1-position-{slug}"] = tables.position_table(sc, ref.name, extended=True)
+        rep.tables[f"table2-orientation-{slug}"] = tables.orientation_table(sc, ref.name, extended=True)
+        col = figures.colours(list(methods))
+        num = lambda s: ranges.scan_number(ref.trajectory.indices[s["ref_index"]]  # noqa: E731
+                                           if ref.trajectory.indices is not None else s["ref_index"])
+        rep.figures[f"fig-position-errors-{slug}"] = figures.error_figure(
+            {k: (num(s), s["e_pos"]) for k, s in sc.items()}, ref.invalid_ranges,
+            "position error [m]", f"Position errors (Euclidean distance to {ref.name})", col)
+        rep.figures[f"fig-orientation-errors-{slug}"] = figures.error_figure(
+            {k: (num(s), np.degrees(s["e_yaw"])) for k, s in sc.items()}, ref.invalid_ranges,
+            "orientation error [deg]", f"Orientation errors against {ref.name}", col)
+        paths = {ref.name: ref.trajectory.xyz[:, :2], **{k: s["aligned_xy"] for k, s in sc.items()}}
+        rep.figures[f"fig-trajectories-{slug}"] = figures.trajectory_figure(
+            segments, paths, reference=ref.name, title=f"Trajectories over the building map ({ref.name})",
+            colour_of=col)
+    truth = next((r for r in refs if r.name == "truth"), None)
+    if truth is not None and validation:
+        sc = score_all(truth, validation, wrap_yaw)
+        sc = {k: v for k, v in sc.items() if "error" not in v}
+        if sc:
+            rep.scores["truth (reference validation)"] = sc
+            t3, t4 = tables.validation_tables(sc, "truth")
+            rep.tables["table3-validation-position"] = t3
+            rep.tables["table4-validation-orientation"] = t4
+    return rep
+
+
+# --------------------------------------------------------------------------- from the store
+
+def _artifact_trajectory(arrays: dict, meta: dict, scan_times: np.ndarray, name: str) -> Trajectory:
+    poses = np.asarray(arrays["poses"], float)
+    if poses.ndim != 2 or poses.shape[1] not in (3, 6):
+        raise ValueError(f"{name}: 'poses' must be (n, 6) or (n, 3), got {poses.shape}")
+    if poses.shape[1] == 3:
+        p = np.zeros((len(poses), 6))
+        p[:, :2], p[:, 5] = poses[:, :2], poses[:, 2]
+        poses = p
+    idx = np.asarray(arrays["indices"], np.int64) if "indices" in arrays else np.arange(len(poses))
+    if "timestamps" in arrays:
+        ts = np.asarray(arrays["timestamps"], float)
+    elif len(idx) and idx.max() < len(scan_times):
+        ts = scan_times[idx]
+    else:
+        ts = idx.astype(float)
+    return Trajectory(ts, poses, indices=idx, name=name, meta=dict(meta))
+
+
+def _method_name(kind: str, run_id: str, meta: dict) -> str:
+    base = meta.get("name") or meta.get("strategy") or kind
+    return f"{base} ({run_id})"
+
+
+def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], None] | None = None,
+                 store=None) -> Report:
+    """Load a dataset (store name or folder) with its runs and build its report."""
+    from ..store import resolve_dataset
+
+    say = progress or (lambda msg: None)
+    st, name = resolve_dataset(dataset_arg, store)
+    parts = [p for p in ("odometry", "odometry_gyro", "gps", "map", "truth")]
+    ds = st.read_dataset(name, parts=parts)
+    n = ds.manifest.n_scans
+    say(f"dataset {name}: {n} scans")
+    methods: dict[str, Trajectory] = {}
+    try:
+        from ..algorithms import baselines
+    except ImportError:  # the baselines module belongs to another part of the project
+        baselines = None
+    if baselines is not None:
+        for key, label in BASELINE_NAMES.items():
+            try:
+                methods[label] = baselines.baseline(ds, key)
+            except ValueError as e:
+                say(f"no {label}: {e}")
+    refs: list[Reference] = []
+    validation: dict[str, Trajectory] = {}
+    supervision = None
+    arts = st.list_artifacts(name)
+    for a in arts:
+        if a["kind"] == "supervision" and "valid" in a["arrays"]:
+            arrays, _ = st.read_artifact(name, a["kind"], a["run_id"], keys=["valid"])
+            supervision = np.asarray(arrays["valid"], bool)
+    mcl = None
+    for a in arts:
+        if "poses" not in a["arrays"]:
+            continue
+        keys = [k for k in ("poses", "indices", "timestamps", "valid") if k in a["arrays"]]
+        arrays, meta = st.read_artifact(name, a["kind"], a["run_id"], keys=keys)
+        label = _method_name(a["kind"], a["run_id"], meta)
+        t = _artifact_trajectory(arrays, meta, ds.scan_timestamps, label)
+        say(f"run {a['kind']}/{a['run_id']}: {len(t)} poses")
+        methods[label] = t
+        if a["kind"] in VALIDATION_KINDS:
+            validation[label] = t
+        if a["kind"] in REFERENCE_KINDS:
+            mcl = (label, t, arrays.get("valid"))  # the last (newest run id) wins
+    if ds.truth is not None:
+        truth = Trajectory(ds.truth.timestamps, ds.truth.poses,
+                           ds.truth.indices if ds.truth.indices is not None else np.arange(len(ds.truth)),
+                           name="truth", meta={"frame": "map"})
+        refs.append(Reference("truth", truth, np.ones(len(truth), bool)))
+    if mcl is not None:
+        label, t, valid = mcl
+        mask = supervision if supervision is not None else valid
+        mask = np.ones(len(t), bool) if mask is None else np.asarray(mask, bool)
+        if len(mask) == n and len(t) != n:
+            mask = mask[t.indices]
+        if len(mask) != len(t):
+            raise ValueError(f"{label}: valid mask has {len(mask)} entries for {len(t)} poses")
+        methods.pop(label)
+        validation_t = validation.get(label)
+        refs.append(Reference("MCL", Trajectory(t.timestamps, t.poses, t.indices, "MCL", {"frame": "map"}), mask))
+        if validation_t is not None:
+            validation["MCL"] = validation.pop(label)
+    if not refs:
+        raise ValueError(f"dataset {name}: no reference to score against (no truth and no MCL run)")
+    segments = ds.map.segments if ds.map is not None else None
+    rep = assemble(name, refs, methods, segments, validation, wrap_yaw)
+    for r in refs:
+        if r.invalid_ranges:
+            rep.notes.append(f"{r.name}: scans {', '.join(f'{a}-{b}' for a, b in r.invalid_ranges)} not valid, not scored")
+    return rep

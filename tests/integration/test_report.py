@@ -1,0 +1,108 @@
+"""`refpath report` on a small synthetic dataset in a temporary store: tables, figures, numbers."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from backend.algorithms import geometry as g
+from backend.algorithms.trajectory import Trajectory
+from backend.dataset import Dataset, Manifest, ReferenceMap
+
+store_mod = pytest.importorskip("backend.store")
+
+
+def make_dataset(n=120):
+    """A robot driving a 40 m square loop; odometry with a yaw drift; truth known."""
+    s = np.linspace(0, 160, n)
+    side = (s // 40).astype(int) % 4
+    u = s % 40
+    corners = np.array([[0, 0], [40, 0], [40, 40], [0, 40]], float)
+    dirs = np.array([[1, 0], [0, 1], [-1, 0], [0, -1]], float)
+    xy = corners[side] + dirs[side] * u[:, None]
+    yaw = np.arctan2(dirs[side, 1], dirs[side, 0])
+    t = np.arange(n) * 1.2
+    truth = np.zeros((n, 6))
+    truth[:, :2], truth[:, 5] = xy + [100.0, 200.0], yaw  # map frame
+    # odometry: in its own frame starting at 0, with a heading drift
+    T = g.pose_to_matrix(truth)
+    rel = g.relative(T[:-1], T[1:])
+    drift = g.pose_to_matrix([0, 0, 0, 0, 0, np.radians(0.3)])
+    od = [np.eye(4)]
+    for r in rel:
+        od.append(od[-1] @ r @ drift)
+    odo = Trajectory.from_matrices(t, np.array(od), name="odometry")
+    segs = np.array([[90, 190, 150, 190], [150, 190, 150, 250], [150, 250, 90, 250], [90, 250, 90, 190]], float)
+    ds = Dataset(Manifest(name="loop", n_scans=n, simulated=True), t, odometry=odo, odometry_gyro=odo,
+                 map=ReferenceMap(segs, np.zeros(4, np.int32)),
+                 truth=Trajectory(t, truth, indices=np.arange(n), name="truth"))
+    return ds, truth
+
+
+def test_report_end_to_end(tmp_path):
+    from backend.cli import app
+
+    st = store_mod.Store(tmp_path / "store")
+    ds, truth = make_dataset()
+    st.write_dataset(ds)
+    n = ds.manifest.n_scans
+    # an MCL run: truth plus 0.1 m noise, scans 50-60 (1-based) rejected by the supervisor
+    rng = np.random.default_rng(0)
+    mcl = truth.copy()
+    mcl[1:, :2] += rng.normal(0, 0.1, (n - 1, 2))  # exact start: SLAM is moved onto MCL's first pose
+    valid = np.ones(n, bool)
+    valid[49:60] = False
+    st.write_artifact("loop", "mcl", "run1", {"poses": mcl, "valid": valid}, {"name": "MCL", "frame": "map"})
+    # a SLAM run: truth moved into its own frame (exact up to the start pose)
+    slam = g.matrix_to_pose(np.linalg.inv(g.pose_to_matrix(truth[0])) @ g.pose_to_matrix(truth))
+    st.write_artifact("loop", "slam", "run7", {"poses": slam}, {"strategy": "metascan ICP"})
+
+    out = tmp_path / "report"
+    r = CliRunner().invoke(app, ["report", str(st.path("loop")), "--out", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)
+    sc = d["scores"]
+    assert set(sc) >= {"truth", "MCL", "truth (reference validation)"}
+    # the SLAM path is exact once moved by the start pose
+    slam_vs_truth = sc["truth"]["metascan ICP (run7)"]
+    assert slam_vs_truth["rms_pos"] < 1e-9 and slam_vs_truth["alignment"] == "start"
+    # against MCL: only valid scans count
+    slam_vs_mcl = sc["MCL"]["metascan ICP (run7)"]
+    assert slam_vs_mcl["n"] == n - 11 and slam_vs_mcl["coverage"] == 1.0
+    expected = np.hypot(*(truth[valid, :2] - mcl[valid, :2]).T)
+    assert slam_vs_mcl["rms_pos"] == pytest.approx(np.sqrt(np.mean(expected ** 2)), rel=1e-9)
+    # MCL validated against the truth (Table III/IV), not moved (map frame)
+    val = sc["truth (reference validation)"]["MCL"]
+    assert val["alignment"] == "none" and 0.05 < val["rms_pos"] < 0.25
+    # odometry drifts in yaw: it is worse than SLAM
+    odo = sc["truth"]["Odometry"]
+    assert odo["rms_pos"] > 0.5 and odo["max_yaw_deg"] > 10
+    names = {p.split("/")[-1] for p in d["files"]}
+    for stem in ("table1-position-mcl", "table2-orientation-mcl", "table3-validation-position",
+                 "table4-validation-orientation"):
+        for ext in ("md", "csv", "tex", "json"):
+            assert f"{stem}.{ext}" in names
+    for stem in ("fig-position-errors-mcl", "fig-orientation-errors-truth", "fig-trajectories-mcl"):
+        assert f"{stem}.png" in names and f"{stem}.svg" in names
+        assert (out / f"{stem}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert b"<svg" in (out / f"{stem}.svg").read_bytes()[:500]
+    md = (out / "table1-position-mcl.md").read_text()
+    assert "| Odometry |" in md and "σ [m]" in md
+    tex = (out / "table2-orientation-truth.tex").read_text()
+    assert "\\begin{tabular}" in tex and "$\\sigma_\\theta$" in tex
+    per_scan = (out / "per-scan-errors-mcl.csv").read_text().splitlines()
+    assert len(per_scan) == n + 1 and per_scan[50].split(",")[1] == "0"  # scan 50 not valid
+    assert "scans 50-60 not valid" in (out / "report.md").read_text()
+
+
+def test_report_without_reference_is_a_clear_error(tmp_path):
+    from backend.cli import app
+
+    st = store_mod.Store(tmp_path / "store")
+    ds, _ = make_dataset(30)
+    ds.truth = None
+    ds.manifest.simulated = False
+    st.write_dataset(ds)
+    r = CliRunner().invoke(app, ["report", str(st.path("loop")), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "no reference" in r.output
