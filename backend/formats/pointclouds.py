@@ -19,8 +19,16 @@ import numpy as np
 from ..algorithms.trajectory import Trajectory
 from ..errors import FormatError
 from . import uos_frame
-from ._textio import (atomic_path, data_line_numbers, first_line, format_rows, iter_data_lines,
-                      parse_fields, read_numeric_table, write_text_atomic)
+from ._textio import (
+    atomic_path,
+    data_line_numbers,
+    first_line,
+    format_rows,
+    iter_data_lines,
+    parse_fields,
+    read_numeric_table,
+    write_text_atomic,
+)
 
 FORMATS = ("uos", "rts", "xyz", "ply", "pcd", "las", "laz")
 WRITE_FORMATS = ("uos", "xyz", "ply", "pcd", "las")
@@ -96,7 +104,7 @@ def detect_pointcloud_format(path) -> str | None:
             return "ply"
         if head.startswith(b"LASF"):
             return "las"
-        if head.startswith(b"# .PCD") or head.startswith(b"VERSION"):
+        if head.startswith((b"# .PCD", b"VERSION")):
             return "pcd"
     return None
 
@@ -184,7 +192,7 @@ def read_rts_scan(path) -> PointCloud:
     t = table[valid]
     uos_cm = np.stack([t[:, 1] / 10.0, -t[:, 2] / 10.0, t[:, 0] / 10.0], axis=1)
     return _cloud(uos_frame.points_uos_to_ours(uos_cm), None, "rts",
-                  meta={"n_invalid": int((~valid).sum()), "n_lines": int(len(table))})
+                  meta={"n_invalid": int((~valid).sum()), "n_lines": len(table)})
 
 
 def read_rts_odometry(path, time_scale: float = 1.0) -> Trajectory:
@@ -445,7 +453,7 @@ def read_las(path) -> PointCloud:
         n_header = int(las.header.point_count)
     except FormatError:
         raise
-    except Exception as e:  # laspy raises several types for broken files
+    except Exception as e:  # noqa: BLE001 - laspy raises several types for broken files
         raise FormatError(path, f"laspy could not read the file: {type(e).__name__}: {e}") from None
     if len(pts) != n_header:
         raise FormatError(path, f"truncated: {len(pts)} of {n_header} point records")
@@ -508,10 +516,16 @@ def _rows(values, fmts) -> str:
     return (row * len(values)) % tuple(np.asarray(values, float).ravel().tolist())
 
 
-def write_uos_pose(path, pose) -> Path:
+def uos_pose_text(pose) -> str:
+    """Our (6,) pose as the text of a 3DTK `.pose` file (cm / degrees, uos frame)."""
     rpos, theta = uos_frame.pose_to_uos_pose(np.zeros(6) if pose is None else pose)
-    deg = np.degrees(theta)
-    return write_text_atomic(path, "%.6f %.6f %.6f\n%.8f %.8f %.8f\n" % (*rpos, *deg))
+    x, y, z = rpos
+    tx, ty, tz = np.degrees(theta)
+    return f"{x:.6f} {y:.6f} {z:.6f}\n{tx:.8f} {ty:.8f} {tz:.8f}\n"
+
+
+def write_uos_pose(path, pose) -> Path:
+    return write_text_atomic(path, uos_pose_text(pose))
 
 
 def write_uos(path, points_m, intensity=None, pose=None) -> Path:
@@ -560,7 +574,7 @@ def describe_pointcloud(path, fmt: str | None = None) -> dict:
     pts = pc.absolute_points()
     out = {
         "format": pc.source_format,
-        "n_points": int(len(pts)),
+        "n_points": len(pts),
         "extent": {"min": pts.min(axis=0).round(4).tolist(), "max": pts.max(axis=0).round(4).tolist()},
         "has_intensity": pc.intensity is not None,
         "pose": None if pc.pose is None else pc.pose.round(9).tolist(),

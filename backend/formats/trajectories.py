@@ -30,9 +30,8 @@ from ..algorithms import geometry, ranges
 from ..algorithms.trajectory import Trajectory
 from ..errors import FormatError
 from . import uos_frame
-from ._textio import (data_line_numbers, format_rows, iter_data_lines, read_numeric_table,
-                      write_text_atomic)
-from .pointclouds import RTS_ODOMETRY_NAME, read_rts_odometry, read_uos_pose, write_uos_pose
+from ._textio import data_line_numbers, format_rows, iter_data_lines, read_numeric_table, write_text_atomic
+from .pointclouds import RTS_ODOMETRY_NAME, read_rts_odometry, read_uos_pose, uos_pose_text
 
 FORMATS = ("tum", "kitti", "csv", "frames", "pose", "rts")
 WRITE_FORMATS = ("tum", "kitti", "csv", "frames", "pose")
@@ -372,7 +371,7 @@ def write_frames_folder(traj: Trajectory, path, frame_type: int = 1, history: bo
             Ms, types = T_uos[k:k + 1], np.array([frame_type])
         rows = uos_frame.matrix_to_opengl(Ms)
         files[f"scan{int(i):03d}.frames"] = "".join(
-            " ".join("%.10g" % v for v in r) + f" {int(t)}\n" for r, t in zip(rows, types))
+            " ".join(f"{v:.10g}" for v in r) + f" {int(t)}\n" for r, t in zip(rows, types))
     return _write_folder(path, files)
 
 
@@ -381,8 +380,7 @@ def write_pose_folder(traj: Trajectory, path) -> Path:
     idx = _scan_indices(traj)
     files = {}
     for k, i in enumerate(idx):
-        rpos, theta = uos_frame.pose_to_uos_pose(traj.poses[k])
-        files[f"scan{int(i):03d}.pose"] = "%.6f %.6f %.6f\n%.8f %.8f %.8f\n" % (*rpos, *np.degrees(theta))
+        files[f"scan{int(i):03d}.pose"] = uos_pose_text(traj.poses[k])
     return _write_folder(path, files)
 
 
@@ -396,7 +394,7 @@ def describe_trajectory(path, fmt: str | None = None) -> dict:
     xyz = traj.xyz
     out = {
         "format": traj.meta.get("source_format", fmt),
-        "n_poses": int(len(traj)),
+        "n_poses": len(traj),
         "extent": {"min": xyz.min(axis=0).round(4).tolist(), "max": xyz.max(axis=0).round(4).tolist()},
         "duration": float(traj.timestamps[-1] - traj.timestamps[0]) if len(traj) else 0.0,
         "t_start": float(traj.timestamps[0]) if len(traj) else None,

@@ -191,8 +191,9 @@ def test_frames_column_major_rotation(tmp_path):
     np.testing.assert_allclose(vals[8:11], [np.sin(theta[1]), -np.sin(theta[0]) * np.cos(theta[1]),
                                             np.cos(theta[0]) * np.cos(theta[1])])  # alignxf[8..10]
     (tmp_path / "f").mkdir()
-    _write(tmp_path / "f" / "scan004.frames", " ".join("%.12g" % v for v in vals) + " 1\n")
-    _write(tmp_path / "scan004.pose", "%.12g %.12g %.12g\n%.12g %.12g %.12g\n" % (*rpos, *np.degrees(theta)))
+    _write(tmp_path / "f" / "scan004.frames", " ".join(f"{v:.12g}" for v in vals) + " 1\n")
+    deg = np.degrees(theta)
+    _write(tmp_path / "scan004.pose", f"{rpos[0]} {rpos[1]} {rpos[2]}\n{deg[0]:.12g} {deg[1]:.12g} {deg[2]:.12g}\n")
     a = tr.read_trajectory(tmp_path / "f")
     b = tr.read_trajectory(tmp_path / "scan004.pose")
     assert list(a.indices) == list(b.indices) == [4]
@@ -203,7 +204,7 @@ def test_frames_and_pose_folder_round_trips(tmp_path):
     t = _random_traj()
     tr.write_trajectory(t, tmp_path / "frames_out")
     tr.write_trajectory(t, tmp_path / "pose_out", "pose")
-    assert sorted(p.name for p in (tmp_path / "frames_out").iterdir())[0] == "scan003.frames"
+    assert min(p.name for p in (tmp_path / "frames_out").iterdir()) == "scan003.frames"
     for folder, fmt in (("frames_out", "frames"), ("pose_out", "pose")):
         back = tr.read_trajectory(tmp_path / folder)
         assert back.meta["source_format"] == fmt
