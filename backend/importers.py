@@ -42,7 +42,7 @@ def import_dataset(fmt: str, path, name: str, crs: str | None = None, offset=Non
     if fmt == "carmen":
         ds = import_carmen(path, name, progress=progress, **options)
     elif fmt == "rosbag":
-        ds = import_rosbag(path, name, progress=progress, **options)
+        ds = import_rosbag(path, name, crs=crs, offset=offset, progress=progress, **options)
     elif fmt == "uos":
         ds = import_uos(path, name, progress=progress, **options)
     elif fmt == "rts":
@@ -53,7 +53,7 @@ def import_dataset(fmt: str, path, name: str, crs: str | None = None, offset=Non
         ds = import_map(path, name, crs=crs, offset=offset, map_format=map_format, **options)
     else:
         raise ValueError(f"unknown import format {fmt!r}; known: {', '.join(IMPORT_FORMATS)}")
-    if fmt != "map":
+    if fmt not in ("map", "rosbag"):  # those two put crs/offset into their frame themselves
         if map_path is not None:
             attach_map(ds, map_path, crs=crs, offset=offset, map_format=map_format)
         else:
@@ -61,6 +61,8 @@ def import_dataset(fmt: str, path, name: str, crs: str | None = None, offset=Non
                 ds.manifest.crs = crs
             if offset is not None:
                 ds.manifest.offset = (float(offset[0]), float(offset[1]))
+    if fmt == "rosbag" and map_path is not None:
+        attach_map(ds, map_path, crs=crs, offset=offset, map_format=map_format)
     ds.manifest.provenance = {"source": str(path.resolve()), "format": fmt,
                               "imported": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                               **ds.manifest.provenance}
@@ -110,16 +112,31 @@ def no_echo_range(ranges, min_share: float = 1e-3) -> tuple[float | None, str]:
 # -- ROS bags ------------------------------------------------------------------------------
 
 
-def import_rosbag(path, name: str, progress: Progress | None = None, **options) -> Dataset:
-    """A ROS 1/2 bag via backend.formats.rosbag (its reader builds the Dataset parts)."""
-    from .formats import rosbag
+def import_rosbag(path, name: str, crs: str | None = None, offset=None, progress: Progress | None = None,
+                  scan_topic: str | None = None, odom_topic: str | None = None, imu_topic: str | None = None,
+                  gps_topic: str | None = None) -> Dataset:
+    """A ROS 1/2 bag: one scan per PointCloud2 (else LaserScan) message, Odometry, Imu and
+    NavSatFix topics (the first of each kind unless named). GPS fixes are projected into
+    crs/offset (default: from the fixes' position)."""
+    from .formats.rosbag import bag_to_dataset, describe_bag, read_bag
 
-    if hasattr(rosbag, "bag_to_dataset"):
-        return rosbag.bag_to_dataset(rosbag.read_bag(path, **options), name)
-    ds = rosbag.read_bag(path, name=name, **options)
-    if not isinstance(ds, Dataset):
-        raise TypeError(f"backend.formats.rosbag.read_bag returned {type(ds).__name__}, expected a Dataset")
-    return ds
+    wanted = [t for t in (scan_topic, odom_topic, imu_topic, gps_topic) if t is not None]
+    counts = describe_bag(path)["counts"]
+    total = sum(counts[t] for t in wanted) if wanted else sum(counts.values())
+    done = [0]
+
+    def advance(n: int) -> None:
+        done[0] += n
+        if progress:
+            progress(min(done[0], total), total)
+
+    # Named topics restrict decoding; otherwise every supported topic (and /tf_static) is read.
+    topics = None
+    if wanted:
+        topics = wanted + [t for t in counts if t.endswith("tf_static")]
+    contents = read_bag(path, topics=topics, progress=advance)
+    return bag_to_dataset(contents, name, scan_topic=scan_topic, odom_topic=odom_topic, imu_topic=imu_topic,
+                          gps_topic=gps_topic, crs=crs, offset=offset)
 
 
 # -- uos and rts scan folders ------------------------------------------------------------

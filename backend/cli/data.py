@@ -104,6 +104,10 @@ def register(app: typer.Typer) -> None:
         map_file: Optional[Path] = typer.Option(None, "--map", help="attach a reference map file"),
         map_format: Optional[str] = typer.Option(None, "--map-format", help="osm | geojson | dxf | segments | csv"),
         max_range: Optional[float] = typer.Option(None, "--max-range", help="carmen: drop readings at or beyond (m)"),
+        scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="rosbag: PointCloud2/LaserScan topic"),
+        odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="rosbag: Odometry topic"),
+        imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="rosbag: Imu topic"),
+        gps_topic: Optional[str] = typer.Option(None, "--gps-topic", help="rosbag: NavSatFix topic"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing dataset of that name"),
         store_root: Optional[str] = typer.Option(None, "--store", help="store folder or URL (default: settings)"),
         json_out: bool = typer.Option(False, "--json", help="print the imported dataset as JSON"),
@@ -122,6 +126,12 @@ def register(app: typer.Typer) -> None:
             options = {"max_range": max_range} if max_range is not None else {}
             if max_range is not None and fmt.lower() != "carmen":
                 raise ValueError("--max-range applies to carmen imports only")
+            topics = {"scan_topic": scan_topic, "odom_topic": odom_topic, "imu_topic": imu_topic,
+                      "gps_topic": gps_topic}
+            topics = {k: v for k, v in topics.items() if v is not None}
+            if topics and fmt.lower() != "rosbag":
+                raise ValueError("--scan-topic/--odom-topic/--imu-topic/--gps-topic apply to rosbag imports only")
+            options.update(topics)
             with _progress(f"importing {path.name}", progress) as update:
                 ds = import_dataset(fmt, path, name, crs=crs, offset=offset, map_path=map_file,
                                     map_format=map_format, progress=update, **options)
