@@ -13,16 +13,20 @@ import pytest
 import sqlalchemy as sa
 from sqlalchemy.engine import make_url
 
+# Test modules do `from server_fixtures import *` to get every fixture.
+__all__ = ["pg_database", "db_url", "sqlite_template", "pg_template", "migrated_db_url", "server_settings",
+           "fast_password_hashing", "client", "tokens", "make_client", "add_user", "bearer"]
+
 
 def _admin_engine(url: str) -> sa.Engine:
     return sa.create_engine(url, isolation_level="AUTOCOMMIT", connect_args={"connect_timeout": 5})
 
 
-def make_pg_database(base_url: str) -> str:
+def make_pg_database(base_url: str, template: str | None = None) -> str:
     name = f"refpath_test_{uuid.uuid4().hex[:12]}"
     eng = _admin_engine(base_url)
     with eng.connect() as c:
-        c.execute(sa.text(f'CREATE DATABASE "{name}"'))
+        c.execute(sa.text(f'CREATE DATABASE "{name}"' + (f' TEMPLATE "{template}"' if template else "")))
     eng.dispose()
     return make_url(base_url).set(database=name).render_as_string(hide_password=False)
 
@@ -58,3 +62,114 @@ def db_url(request, tmp_path) -> Iterator[str]:
         dispose_engines()
     else:
         yield request.getfixturevalue("pg_database")
+
+
+@pytest.fixture(scope="session")
+def sqlite_template(tmp_path_factory) -> str:
+    """A migrated SQLite file, copied for each test (much faster than migrating each time)."""
+    from backend.db import dispose_engines, migrate
+
+    path = tmp_path_factory.mktemp("tmpl") / "template.db"
+    migrate.upgrade(f"sqlite:///{path}")
+    dispose_engines()
+    return str(path)
+
+
+@pytest.fixture(scope="session")
+def pg_template(postgres_url) -> Iterator[str]:
+    """A migrated PostgreSQL database, used as the TEMPLATE of each test's database."""
+    from backend.db import migrate
+
+    url = make_pg_database(postgres_url)
+    migrate.upgrade(url)
+    try:
+        yield make_url(url).database
+    finally:
+        drop_pg_database(postgres_url, url)
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def migrated_db_url(request, tmp_path) -> Iterator[str]:
+    """A migrated database of each backend, private to the test."""
+    from backend.db import dispose_engines
+
+    if request.param == "sqlite":
+        import shutil
+
+        target = tmp_path / "refpath.db"
+        shutil.copyfile(request.getfixturevalue("sqlite_template"), target)
+        yield f"sqlite:///{target}"
+        dispose_engines()
+    else:
+        base = request.getfixturevalue("postgres_url")
+        url = make_pg_database(base, template=request.getfixturevalue("pg_template"))
+        try:
+            yield url
+        finally:
+            drop_pg_database(base, url)
+
+
+# --- the app ---------------------------------------------------------------------------
+
+@pytest.fixture
+def server_settings(migrated_db_url, tmp_path):
+    """Settings of a fresh server: its own data dir and an empty database of each backend."""
+    from backend.settings import Settings
+
+    data = tmp_path / "refpath-data"
+    data.mkdir()
+    return Settings(data_dir=data, database_url=migrated_db_url, secret_key="test")
+
+
+def make_client(settings, **config):
+    from fastapi.testclient import TestClient
+
+    from backend.api.app import ApiConfig, create_app
+
+    config.setdefault("start_executor", False)
+    config.setdefault("frontend_dist", None)
+    return TestClient(create_app(settings, ApiConfig(**config)))
+
+
+@pytest.fixture
+def fast_password_hashing(monkeypatch):
+    """Argon2 with minimal cost: the tests check the flow, not the hash strength."""
+    from argon2 import PasswordHasher
+
+    from backend.api.auth import service
+
+    fast = PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1)
+    monkeypatch.setattr(service, "_hasher", fast)
+    monkeypatch.setattr(service, "_DUMMY_HASH", fast.hash("not a real password"))
+
+
+@pytest.fixture
+def client(server_settings, fast_password_hashing):
+    with make_client(server_settings) as c:
+        yield c
+
+
+def add_user(settings, username: str, role: str, password: str | None = None) -> str:
+    """Create a user straight in the database; returns a fresh API token of theirs."""
+    from backend.api.auth import service
+    from backend.db import create_engine, session_scope
+
+    eng = create_engine(settings.effective_database_url)
+    try:
+        with session_scope(eng) as s:
+            user = service.create_user(s, username, role, password)
+            _row, secret = service.create_token(s, user, "test")
+        return secret
+    finally:
+        eng.dispose()
+
+
+def bearer(token: str) -> dict:
+    return {"Authorization": f"Bearer {token}"}
+
+
+@pytest.fixture
+def tokens(client, server_settings) -> dict[str, str]:
+    """An API token for one user of each role (after the app has migrated the database)."""
+    return {role: add_user(server_settings, f"{role}1", role) for role in ("admin", "supervisor", "submitter",
+                                                                           "viewer")}

@@ -4,7 +4,8 @@ creates is exactly what the models describe."""
 from __future__ import annotations
 
 import sqlalchemy as sa
-from server_fixtures import db_url, pg_database  # noqa: F401 - fixtures
+from server_fixtures import *  # noqa: F403 - the server's fixtures
+
 
 from backend.db import create_engine, migrate
 from backend.db.base import Base

@@ -1,0 +1,116 @@
+"""The FastAPI app factory. One router per domain; shared state on `app.state`:
+settings, config, engine, sessions (a sessionmaker), store, executor (the Dask job
+executor, or None), login_limiter."""
+
+from __future__ import annotations
+
+import logging
+from contextlib import asynccontextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+
+from ..db import create_engine, migrate, session_factory
+from ..settings import Settings, get_settings
+from .auth.service import LoginLimiter
+from .errors import install_handlers
+
+log = logging.getLogger(__name__)
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class ApiConfig:
+    """Server behaviour that is not deployment settings (tests change these)."""
+
+    migrate_on_start: bool = True
+    start_executor: bool = True  # start/connect the Dask job executor with the app
+    sync_store_on_start: bool = True  # register datasets found in the store
+    cookie_secure: bool = False  # True behind HTTPS: also set Secure on the session cookie
+    login_max_failures: int = 5
+    login_window_s: float = 60.0
+    submission_quota: int = 50  # per user and dataset, unless the user row says otherwise
+    max_upload_bytes: int = 200 * 1024 * 1024
+    frontend_dist: Path | None = field(default_factory=lambda: ROOT / "frontend" / "dist")
+    executor: object | None = None  # an already started JobExecutor to use (tests share one)
+
+
+TAGS = [
+    {"name": "admin", "description": "Health and user administration."},
+    {"name": "auth", "description": "Login with a session cookie, or API tokens for scripts."},
+    {"name": "datasets", "description": "Datasets, trajectories and binary arrays for the UI."},
+    {"name": "jobs", "description": "Pipeline runs on the Dask cluster, with live progress."},
+    {"name": "supervision", "description": "Annotations of valid scan ranges, review, consensus, mask releases."},
+    {"name": "submissions", "description": "Upload a trajectory to be scored."},
+    {"name": "results", "description": "Scores and leaderboards."},
+]
+
+
+def create_app(settings: Settings | None = None, config: ApiConfig | None = None) -> FastAPI:
+    settings = settings or get_settings()
+    config = config or ApiConfig()
+    url = settings.effective_database_url
+    engine = create_engine(url)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        from ..store import Store
+
+        if config.migrate_on_start:
+            migrate.upgrade(url)
+        if "://" not in str(settings.datasets_dir):
+            Path(settings.datasets_dir).mkdir(parents=True, exist_ok=True)
+        app.state.store = Store(settings.datasets_dir)
+        if config.sync_store_on_start:
+            from .datasets.service import sync_datasets
+
+            with app.state.sessions() as s:
+                sync_datasets(s, app.state.store)
+        own_executor = None
+        if config.executor is not None:
+            app.state.executor = config.executor
+        elif config.start_executor:
+            from ..jobs.executor import JobExecutor
+
+            own_executor = JobExecutor(url, settings)
+            own_executor.start()
+            app.state.executor = own_executor
+        if app.state.executor is not None:
+            app.state.executor.recover_and_resubmit()
+        try:
+            yield
+        finally:
+            if own_executor is not None:
+                own_executor.close()
+            engine.dispose()
+
+    app = FastAPI(title="refpath", version=_version(), lifespan=lifespan, openapi_tags=TAGS,
+                  description="Supervised reference paths for urban 6D SLAM, and scores against them.")
+    app.state.settings = settings
+    app.state.config = config
+    app.state.engine = engine
+    app.state.sessions = session_factory(engine)
+    app.state.executor = None
+    app.state.store = None
+    app.state.login_limiter = LoginLimiter(config.login_max_failures, config.login_window_s)
+    install_handlers(app)
+
+    from .admin.router import router as admin_router
+    from .auth.router import router as auth_router
+    from .datasets.router import router as datasets_router
+
+    for r in (admin_router, auth_router, datasets_router):
+        app.include_router(r)
+    dist = config.frontend_dist
+    if dist is not None and (dist / "index.html").is_file():
+        # Last, so /api/* wins; html=True serves index.html for "/".
+        app.mount("/", StaticFiles(directory=dist, html=True), name="frontend")
+    return app
+
+
+def _version() -> str:
+    from .admin.service import package_version
+
+    return package_version()

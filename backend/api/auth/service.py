@@ -1,0 +1,176 @@
+"""Accounts: argon2 password hashes, API tokens (shown once, kept as SHA-256),
+server-side browser sessions with a CSRF token, and a login rate limit."""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import secrets
+import threading
+import time
+from collections import deque
+from datetime import timedelta
+
+import sqlalchemy as sa
+from argon2 import PasswordHasher
+from argon2.exceptions import InvalidHashError, VerificationError
+from sqlalchemy.orm import Session
+
+from ...db.base import utcnow
+from ...db.models import ROLES, ApiToken, User
+from ...db.models import Session as SessionRow
+
+TOKEN_PREFIX = "rp_"
+SESSION_LIFETIME = timedelta(days=7)
+USERNAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._@-]{0,63}$")
+MIN_PASSWORD = 8
+
+_hasher = PasswordHasher()
+# Verifying against this when the user does not exist keeps the answer time the same,
+# so response times do not tell which usernames exist.
+_DUMMY_HASH = _hasher.hash("not a real password")
+
+
+def sha256(secret: str) -> str:
+    return hashlib.sha256(secret.encode()).hexdigest()
+
+
+def hash_password(password: str) -> str:
+    if len(password) < MIN_PASSWORD:
+        raise ValueError(f"password: at least {MIN_PASSWORD} characters")
+    return _hasher.hash(password)
+
+
+def verify_password(stored: str | None, password: str) -> bool:
+    try:
+        return _hasher.verify(stored or _DUMMY_HASH, password) and stored is not None
+    except (VerificationError, InvalidHashError):
+        return False
+
+
+def check_username(username: str) -> str:
+    if not USERNAME_RE.match(username):
+        raise ValueError(f"username {username!r}: 1-64 letters, digits or ._@- , starting with a letter or digit")
+    return username
+
+
+def check_role(role: str) -> str:
+    if role not in ROLES:
+        raise ValueError(f"role {role!r}: one of {', '.join(ROLES)}")
+    return role
+
+
+def create_user(db: Session, username: str, role: str, password: str | None = None) -> User:
+    check_username(username)
+    check_role(role)
+    if db.scalar(sa.select(User.id).where(User.username == username)) is not None:
+        raise ValueError(f"user {username!r} exists already")
+    user = User(username=username, role=role, password_hash=hash_password(password) if password else None)
+    db.add(user)
+    db.flush()
+    return user
+
+
+def get_user(db: Session, username: str) -> User | None:
+    return db.scalar(sa.select(User).where(User.username == username))
+
+
+def authenticate(db: Session, username: str, password: str) -> User | None:
+    user = get_user(db, username)
+    ok = verify_password(user.password_hash if user else None, password)
+    if not (ok and user is not None and user.active):
+        return None
+    if _hasher.check_needs_rehash(user.password_hash):
+        user.password_hash = _hasher.hash(password)
+    return user
+
+
+# --- API tokens -----------------------------------------------------------------------
+
+def create_token(db: Session, user: User, name: str = "token") -> tuple[ApiToken, str]:
+    """A new token; the secret is returned only here and never stored."""
+    secret = TOKEN_PREFIX + secrets.token_urlsafe(32)
+    row = ApiToken(user_id=user.id, name=name[:100] or "token", token_hash=sha256(secret), prefix=secret[:10])
+    db.add(row)
+    db.flush()
+    return row, secret
+
+
+def user_for_token(db: Session, secret: str) -> User | None:
+    row = db.scalar(sa.select(ApiToken).where(ApiToken.token_hash == sha256(secret), ApiToken.revoked_at.is_(None)))
+    if row is None or not row.user.active:
+        return None
+    now = utcnow()
+    # Write last-use at most once a minute: every API call must not become a DB write.
+    if row.last_used_at is None or now - row.last_used_at > timedelta(minutes=1):
+        row.last_used_at = now
+        db.commit()
+    return row.user
+
+
+def revoke_token(db: Session, user: User, token_id: int) -> bool:
+    row = db.get(ApiToken, token_id)
+    if row is None or (row.user_id != user.id and user.role != "admin"):
+        return False
+    if row.revoked_at is None:
+        row.revoked_at = utcnow()
+    return True
+
+
+# --- browser sessions -------------------------------------------------------------------
+
+def create_session(db: Session, user: User) -> tuple[SessionRow, str]:
+    secret = secrets.token_urlsafe(32)
+    row = SessionRow(user_id=user.id, token_hash=sha256(secret), csrf_token=secrets.token_urlsafe(24),
+                     expires_at=utcnow() + SESSION_LIFETIME)
+    db.add(row)
+    db.flush()
+    return row, secret
+
+
+def session_for_cookie(db: Session, secret: str) -> tuple[SessionRow, User] | None:
+    row = db.scalar(sa.select(SessionRow).where(SessionRow.token_hash == sha256(secret),
+                                                SessionRow.revoked_at.is_(None)))
+    if row is None or row.expires_at < utcnow() or not row.user.active:
+        return None
+    return row, row.user
+
+
+def end_session(db: Session, row: SessionRow) -> None:
+    row.revoked_at = utcnow()
+
+
+# --- login rate limit --------------------------------------------------------------------
+
+class LoginLimiter:
+    """At most `max_failures` failed logins per `window` seconds per client address and
+    per username (either one exceeding blocks), counted in this process."""
+
+    def __init__(self, max_failures: int = 5, window: float = 60.0):
+        self.max_failures, self.window = max_failures, window
+        self._failures: dict[str, deque[float]] = {}
+        self._lock = threading.Lock()
+
+    def _recent(self, key: str, now: float) -> deque[float]:
+        q = self._failures.setdefault(key, deque())
+        while q and now - q[0] > self.window:
+            q.popleft()
+        return q
+
+    def retry_after(self, client: str, username: str) -> float:
+        """Seconds until another attempt is allowed (0: allowed now)."""
+        now = time.monotonic()
+        with self._lock:
+            waits = [self.window - (now - q[0]) for k in (f"ip:{client}", f"user:{username}")
+                     if len(q := self._recent(k, now)) >= self.max_failures]
+        return max(waits, default=0.0)
+
+    def failed(self, client: str, username: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            for k in (f"ip:{client}", f"user:{username}"):
+                self._recent(k, now).append(now)
+
+    def succeeded(self, username: str) -> None:
+        with self._lock:
+            self._failures.pop(f"user:{username}", None)

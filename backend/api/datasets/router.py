@@ -1,0 +1,111 @@
+"""Datasets, their trajectories, and binary arrays for the UI (map, odometry, truth,
+scan points, trajectory poses)."""
+
+from __future__ import annotations
+
+import numpy as np
+from fastapi import APIRouter, Request
+
+from ...algorithms.ranges import scan_index
+from ...errors import DatasetError
+from ..binary import BINARY_RESPONSE, array_response
+from ..deps import Admin, CurrentUser, Db
+from ..errors import bad_request, not_found
+from . import service
+from .schemas import DatasetOut, DatasetPatch, SyncOut, TrajectoryOut
+
+router = APIRouter(prefix="/api", tags=["datasets"])
+
+
+@router.get("/datasets", response_model=list[DatasetOut])
+def list_datasets(user: CurrentUser, db: Db):
+    import sqlalchemy as sa
+
+    from ...db.models import DatasetRow
+
+    return db.scalars(sa.select(DatasetRow).order_by(DatasetRow.name)).all()
+
+
+@router.post("/datasets/sync", response_model=SyncOut)
+def sync(request: Request, _: Admin, db: Db):
+    """Register datasets that appeared in the store (e.g. written by `refpath import`)."""
+    return service.sync_datasets(db, request.app.state.store)
+
+
+@router.get("/datasets/{name}", response_model=DatasetOut)
+def get_dataset(name: str, user: CurrentUser, db: Db):
+    return service.get_dataset(db, name)
+
+
+@router.patch("/datasets/{name}", response_model=DatasetOut)
+def patch_dataset(name: str, body: DatasetPatch, _: Admin, db: Db):
+    ds = service.get_dataset(db, name)
+    if body.hidden is not None:
+        ds.hidden = body.hidden
+    db.commit()
+    return ds
+
+
+@router.get("/datasets/{name}/trajectories", response_model=list[TrajectoryOut])
+def list_trajectories(name: str, user: CurrentUser, db: Db):
+    """Trajectories of the dataset the caller may see (hidden datasets: no reference for submitters)."""
+    return service.visible_trajectories(db, user, service.get_dataset(db, name))
+
+
+def _part(request: Request, name: str, part: str):
+    try:
+        ds = request.app.state.store.read_dataset(name, parts=[part])
+    except DatasetError as e:
+        raise not_found(f"dataset {name!r} in the store ({e})") from None
+    value = getattr(ds, part)
+    if value is None:
+        raise not_found(f"{part} of dataset {name!r}")
+    return value
+
+
+@router.get("/datasets/{name}/map.bin", responses=BINARY_RESPONSE)
+def map_segments(name: str, request: Request, user: CurrentUser, db: Db):
+    """Reference map segments (S, 4): x1 y1 x2 y2 in the map frame, float32."""
+    service.get_dataset(db, name)
+    return array_response(request, _part(request, name, "map").segments)
+
+
+@router.get("/datasets/{name}/{stream}.bin", responses=BINARY_RESPONSE)
+def stream_poses(name: str, stream: str, request: Request, user: CurrentUser, db: Db):
+    """Poses (K, 7) of odometry, odometry_gyro or truth: t x y z roll pitch yaw, float64."""
+    if stream not in ("odometry", "odometry_gyro", "truth"):
+        raise not_found(f"array {stream!r}")
+    ds = service.get_dataset(db, name)
+    service.check_secret_part(user, ds, stream)
+    t = _part(request, name, stream)
+    return array_response(request, np.column_stack([t.timestamps, t.poses]), "float64")
+
+
+@router.get("/datasets/{name}/scans/{number}.bin", responses=BINARY_RESPONSE)
+def scan_points(name: str, number: int, request: Request, user: CurrentUser, db: Db):
+    """Points (N, 3) of scan `number` (1-based), robot frame, float32."""
+    ds = service.get_dataset(db, name)
+    if not 1 <= number <= ds.n_scans:
+        raise bad_request(f"scan number {number} outside 1..{ds.n_scans}", "number")
+    scans = _part(request, name, "scans")
+    i = scan_index(number)
+    return array_response(request, scans.points[scans.offsets[i]:scans.offsets[i + 1]])
+
+
+@router.get("/trajectories/{traj_id}", response_model=TrajectoryOut)
+def get_trajectory(traj_id: int, user: CurrentUser, db: Db):
+    return service.get_trajectory(db, user, traj_id)[0]
+
+
+@router.get("/trajectories/{traj_id}/poses.bin", responses=BINARY_RESPONSE)
+def trajectory_poses(traj_id: int, request: Request, user: CurrentUser, db: Db):
+    """Poses (N, 7): t x y z roll pitch yaw, float64 (t = NaN where the run has no timestamps)."""
+    t, ds = service.get_trajectory(db, user, traj_id)
+    kind, _, run_id = t.artifact_path.partition("/")
+    try:
+        arrays, _meta = request.app.state.store.read_artifact(ds.name, kind, run_id)
+    except DatasetError as e:
+        raise not_found(f"poses of trajectory {traj_id} ({e})") from None
+    poses = np.asarray(arrays["poses"], dtype=np.float64)
+    ts = np.asarray(arrays["timestamps"], dtype=np.float64) if "timestamps" in arrays else np.full(len(poses), np.nan)
+    return array_response(request, np.column_stack([ts, poses]), "float64")

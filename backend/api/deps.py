@@ -1,0 +1,87 @@
+"""Request dependencies: a database session, the caller's identity and role checks.
+
+Callers authenticate with `Authorization: Bearer <api token>` (scripts) or with the
+session cookie (the browser). Cookie-authenticated state-changing requests must also
+send the session's CSRF token in `X-CSRF-Token`; a bearer token cannot be sent by a
+foreign page, so it needs none.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated
+
+from fastapi import Depends, Request
+from sqlalchemy.orm import Session
+
+from ..db.models import User
+from .errors import ApiError, forbidden
+
+SESSION_COOKIE = "refpath_session"
+CSRF_HEADER = "X-CSRF-Token"
+SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
+
+
+def get_db(request: Request) -> Iterator[Session]:
+    with request.app.state.sessions() as s:
+        yield s
+
+
+Db = Annotated[Session, Depends(get_db)]
+
+
+def optional_user(request: Request, db: Db) -> User | None:
+    from .auth import service
+
+    auth = request.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        user = service.user_for_token(db, auth[7:].strip())
+        if user is None:
+            raise ApiError(401, "invalid or revoked API token", "unauthenticated",
+                           headers={"WWW-Authenticate": "Bearer"})
+        request.state.auth = "token"
+        return user
+    cookie = request.cookies.get(SESSION_COOKIE)
+    if cookie:
+        found = service.session_for_cookie(db, cookie)
+        if found is None:
+            return None
+        sess, user = found
+        if request.method not in SAFE_METHODS and request.headers.get(CSRF_HEADER) != sess.csrf_token:
+            raise ApiError(403, f"missing or wrong {CSRF_HEADER} header for a cookie-authenticated request",
+                           "csrf")
+        request.state.auth = "session"
+        request.state.session = sess
+        return user
+    return None
+
+
+def current_user(user: Annotated[User | None, Depends(optional_user)]) -> User:
+    if user is None:
+        raise ApiError(401, "log in or send an API token", "unauthenticated", headers={"WWW-Authenticate": "Bearer"})
+    return user
+
+
+CurrentUser = Annotated[User, Depends(current_user)]
+
+
+def require(*roles: str):
+    """A dependency that admits only users with one of `roles` (admin always passes)."""
+    allowed = set(roles) | {"admin"}
+
+    def dep(user: CurrentUser) -> User:
+        if user.role not in allowed:
+            raise forbidden(f"needs role {' or '.join(sorted(allowed))}; you are {user.role}")
+        return user
+
+    return dep
+
+
+Admin = Annotated[User, Depends(require("admin"))]
+Supervisor = Annotated[User, Depends(require("supervisor"))]
+Submitter = Annotated[User, Depends(require("submitter"))]
+
+
+def sees_hidden(user: User) -> bool:
+    """Who may see a hidden dataset's reference path and truth."""
+    return user.role in ("admin", "supervisor")
