@@ -1,0 +1,230 @@
+"""Iterative Closest Points as in the paper (Besl & McKay; Horn's closed form).
+
+Per iteration: the closest model point of every data point, kept only within a
+distance limit (weights 0/1, Eq. 1 of the paper), then the rigid transform that
+minimises the squared distances by Horn's unit-quaternion method. Stops when the
+transform changes less than `tol` or after `max_iter` iterations. Closest points come
+from a k-d tree (scipy's cKDTree: it answers batch queries on all cores with
+`workers=-1` and beat Open3D's tensor NN search in bench/bench_slam_icp.py). Points are
+thinned beforehand by a voxel grid (the octree reduction of 3DTK keeps one point per
+cell; the centroid per voxel is the same idea).
+
+Point-to-plane ICP (Chen & Medioni) is an option: the target needs normals then.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import geometry
+
+
+@dataclass
+class IcpResult:
+    transform: np.ndarray  # 4x4: maps source points into the target frame
+    iterations: int
+    pairs: int  # correspondences within the distance limit in the last iteration
+    rmse: float  # RMS distance of those pairs (m)
+    mean_residual: float  # mean distance of those pairs (m)
+    converged: bool
+    fitness: float = 0.0  # pairs / number of source points
+    stages: list = field(default_factory=list)  # per coarse-to-fine stage: dicts of the above
+
+    def to_json(self) -> dict:
+        return {"transform": np.asarray(self.transform).tolist(), "iterations": int(self.iterations),
+                "pairs": int(self.pairs), "rmse": float(self.rmse), "mean_residual": float(self.mean_residual),
+                "converged": bool(self.converged), "fitness": float(self.fitness)}
+
+
+# ---------------------------------------------------------------- reduction, search
+
+def voxel_reduce(points: np.ndarray, voxel: float, max_per_voxel: int = 1) -> np.ndarray:
+    """Thin points on a voxel grid: the centroid of each occupied voxel (float64).
+
+    `voxel <= 0` returns the points unchanged (as float64).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if voxel is None or voxel <= 0 or len(pts) == 0:
+        return pts
+    keys = voxel_keys(pts, voxel)
+    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    out = np.empty((len(counts), 3))
+    for k in range(3):
+        out[:, k] = np.bincount(inv, weights=pts[:, k], minlength=len(counts))
+    return out / counts[:, None]
+
+
+def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """One int64 key per point for the voxel containing it (21 bits per axis)."""
+    ijk = np.floor(np.asarray(points, dtype=np.float64) / voxel).astype(np.int64) + (1 << 20)
+    if np.any(ijk < 0) or np.any(ijk >= (1 << 21)):
+        raise ValueError(f"points span more than 2^21 voxels of {voxel} m per axis")
+    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+
+
+def build_tree(points: np.ndarray) -> cKDTree:
+    # Unbalanced, non-compact trees build ~2x faster and query as fast on scan data.
+    return cKDTree(np.asarray(points, dtype=np.float64), balanced_tree=False, compact_nodes=False)
+
+
+def estimate_normals(points: np.ndarray, k: int = 10, tree: cKDTree | None = None) -> np.ndarray:
+    """Unit normals from the k nearest neighbours (smallest PCA axis), (N, 3)."""
+    pts = np.asarray(points, dtype=np.float64)
+    tree = tree or build_tree(pts)
+    k = min(k, len(pts))
+    _, idx = tree.query(pts, k=k, workers=-1)
+    nb = pts[idx]  # (N, k, 3)
+    nb = nb - nb.mean(axis=1, keepdims=True)
+    cov = np.einsum("nki,nkj->nij", nb, nb)
+    _, vec = np.linalg.eigh(cov)
+    return vec[:, :, 0]
+
+
+# ---------------------------------------------------------------- closed forms
+
+def horn(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Horn (1987): the rigid 4x4 transform minimising sum |target - (R source + t)|^2.
+
+    The rotation is the unit quaternion of the largest eigenvalue of Horn's symmetric
+    4x4 matrix built from the cross-covariance of the centred point sets.
+    """
+    src = np.asarray(source, dtype=np.float64)
+    dst = np.asarray(target, dtype=np.float64)
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    S = (src - cs).T @ (dst - cd)  # S[a, b] = sum src_a * dst_b
+    sxx, sxy, sxz = S[0]
+    syx, syy, syz = S[1]
+    szx, szy, szz = S[2]
+    N = np.array([
+        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+    ])
+    w, v = np.linalg.eigh(N)
+    q0, qx, qy, qz = v[:, np.argmax(w)]
+    T = np.eye(4)
+    T[:3, :3] = geometry.rot_from_quat(np.array([qx, qy, qz, q0]))
+    T[:3, 3] = cd - T[:3, :3] @ cs
+    return T
+
+
+def _point_to_plane_step(src: np.ndarray, dst: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+    """Linearised point-to-plane least squares (small-angle), as a 4x4 increment."""
+    c = np.cross(src, nrm)
+    A = np.hstack([c, nrm])  # (n, 6): d(residual)/d(omega, t)
+    b = np.einsum("ij,ij->i", dst - src, nrm)
+    x = np.linalg.lstsq(A.T @ A, A.T @ b, rcond=None)[0]
+    T = np.eye(4)
+    T[:3, :3] = _rodrigues(x[:3])
+    T[:3, 3] = x[3:]
+    return T
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def transform_change(T: np.ndarray) -> float:
+    """Size of a rigid increment: translation (m) + rotation angle (rad)."""
+    return float(np.linalg.norm(T[:3, 3]) + geometry.rotation_angle(T[:3, :3]))
+
+
+# ---------------------------------------------------------------- the loop
+
+def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray | None = None,
+        max_dist: float = 0.5, max_iter: int = 50, tol: float = 1e-6, min_pairs: int = 6,
+        method: str = "point", tree: cKDTree | None = None, target_normals: np.ndarray | None = None,
+        workers: int = -1) -> IcpResult:
+    """Register `source` (N, 3) to `target` (M, 3); returns the transform source -> target.
+
+    `tree`: a prebuilt cKDTree over `target` (then `target` may be None), so that a
+    model is indexed once for many data scans. `method`: "point" (point-to-point with
+    Horn's closed form, the paper's) or "plane" (needs `target_normals` or computes them).
+    """
+    if method not in ("point", "plane"):
+        raise ValueError(f"method: {method!r}, expected 'point' or 'plane'")
+    src = np.ascontiguousarray(source, dtype=np.float64)
+    if tree is None:
+        if target is None or len(target) == 0:
+            raise ValueError("icp: empty target")
+        tree = build_tree(target)
+    model = tree.data
+    if method == "plane" and target_normals is None:
+        target_normals = estimate_normals(model, tree=tree)
+    T = np.eye(4) if init is None else np.array(init, dtype=np.float64)
+    if len(src) == 0:
+        raise ValueError("icp: empty source")
+    converged = False
+    it = 0
+    pairs, d = 0, np.zeros(0)
+    for it in range(1, max_iter + 1):
+        moved = src @ T[:3, :3].T + T[:3, 3]
+        d, idx = tree.query(moved, k=1, distance_upper_bound=max_dist, workers=workers)
+        ok = np.isfinite(d)
+        pairs = int(ok.sum())
+        if pairs < min_pairs:
+            break
+        if method == "point":
+            dT = horn(moved[ok], model[idx[ok]])
+        else:
+            dT = _point_to_plane_step(moved[ok], model[idx[ok]], target_normals[idx[ok]])
+        T = dT @ T
+        if transform_change(dT) < tol:
+            converged = True
+            break
+    # Diagnostics at the final transform (pairs and residuals of that pose).
+    moved = src @ T[:3, :3].T + T[:3, 3]
+    d, idx = tree.query(moved, k=1, distance_upper_bound=max_dist, workers=workers)
+    d = d[np.isfinite(d)]
+    pairs = len(d)
+    rmse = float(np.sqrt(np.mean(d ** 2))) if pairs else float("inf")
+    mean = float(np.mean(d)) if pairs else float("inf")
+    return IcpResult(T, it, pairs, rmse, mean, converged, pairs / len(src))
+
+
+# Coarse-to-fine schedule for scans of unknown origin: (voxel m, distance limit m, iterations).
+DEFAULT_SCHEDULE: tuple[tuple[float, float, int], ...] = (
+    (0.50, 2.00, 30), (0.25, 1.00, 30), (0.10, 0.40, 40), (0.05, 0.15, 50), (0.0, 0.05, 50))
+
+
+def register(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None,
+             schedule: Sequence[tuple[float, float, int]] | None = None, max_dist: float | None = None,
+             voxel: float | None = None, tol: float = 1e-7, method: str = "point") -> IcpResult:
+    """Coarse-to-fine ICP for two real scans with no tuning.
+
+    Each stage reduces both clouds with its voxel size and runs ICP with its distance
+    limit, starting from the previous stage's transform. `max_dist` caps every stage's
+    distance limit; `voxel` is the finest reduction (stages below it use it instead).
+    The final stage runs on the unreduced source against the finest target.
+    """
+    schedule = list(schedule or DEFAULT_SCHEDULE)
+    if max_dist is not None:
+        # A user limit is the first stage's; later stages keep shrinking from it.
+        scale = max_dist / schedule[0][1]
+        schedule = [(v, dl * scale, n) for v, dl, n in schedule]
+    if voxel is not None:
+        schedule = [(max(v, voxel), dl, n) for v, dl, n in schedule]
+    T = np.eye(4) if init is None else np.array(init, dtype=np.float64)
+    stages = []
+    total_it = 0
+    res = None
+    for v, dl, n in schedule:
+        s = voxel_reduce(source, v)
+        t = voxel_reduce(target, v / 2 if v > 0 else 0.0)
+        res = icp(s, t, init=T, max_dist=dl, max_iter=n, tol=tol, method=method)
+        T = res.transform
+        total_it += res.iterations
+        stages.append({"voxel": v, "max_dist": dl, **{k: val for k, val in res.to_json().items() if k != "transform"}})
+    res.iterations = total_it
+    res.stages = stages
+    return res

@@ -1,0 +1,313 @@
+"""The paper's SLAM strategies: pairwise ICP, metascan ICP, pairwise LUM, metascan LUM.
+
+Every strategy starts each scan at the previous corrected pose moved by the odometry
+increment, registers the scan with ICP (icp.py) against
+- pairwise: the previous scan;
+- metascan: the union of all registered scans before it. To keep the cost per scan
+  flat, the union lives in a voxel hash map (`VoxelMap`: tiles of `tile` metres, at
+  most `max_per_voxel` points per `map_voxel` cell, as KISS-ICP keeps its map) and ICP
+  searches only the tiles that can hold a closest point of the current scan (its
+  bounding box grown by the distance limit and a margin). `exact_metascan=True` keeps
+  every point and one k-d tree over all of them (the paper's literal metascan, for tests).
+LUM strategies add an edge for every pair of poses closer than `loop_dist` (3D
+distance as in the paper, or 2D with `loop_2d`) and relax all scans so far (lum.py)
+each time a loop is detected (a new edge to a scan at least `loop_min_gap` scans back),
+or once at the end with `relax="end"`.
+
+Every scan's pose history (ICP, then every relaxation that moved it) and per-scan
+timings are recorded, like 3DTK's .frames files.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import geometry, lum
+from .icp import build_tree, icp, voxel_keys, voxel_reduce
+
+STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
+
+# History type codes as in 3DTK's .frames files.
+FRAME_ICP, FRAME_LUM = 1, 3
+
+
+@dataclass
+class SlamConfig:
+    voxel: float = 0.25  # data (source) reduction, m; 0 = none
+    model_voxel: float = 0.1  # reduction of each scan as a model (pairwise target, LUM, map), m
+    stages: tuple = ((1.0, 30), (0.5, 50))  # ICP (distance limit m, iteration cap) coarse to fine
+    tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
+    method: str = "point"  # "point" (paper) or "plane"
+    # metascan model
+    exact_metascan: bool = False
+    map_voxel: float = 0.1  # cell of the capped voxel hash map, m
+    max_per_voxel: int = 20
+    tile: float = 10.0  # map tile size, m
+    margin: float = 2.0  # extra search range around the scan's box (motion during ICP), m
+    # loop closing and LUM
+    loop_dist: float = 5.0
+    loop_2d: bool = False
+    loop_min_gap: int = 20
+    relax: str = "loop"  # "loop" (each detected loop, the paper) or "end" (once, at the end)
+    relax_every: int = 10  # while a loop stays closed, relax again at most every N scans
+    lum_max_dist: float = 0.5
+    lum_voxel: float = 0.25  # LUM data points per scan, m
+    lum_max_iter: int = 10
+    lum_tol: float = 1e-4
+    lum_min_pairs: int = 30
+    min_pairs: int = 20  # below this ICP is not trusted: keep the odometry prediction
+
+    @classmethod
+    def for_scan_kind(cls, kind: str, **kw) -> "SlamConfig":
+        """Defaults for 3D scans or 2D laser lines (z = 0, 180 beams, cm accuracy)."""
+        if kind == "2d":
+            base = dict(voxel=0.05, model_voxel=0.0, stages=((0.5, 30), (0.2, 50)), map_voxel=0.05,
+                        max_per_voxel=5, tile=5.0, margin=1.0, loop_dist=3.0, lum_max_dist=0.2,
+                        lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30, loop_2d=True)
+            base.update(kw)
+            return cls(**base)
+        return cls(**kw)
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["stages"] = [list(s) for s in self.stages]
+        return d
+
+
+@dataclass
+class SlamResult:
+    strategy: str
+    poses: np.ndarray  # (n, 6) final poses
+    history_scan: np.ndarray  # (H,) scan index of each history entry
+    history_step: np.ndarray  # (H,) the scan being processed when it was written
+    history_poses: np.ndarray  # (H, 6)
+    history_type: np.ndarray  # (H,) FRAME_ICP | FRAME_LUM
+    timings: dict  # per-scan arrays (n,): icp, lum, total seconds
+    edges: np.ndarray  # (E, 2) pose graph edges (j, k)
+    icp_stats: dict  # per-scan arrays: iterations, pairs, rmse, converged
+    relaxations: list = field(default_factory=list)  # per relaxation: step, iterations, seconds, ...
+    config: dict = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------- the metascan model
+
+class VoxelMap:
+    """Registered points in the map frame, tiled, with a cap of points per voxel."""
+
+    def __init__(self, voxel: float, max_per_voxel: int, tile: float):
+        self.voxel, self.cap, self.tile = voxel, max_per_voxel, tile
+        self.tiles: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}  # -> (points, keys)
+
+    def add(self, points: np.ndarray) -> None:
+        pts = np.asarray(points, dtype=np.float64)
+        tk = np.floor(pts / self.tile).astype(np.int64)
+        order = np.lexsort((tk[:, 2], tk[:, 1], tk[:, 0]))
+        pts, tk = pts[order], tk[order]
+        cut = np.flatnonzero(np.any(np.diff(tk, axis=0) != 0, axis=1)) + 1
+        for lo, hi in zip(np.r_[0, cut], np.r_[cut, len(pts)]):
+            key = tuple(int(v) for v in tk[lo])
+            new = pts[lo:hi]
+            nk = voxel_keys(new, self.voxel)
+            if key in self.tiles:
+                old, ok = self.tiles[key]
+                new, nk = np.vstack([old, new]), np.concatenate([ok, nk])
+            # Keep the first `cap` points of every voxel (old points first: stable sort).
+            o = np.argsort(nk, kind="stable")
+            sk = nk[o]
+            start = np.r_[0, np.flatnonzero(np.diff(sk)) + 1]
+            rank = np.arange(len(sk)) - np.repeat(start, np.diff(np.r_[start, len(sk)]))
+            keep = np.sort(o[rank < self.cap])
+            self.tiles[key] = (new[keep], nk[keep])
+
+    def points_near(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """All map points of tiles overlapping the box [lo, hi]."""
+        a = np.floor(lo / self.tile).astype(int)
+        b = np.floor(hi / self.tile).astype(int)
+        parts = [p for (i, j, k), (p, _) in self.tiles.items()
+                 if a[0] <= i <= b[0] and a[1] <= j <= b[1] and a[2] <= k <= b[2]]
+        return np.vstack(parts) if parts else np.zeros((0, 3))
+
+    def __len__(self) -> int:
+        return sum(len(p) for p, _ in self.tiles.values())
+
+
+# ---------------------------------------------------------------- helpers
+
+def _moved(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig):
+    T = init
+    its = 0
+    res = None
+    for dl, n in cfg.stages:
+        res = icp(src, tree=tree, init=T, max_dist=dl, max_iter=n, tol=cfg.tol, method=cfg.method,
+                  min_pairs=cfg.min_pairs)
+        if res.pairs < cfg.min_pairs:
+            return None, its
+        T = res.transform
+        its += res.iterations
+    res.iterations = its
+    return res, its
+
+
+def detect_loop_edges(T: np.ndarray, i: int, cfg: SlamConfig) -> list[tuple[int, int]]:
+    """Edges (j, i) to every earlier pose closer than loop_dist (3D, or 2D)."""
+    if i == 0:
+        return []
+    d = T[:i, :3, 3] - T[i, :3, 3]
+    if cfg.loop_2d:
+        d = d[:, :2]
+    near = np.flatnonzero(np.linalg.norm(d, axis=1) < cfg.loop_dist)
+    return [(int(j), i) for j in near if j != i - 1]
+
+
+# ---------------------------------------------------------------- the strategies
+
+def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strategy: str,
+                 config: SlamConfig | None = None, progress: Callable[[int], None] | None = None) -> SlamResult:
+    """Run one strategy over scans (robot-frame (N, 3) arrays) from odometry poses (n, 6).
+
+    The first pose stays at initial_poses[0]; each later scan starts from the previous
+    corrected pose moved by the odometry increment.
+    """
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy: {strategy!r}, expected one of {', '.join(STRATEGIES)}")
+    cfg = config or SlamConfig()
+    n = len(scans)
+    if len(initial_poses) != n:
+        raise ValueError(f"initial_poses: {len(initial_poses)} poses for {n} scans")
+    if n == 0:
+        raise ValueError("no scans")
+    metascan = strategy.startswith("metascan")
+    use_lum = strategy.endswith("lum")
+    O = geometry.pose_to_matrix(np.asarray(initial_poses, dtype=np.float64))
+    T = np.zeros((n, 4, 4))
+    T[0] = O[0]
+    hist: list[tuple[int, int, np.ndarray, int]] = [(0, 0, T[0].copy(), FRAME_ICP)]
+    t_icp, t_lum, t_tot = np.zeros(n), np.zeros(n), np.zeros(n)
+    stats = {"iterations": np.zeros(n, np.int32), "pairs": np.zeros(n, np.int64),
+             "rmse": np.full(n, np.nan), "converged": np.zeros(n, bool), "fallback": np.zeros(n, bool)}
+    max_dl = max(dl for dl, _ in cfg.stages)
+    model_pts: list[np.ndarray] = []  # each scan as a model, own frame
+    model_trees: list[cKDTree] = []
+    lum_pts: list[np.ndarray] = []
+    edges: list[tuple[int, int]] = []
+    seq_edges: set = set()
+    relaxations = []
+    vmap = VoxelMap(cfg.map_voxel, cfg.max_per_voxel, cfg.tile) if metascan and not cfg.exact_metascan else None
+    exact_all: list[np.ndarray] = []
+    last_relax = -10 ** 9
+    loop_open = False
+
+    def add_model(i: int):
+        mp = voxel_reduce(scans[i], cfg.model_voxel)
+        model_pts.append(mp)
+        model_trees.append(build_tree(mp) if (not metascan or use_lum) else None)
+        if use_lum:
+            lum_pts.append(voxel_reduce(scans[i], cfg.lum_voxel))
+        if metascan:
+            g = _moved(T[i], mp)
+            if vmap is not None:
+                vmap.add(g)
+            else:
+                exact_all.append(g)
+
+    t0 = time.perf_counter()
+    add_model(0)
+    t_tot[0] = time.perf_counter() - t0
+    if progress:
+        progress(1)
+    for i in range(1, n):
+        t_start = time.perf_counter()
+        pred = T[i - 1] @ np.linalg.solve(O[i - 1], O[i])
+        src = voxel_reduce(scans[i], cfg.voxel)
+        if metascan:
+            g = _moved(pred, src)
+            grow = max_dl + cfg.margin
+            if vmap is not None:
+                local = vmap.points_near(g.min(axis=0) - grow, g.max(axis=0) + grow)
+            else:
+                local = np.vstack(exact_all)
+            res = None
+            if len(local) >= cfg.min_pairs:
+                res, _ = _register(src, build_tree(local), pred, cfg)
+            Ti = res.transform if res is not None else pred
+        else:
+            rel0 = np.linalg.solve(T[i - 1], pred)
+            res, _ = _register(src, model_trees[i - 1], rel0, cfg)
+            Ti = T[i - 1] @ res.transform if res is not None else pred
+        T[i] = Ti
+        if res is not None:
+            stats["iterations"][i], stats["pairs"][i] = res.iterations, res.pairs
+            stats["rmse"][i], stats["converged"][i] = res.rmse, res.converged
+        else:
+            stats["fallback"][i] = True
+        hist.append((i, i, Ti.copy(), FRAME_ICP))
+        edges.append((i - 1, i))
+        seq_edges.add((i - 1, i))
+        add_model(i)
+        t_icp[i] = time.perf_counter() - t_start
+        if use_lum:
+            new = detect_loop_edges(T, i, cfg)
+            known = set(edges)
+            new = [e for e in new if e not in known]
+            edges.extend(new)
+            is_loop = any(i - j >= cfg.loop_min_gap for j, _ in new)
+            if cfg.relax == "loop" and is_loop and (not loop_open or i - last_relax >= cfg.relax_every):
+                t1 = time.perf_counter()
+                T = _relax(T, i + 1, edges, model_pts, model_trees, lum_pts, seq_edges, cfg, relaxations, i, hist)
+                last_relax = i
+                if metascan:  # the map follows the relaxed poses
+                    _rebuild_map(vmap, exact_all, T, model_pts, i + 1, cfg)
+                t_lum[i] = time.perf_counter() - t1
+            loop_open = is_loop
+        t_tot[i] = time.perf_counter() - t_start
+        if progress:
+            progress(1)
+    if use_lum and cfg.relax == "end" and n > 1:
+        t1 = time.perf_counter()
+        T = _relax(T, n, edges, model_pts, model_trees, lum_pts, seq_edges, cfg, relaxations, n - 1, hist)
+        dt = time.perf_counter() - t1
+        t_lum[-1] += dt
+        t_tot[-1] += dt
+    return SlamResult(
+        strategy=strategy, poses=geometry.matrix_to_pose(T),
+        history_scan=np.array([h[0] for h in hist], np.int64), history_step=np.array([h[1] for h in hist], np.int64),
+        history_poses=geometry.matrix_to_pose(np.array([h[2] for h in hist])),
+        history_type=np.array([h[3] for h in hist], np.int8),
+        timings={"icp": t_icp, "lum": t_lum, "total": t_tot},
+        edges=np.array(edges, np.int64).reshape(-1, 2), icp_stats=stats, relaxations=relaxations,
+        config=cfg.to_json())
+
+
+def _relax(T, m, edges, model_pts, model_trees, lum_pts, seq_edges, cfg, relaxations, step, hist):
+    """LUM over scans 0..m-1; records the relaxation and the moved poses."""
+    sub = [e for e in edges if e[0] < m and e[1] < m]
+    t0 = time.perf_counter()
+    r = lum.relax(T[:m], sub, lum_pts[:m], model_trees[:m], max_dist=cfg.lum_max_dist, max_iter=cfg.lum_max_iter,
+                  tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges)
+    T = T.copy()
+    T[:m] = r.poses
+    relaxations.append({"step": int(step), "scans": int(m), "edges": len(sub), "edges_used": r.edges_used,
+                        "iterations": r.iterations, "converged": r.converged, "changes": r.changes,
+                        "seconds": time.perf_counter() - t0, "solve_seconds": r.solve_seconds,
+                        "corr_seconds": r.corr_seconds})
+    for k in range(m):
+        hist.append((k, step, T[k].copy(), FRAME_LUM))
+    return T
+
+
+def _rebuild_map(vmap, exact_all, T, model_pts, m, cfg):
+    if vmap is not None:
+        vmap.tiles.clear()
+        for k in range(m):
+            vmap.add(_moved(T[k], model_pts[k]))
+    else:
+        exact_all[:] = [_moved(T[k], model_pts[k]) for k in range(m)]

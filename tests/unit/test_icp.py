@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+
+from backend.algorithms import geometry as g
+from backend.algorithms import icp
+
+try:
+    from .slam_world import make_scans, world_points
+except ImportError:  # tests/unit imported as a plain folder
+    from slam_world import make_scans, world_points
+
+
+def _err(T_true, T_est):
+    E = g.invert(T_true) @ T_est
+    return np.linalg.norm(E[:3, 3]), np.degrees(g.rotation_angle(E[:3, :3]))
+
+
+def test_horn_recovers_exact_rigid_transform():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(50, 3))
+    T = g.pose_to_matrix([0.3, -0.2, 0.1, 0.4, -0.3, 2.5])
+    np.testing.assert_allclose(icp.horn(A, g.transform_points(T, A)), T, atol=1e-12)
+
+
+def test_horn_is_least_squares_under_noise():
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(2000, 3)) * 5
+    T = g.pose_to_matrix([1, 2, 3, 0.1, 0.2, 0.3])
+    B = g.transform_points(T, A) + rng.normal(0, 0.01, A.shape)
+    H = icp.horn(A, B)
+    best = np.sum((B - g.transform_points(H, A)) ** 2)
+    worse = np.sum((B - g.transform_points(T, A)) ** 2)
+    assert best <= worse + 1e-9
+
+
+def test_voxel_reduce_keeps_one_centroid_per_voxel():
+    pts = np.array([[0.1, 0.1, 0.1], [0.3, 0.3, 0.3], [1.5, 0.2, 0.2]])
+    out = icp.voxel_reduce(pts, 1.0)
+    assert len(out) == 2
+    assert any(np.allclose(o, [0.2, 0.2, 0.2]) for o in out)
+    assert np.array_equal(icp.voxel_reduce(pts, 0.0), pts)
+
+
+@pytest.fixture(scope="module")
+def pair():
+    rng = np.random.default_rng(2)
+    W = world_points(rng, density=15)
+    P = np.array([[0, 0, 0.5, 0, 0, 0.1], [1.2, 0.3, 0.55, 0.01, -0.02, 0.2]])
+    s = make_scans(W, P, rng, keep=0.4)
+    Ts = g.pose_to_matrix(P)
+    return s[1], s[0], np.linalg.solve(Ts[0], Ts[1])  # source, target, true source->target
+
+
+@pytest.mark.parametrize("method", ["point", "plane"])
+def test_icp_recovers_relative_pose_of_two_scans(pair, method):
+    src, tgt, T_true = pair
+    init = g.pose_to_matrix([1.0, 0.0, 0.0, 0, 0, 0.0])  # ~0.35 m and 6 deg off
+    r = icp.icp(icp.voxel_reduce(src, 0.2), tgt, init=init, max_dist=1.0, max_iter=60, tol=1e-6, method=method)
+    r = icp.icp(icp.voxel_reduce(src, 0.2), tgt, init=r.transform, max_dist=0.3, max_iter=60, tol=1e-7, method=method)
+    dt, dr = _err(T_true, r.transform)
+    assert dt < 0.02 and dr < 0.1, (dt, dr)
+    assert r.pairs > 500 and r.rmse < 0.2 and r.iterations >= 1
+
+
+def test_icp_without_pairs_reports_not_converged():
+    a = np.zeros((10, 3))
+    r = icp.icp(a + 100.0, a + np.arange(10)[:, None], max_dist=0.5)
+    assert not r.converged and r.pairs == 0
+
+
+def _load_uos(path):
+    d = np.loadtxt(path, dtype=np.float64)[:, :3] / 100.0  # cm, left-handed y-up
+    return np.c_[d[:, 2], -d[:, 0], d[:, 1]]
+
+
+def test_register_recovers_known_transform_of_real_scan(data_file):
+    pts = _load_uos(data_file("uos/scan000.3d"))
+    rng = np.random.default_rng(3)
+    T = g.pose_to_matrix([0.6, -0.4, 0.05, np.radians(1.5), np.radians(-1.0), np.radians(10.0)])
+    # Different points in the two clouds (two samples) and 3 mm noise: no exact copies.
+    tgt = pts[rng.random(len(pts)) < 0.6]
+    src = g.transform_points(g.invert(T), pts[rng.random(len(pts)) < 0.6])
+    src = src + rng.normal(0, 0.003, src.shape)
+    r = icp.register(src, tgt)
+    dt, dr = _err(T, r.transform)
+    assert dt < 0.01 and dr < 0.1, (dt, dr)
+    assert r.converged

@@ -1,0 +1,69 @@
+import numpy as np
+import pytest
+
+from backend.algorithms import geometry as g
+from backend.algorithms import lum
+from backend.algorithms.icp import build_tree, voxel_reduce
+
+try:
+    from .slam_world import make_scans, square_path, world_points
+except ImportError:  # tests/unit imported as a plain folder
+    from slam_world import make_scans, square_path, world_points
+
+
+def test_edge_estimate_recovers_small_global_motion():
+    rng = np.random.default_rng(0)
+    a = rng.uniform(-10, 10, (500, 3))
+    c = np.array([1.0, 2.0, 0.0])
+    d = np.array([0.02, -0.01, 0.005, 0.001, -0.002, 0.003])
+    E = lum.apply_delta(np.eye(4)[None], d[None], c)[0]
+    b = g.transform_points(E, a)  # b = a moved by d: then D̄ = delta_j - delta_k = d
+    dbar, info, _ = lum.edge_estimate(a, b, c)
+    np.testing.assert_allclose(dbar, d, atol=1e-4)  # second-order terms of the linearisation
+    assert np.all(np.linalg.eigvalsh(info) > 0)
+
+
+def test_solve_graph_chain_reproduces_edge_differences():
+    # Three poses, two edges with exact information: delta_1 - delta_0 = -D01, ...
+    D01 = np.array([0.1, 0, 0, 0, 0, 0.01])
+    D12 = np.array([0, 0.2, 0, 0, 0.01, 0])
+    D23 = np.array([0, 0, 0.3, 0.02, 0, 0])
+    ests = [lum.EdgeEstimate(0, 1, D01, np.eye(6), 10, 0.0), lum.EdgeEstimate(1, 2, D12, np.eye(6), 10, 0.0),
+            lum.EdgeEstimate(2, 3, D23, 2 * np.eye(6), 10, 0.0)]
+    delta, G = lum.solve_graph(4, ests, fixed=0)
+    np.testing.assert_allclose(delta[0], 0)
+    np.testing.assert_allclose(delta[0] - delta[1], D01, atol=1e-12)
+    np.testing.assert_allclose(delta[1] - delta[2], D12, atol=1e-12)
+    np.testing.assert_allclose(delta[2] - delta[3], D23, atol=1e-12)
+    assert G.shape == (18, 18) and G.nnz < 18 * 18  # sparse, one pose removed
+
+
+@pytest.fixture(scope="module")
+def loop():
+    rng = np.random.default_rng(4)
+    W = world_points(rng, density=15)
+    P = square_path(16)
+    scans = make_scans(W, P, rng, keep=0.4)
+    return P, scans
+
+
+def test_relax_closes_a_perturbed_loop(loop):
+    P, scans = loop
+    T_true = g.pose_to_matrix(P)
+    rng = np.random.default_rng(5)
+    # A drift that grows along the loop, as registration errors sum up.
+    T = T_true.copy()
+    for i in range(1, len(T)):
+        T[i] = T[i] @ g.pose_to_matrix([0.02 * i, 0.01 * i, 0.005 * i, 0.0, 0.0, 0.003 * i])
+    pts = [voxel_reduce(s, 0.3) for s in scans]
+    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    n = len(T)
+    edges = [(i, i + 1) for i in range(n - 1)] + [(i, j) for i in range(n) for j in range(i + 2, n)
+                                                  if np.linalg.norm(T[i, :3, 3] - T[j, :3, 3]) < 8.0]
+    assert (0, n - 1) in edges
+    before = np.linalg.norm(T[:, :3, 3] - T_true[:, :3, 3], axis=1).max()
+    r = lum.relax(T, edges, pts, trees, max_dist=1.0, max_iter=30, tol=1e-5, threads=2)
+    after = np.linalg.norm(r.poses[:, :3, 3] - T_true[:, :3, 3], axis=1).max()
+    assert np.allclose(r.poses[0], T[0])  # the fixed pose
+    assert after < 0.05 < before, (before, after)
+    assert r.iterations >= 2 and r.changes[-1] < r.changes[0]

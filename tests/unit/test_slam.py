@@ -1,0 +1,87 @@
+import numpy as np
+import pytest
+
+from backend.algorithms import geometry as g
+from backend.algorithms import slam
+
+try:
+    from .slam_world import drifting_odometry, make_scans, square_path, world_points
+except ImportError:  # tests/unit imported as a plain folder
+    from slam_world import drifting_odometry, make_scans, square_path, world_points
+
+
+@pytest.fixture(scope="module")
+def run():
+    rng = np.random.default_rng(1)
+    W = world_points(rng, density=12)
+    P = square_path(24)
+    scans = make_scans(W, P, rng, keep=0.4)
+    O = drifting_odometry(P, rng)
+    cfg = slam.SlamConfig(loop_min_gap=10)
+    results = {s: slam.run_strategy(scans, O, s, cfg) for s in slam.STRATEGIES}
+    return P, O, scans, results
+
+
+def _pos_err(P, poses):
+    return np.linalg.norm(poses[:, :2] - P[:, :2], axis=1)
+
+
+def test_strategies_beat_odometry_and_lum_closes_the_loop(run):
+    P, O, _, res = run
+    odo = _pos_err(P, O).max()
+    errs = {s: _pos_err(P, r.poses).max() for s, r in res.items()}
+    assert odo > 1.0
+    assert all(e < 0.1 for e in errs.values()), errs
+    assert errs["metascan-icp"] <= errs["pairwise-icp"] + 0.005, errs
+    assert errs["pairwise-lum"] < errs["pairwise-icp"], errs
+    assert res["pairwise-lum"].relaxations and not res["pairwise-icp"].relaxations
+    assert res["pairwise-lum"].relaxations[0]["iterations"] >= 1
+
+
+def test_history_and_timings_are_recorded(run):
+    P, _, _, res = run
+    n = len(P)
+    for s, r in res.items():
+        assert r.poses.shape == (n, 6)
+        for k in ("icp", "lum", "total"):
+            assert r.timings[k].shape == (n,)
+        assert np.all(r.timings["total"][1:] > 0)
+        # The last history entry of each scan is its final pose.
+        for i in (0, n // 2, n - 1):
+            last = np.flatnonzero(r.history_scan == i)[-1]
+            np.testing.assert_allclose(r.history_poses[last], r.poses[i], atol=1e-9)
+    lum_r = res["metascan-lum"]
+    assert set(np.unique(lum_r.history_type)) == {slam.FRAME_ICP, slam.FRAME_LUM}
+    assert len(lum_r.edges) > n - 1  # sequential edges plus loop edges
+
+
+def test_capped_voxel_map_metascan_matches_exact_metascan(run):
+    P, O, scans, res = run
+    exact = slam.run_strategy(scans[:12], O[:12], "metascan-icp", slam.SlamConfig(exact_metascan=True))
+    capped = slam.run_strategy(scans[:12], O[:12], "metascan-icp", slam.SlamConfig(max_per_voxel=20))
+    Te, Tc = g.pose_to_matrix(exact.poses), g.pose_to_matrix(capped.poses)
+    E = np.linalg.solve(Te, Tc)
+    assert np.linalg.norm(E[:, :3, 3], axis=1).max() < 0.01
+    assert np.degrees(g.rotation_angle(E[:, :3, :3])).max() < 0.05
+
+
+def test_voxel_map_caps_points_per_voxel():
+    m = slam.VoxelMap(voxel=1.0, max_per_voxel=3, tile=10.0)
+    pts = np.tile([[0.5, 0.5, 0.5]], (10, 1)) + np.arange(10)[:, None] * 1e-3
+    m.add(pts)
+    m.add(pts + [20.0, 0, 0])
+    assert len(m) == 6
+    near = m.points_near(np.array([-1.0, -1, -1]), np.array([2.0, 2, 2]))
+    np.testing.assert_allclose(near, pts[:3])  # the first points are kept
+
+
+def test_loop_detection_3d_misses_what_2d_finds():
+    # Two poses 3 m apart in the plane but 4 m apart in height (elevation drift).
+    T = g.pose_to_matrix(np.array([[0, 0, 0, 0, 0, 0], [10, 0, 0, 0, 0, 0], [0, 3, 4.0, 0, 0, 0]]))
+    assert slam.detect_loop_edges(T, 2, slam.SlamConfig(loop_dist=4.5)) == []
+    assert slam.detect_loop_edges(T, 2, slam.SlamConfig(loop_dist=4.5, loop_2d=True)) == [(0, 2)]
+
+
+def test_unknown_strategy_is_refused():
+    with pytest.raises(ValueError, match="strategy"):
+        slam.run_strategy([np.zeros((5, 3))], np.zeros((1, 6)), "magic")
