@@ -1,0 +1,66 @@
+"""`refpath simulate`: a simulated recording (built-in campus or a world on any reference map)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from ._common import err_console, fail, print_json, progress_bar, user_errors
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def simulate(
+        world: str = typer.Argument(None, help="Built-in world: campus or campus-mini (or use --map)."),
+        out: Path = typer.Option(..., "--out", help="Dataset folder to write (its name becomes the dataset name)."),
+        map_file: Path = typer.Option(None, "--map", help="Build the world on this reference map (osm, geojson, dxf, segments)."),
+        path_file: Path = typer.Option(None, "--path", help="With --map: drive along this trajectory's x, y (tum, kitti, csv, ...)."),
+        seed: int = typer.Option(0, "--seed", help="Seed of all sensor noise (and of a --map world's clutter)."),
+        scans: int = typer.Option(None, "--scans", help="Number of scans (default: the world's full run)."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset folder."),
+        json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+        quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    ) -> None:
+        """Simulate the robot driving through a world; write the dataset (with truth) to --out."""
+        from ..hardware import simulate as sim
+        from ..store import Store
+
+        if (world is None) == (map_file is None):
+            fail("give exactly one of a built-in world (campus, campus-mini) or --map FILE")
+        if path_file is not None and map_file is None:
+            fail("--path needs --map (the built-in worlds have their own path)")
+        out = Path(out)
+        with user_errors():
+            if map_file is not None:
+                from ..formats.maps import read_map
+                from ..hardware.mapworld import DEFAULT_MAP_SCANS, map_scenario
+
+                waypoints = None
+                if path_file is not None:
+                    from ..formats.trajectories import read_trajectory
+
+                    waypoints = read_trajectory(path_file).poses[:, :2]
+                scenario = map_scenario(read_map(map_file), seed=seed, n_scans=scans, path_waypoints=waypoints,
+                                        name=out.name, source=str(map_file))
+                target, total = scenario, scans or min(DEFAULT_MAP_SCANS, scenario.n_scans)
+            else:
+                if world not in sim.BUILTIN:
+                    fail(f"unknown world {world!r}: choose one of {', '.join(sim.BUILTIN)} or use --map FILE")
+                target, total = world, scans or (sim.campus_mod.CAMPUS_SCANS if world == "campus" else sim.campus_mod.MINI_SCANS)
+            store = Store(out.parent if str(out.parent) else ".")
+            if store.exists(out.name) and not overwrite:
+                fail(f"{out}: dataset already exists (use --overwrite)")
+            with progress_bar(f"simulating {out.name}", total, enabled=not quiet) as advance:
+                ds = sim.simulate(target, seed=seed, n_scans=total, progress=lambda done, n: advance(), name=out.name)
+            written = store.write_dataset(ds, overwrite=overwrite)
+        counts = ds.scans.offsets[1:] - ds.scans.offsets[:-1]
+        summary = {"path": str(written), "name": ds.manifest.name, "n_scans": ds.manifest.n_scans,
+                   "points_per_scan": ds.manifest.extra["points_per_scan"],
+                   "valid_points_mean": float(counts.mean()), "seed": seed,
+                   "path_length_m": ds.manifest.extra["path_length_m"],
+                   "n_buildings": ds.map.n_buildings, "n_segments": int(len(ds.map.segments))}
+        if json_out:
+            print_json(summary)
+        else:
+            err_console.print(f"wrote {summary['n_scans']} scans ({summary['path_length_m']:.0f} m) to {written}")

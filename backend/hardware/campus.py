@@ -1,0 +1,346 @@
+"""The built-in campus: procedurally generated streets, buildings, vegetation and one hill.
+
+Generated from a fixed seed by this code alone (no copied map). The path has the paper's
+scale (about 1.24 km, 5 loops, 924 scans at 1.2 s) and its two phenomena:
+- scans 198-241 (1-based) run through a park corridor lined with hedges and trees, far
+  from every mapped building, so a virtual 2D scan sees too few mapped walls there;
+- the last loop (after scan 700) returns over a hill (an elevation change of 4 m), so
+  6D SLAM accumulates elevation error before the loop closes.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+from matplotlib.path import Path as MplPath
+from scipy.spatial import cKDTree
+
+from .path import SmoothPath
+from .world import Building, MeshBuilder, Terrain, World, build_world, outline_ccw
+
+SCAN_PERIOD = 1.2
+CAMPUS_SCANS = 924
+MINI_SCANS = 120
+LANDMARK_POOR = (198, 241)  # 1-based inclusive: the park corridor (the paper's invalid range)
+
+# Street centre lines the robot follows (map frame, metres): loop 1 around the first block,
+# the street to the park, the park corridor, back round the blocks (loops 2-4), and the
+# last loop in the east whose return leg crosses the hill.
+CAMPUS_WAYPOINTS = [
+    (0, 0), (40, 0), (40, 28), (0, 28), (0, 0),            # loop 1 (closes near scan 100)
+    (0, -35), (92, -35),                                    # street to the park
+    (98, -48), (112, -66), (132, -76), (150, -78),           # park corridor (scans ~190-245)
+    (178, -78), (178, -35), (100, -35),                     # loop 2 closes at the corridor entrance
+    (40, -35), (40, 0),                                     # back to loop 1's corner
+    (40, 28), (40, 80), (178, 80), (178, -35),              # loop 3/4 over the north blocks
+    (235, -35), (300, -35), (300, 60), (235, 60), (235, -60),  # last loop: return over the hill
+]
+# campus-mini: the same world, 120 scans: along the street into the park corridor, out
+# across the park by a side path, and back along the street (one loop, a short open stretch).
+MINI_WAYPOINTS = [(66, -35), (92, -35), (98, -48), (112, -66), (128, -50), (140, -35), (100, -35), (60, -35)]
+HILL = (235.0, 12.0, 4.0, 8.0, 50.0)  # cx, cy, height, flat-top radius, foot radius
+CORRIDOR_S = None  # computed from the path (arc lengths of the landmark-poor scans)
+
+
+@dataclass
+class CampusLayout:
+    path: SmoothPath
+    scan_times: np.ndarray
+    buildings: list[Building]
+    terrain: Terrain
+    corridor: tuple[float, float]  # arc-length interval of the park corridor
+
+
+def campus_path() -> SmoothPath:
+    return SmoothPath.through(CAMPUS_WAYPOINTS, corner_radius=5.0, speed=1.2, turn_slowdown=1.0)
+
+
+def mini_path() -> SmoothPath:
+    return SmoothPath.through(MINI_WAYPOINTS, corner_radius=5.0, speed=1.2, turn_slowdown=1.0)
+
+
+def campus_terrain() -> Terrain:
+    return Terrain(slope=(0.004, -0.003), waves=[(0.35, 2 * np.pi / 170, 2 * np.pi / 260, 0.4),
+                                                  (0.2, -2 * np.pi / 90, 2 * np.pi / 120, 1.3)],
+                   hills=[HILL])
+
+
+def campus_layout(seed: int = 0) -> CampusLayout:
+    rng = np.random.default_rng([seed, 1001])
+    path = campus_path()
+    scan_times = np.arange(CAMPUS_SCANS) * SCAN_PERIOD
+    s = path.s_at(scan_times)
+    # Corridor: from a few scans before the landmark-poor range (sight lines back to the
+    # street need some metres to close) to a few scans after it.
+    a, b = LANDMARK_POOR
+    corridor = (float(s[a - 1] - 12.0), float(s[b - 1] + 6.0))
+    buildings = _place_buildings(path, corridor, rng, also=[mini_path()])
+    return CampusLayout(path, scan_times, buildings, campus_terrain(), corridor)
+
+
+def _rect_with_risalits(cx, cy, w, d, yaw, rng) -> np.ndarray:
+    """A rectangle whose sides carry 0-2 projections or recesses (the jagged outlines of a cadastre)."""
+    corners = np.array([[-w / 2, -d / 2], [w / 2, -d / 2], [w / 2, d / 2], [-w / 2, d / 2]])
+    pts = []
+    for i in range(4):
+        A, B = corners[i], corners[(i + 1) % 4]
+        L = np.linalg.norm(B - A)
+        u = (B - A) / L
+        n = np.array([u[1], -u[0]])
+        pts.append(A)
+        k = int(rng.integers(1, 4)) if L > 20 else int(rng.integers(0, 3)) if L > 10 else int(rng.integers(0, 2))
+        if k == 0 or L < 6:
+            continue
+        cuts = np.sort(rng.uniform(1.5, L - 1.5, 2 * k))
+        if np.min(np.diff(np.r_[0, cuts, L])) < 1.0:
+            continue
+        for j in range(k):
+            dep = rng.choice([-1, 1]) * rng.uniform(0.6, 2.0)
+            a_, b_ = cuts[2 * j], cuts[2 * j + 1]
+            pts += [A + u * a_, A + u * a_ + n * dep, A + u * b_ + n * dep, A + u * b_]
+    P = np.array(pts)
+    c, s = np.cos(yaw), np.sin(yaw)
+    P = P @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
+    return outline_ccw(P)
+
+
+def _place_buildings(path: SmoothPath, corridor, rng, n_target: int = 28, also=()) -> list[Building]:
+    """Buildings fronting the streets (set back 7-12 m, parallel to the street), none near the
+    park corridor or the hill top; candidates are tried in random order so they spread out."""
+    in_corr = (path.s >= corridor[0] - 25) & (path.s <= corridor[1] + 20)
+    corr_tree = cKDTree(path.xy[in_corr])
+    paths = [path, *also]
+    all_xy = np.concatenate([p.xy for p in paths])
+    path_tree = cKDTree(all_xy)
+    cands = [(k, s_, side) for k, p in enumerate(paths) for s_ in np.arange(10.0, p.length - 10.0, 6.0)
+             for side in (-1, 1)]
+    order = rng.permutation(len(cands))
+    buildings, outlines = [], []
+    for ci in order:
+        if len(buildings) >= n_target:
+            break
+        k, s_, side = cands[ci]
+        p = paths[k]
+        i = int(np.searchsorted(p.s, s_))
+        yaw = float(p.yaw[i])
+        if abs(p.curvature[max(i - 200, 0): i + 200]).max() > 0.02:  # not at corners
+            continue
+        w0, d = rng.uniform(20, 42), rng.uniform(10, 18)
+        back = rng.uniform(7.5, 11.0) if rng.random() < 0.75 else rng.uniform(14.0, 24.0)
+        n = np.array([-np.sin(yaw), np.cos(yaw)]) * side
+        c = p.xy[i] + n * (back + d / 2)
+        if np.hypot(c[0] - HILL[0], c[1] - HILL[1]) < HILL[3] + 18 + w0 / 2:
+            continue
+        for w in (w0, 0.7 * w0, 0.5 * w0):  # shrink to fit small blocks
+            if w < 12:
+                break
+            P = _rect_with_risalits(c[0], c[1], w, d, yaw + rng.normal(0, 0.02), rng)
+            dense = _densify(P, 1.0)
+            if corr_tree.query(dense)[0].min() < 36.0 or path_tree.query(dense)[0].min() < 7.0:
+                continue
+            if MplPath(P).contains_points(all_xy[::40]).any():
+                continue
+            if any(_poly_distance(dense, o) < 5.0 for o in outlines):
+                continue
+            buildings.append(Building(P, float(rng.uniform(8.0, 22.0))))
+            outlines.append(dense)
+            break
+    # Fill up with buildings in the second row (12-40 m from any street).
+    (xmin, ymin), (xmax, ymax) = all_xy.min(0) - 40, all_xy.max(0) + 40
+    for _ in range(4000):
+        if len(buildings) >= n_target:
+            break
+        c = rng.uniform([xmin, ymin], [xmax, ymax])
+        w, d = rng.uniform(14, 30), rng.uniform(10, 16)
+        if not (12.0 + d / 2 <= path_tree.query(c)[0] <= 40.0):
+            continue
+        if np.hypot(c[0] - HILL[0], c[1] - HILL[1]) < HILL[3] + 18 + w / 2:
+            continue
+        P = _rect_with_risalits(c[0], c[1], w, d, rng.choice([0.0, np.pi / 2]) + rng.normal(0, 0.03), rng)
+        dense = _densify(P, 1.0)
+        if corr_tree.query(dense)[0].min() < 36.0 or path_tree.query(dense)[0].min() < 12.0:
+            continue
+        if any(_poly_distance(dense, o) < 5.0 for o in outlines):
+            continue
+        buildings.append(Building(P, float(rng.uniform(8.0, 22.0))))
+        outlines.append(dense)
+    return buildings
+
+
+def _densify(P, step):
+    Q = np.roll(P, -1, axis=0)
+    out = []
+    for p, q in zip(P, Q):
+        n = max(1, int(np.linalg.norm(q - p) / step))
+        out.append(p + (q - p) * np.linspace(0, 1, n, endpoint=False)[:, None])
+    return np.concatenate(out)
+
+
+def _dense_walls(W, step):
+    out = []
+    for x1, y1, x2, y2 in W:
+        n = max(1, int(np.hypot(x2 - x1, y2 - y1) / step))
+        f = np.linspace(0, 1, n + 1)[:, None]
+        out.append(np.array([x1, y1]) + f * np.array([x2 - x1, y2 - y1]))
+    return np.concatenate(out) if out else np.zeros((0, 2))
+
+
+def _poly_distance(a, b):
+    return cKDTree(b).query(a)[0].min()
+
+
+# ---------------------------------------------------------------- street clutter
+
+def street_clutter(paths: list[SmoothPath], buildings: list[Building], terrain: Terrain, rng, corridor=None,
+                   clearance: float = 2.4):
+    """A callable adding trees, hedges, cars, poles and fences along the paths (none on them, none in houses).
+
+    The corridor (an arc-length interval of the first path) gets dense hedges and trees.
+    """
+    path = paths[0]
+    path_tree = cKDTree(np.concatenate([p.xy for p in paths]))
+    closed = [b for b in buildings if b.outline is not None]
+    bpaths = [MplPath(b.outline) for b in closed]
+    bboxes = np.array([[*b.outline.min(0), *b.outline.max(0)] for b in closed]).reshape(-1, 4)
+    wall_tree = cKDTree(np.concatenate([_dense_walls(b.walls(), 0.5) for b in buildings])) if buildings else None
+
+    def free(x, y, r):
+        if path_tree.query([x, y])[0] < clearance + r:
+            return False
+        if wall_tree is None:
+            return True
+        if wall_tree.query([x, y])[0] < r + 0.4:
+            return False
+        inside = np.flatnonzero((bboxes[:, 0] <= x) & (x <= bboxes[:, 2]) & (bboxes[:, 1] <= y) & (y <= bboxes[:, 3]))
+        return not any(bpaths[i].contains_point((x, y)) for i in inside)
+
+    def add(mb: MeshBuilder):
+        s_all = path.s
+        ds = path.s[1] - path.s[0]
+
+        def frame(s):
+            i = min(int(s / ds), len(s_all) - 1)
+            yaw = path.yaw[i]
+            return path.xy[i], np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)]), yaw
+
+        def z(x, y):
+            return float(terrain.height(x, y))
+
+        in_corr = (lambda s: corridor is not None and corridor[0] <= s <= corridor[1])
+        # Park corridor: dense hedges both sides and tree rows behind them (they hide far walls).
+        if corridor is not None:
+            for s in np.arange(corridor[0] - 4, corridor[1] + 4, 1.6):
+                p, u, n, yaw = frame(s)
+                for side in (-1, 1):
+                    q = p + n * side * rng.uniform(3.2, 3.6)
+                    if free(q[0], q[1], 0.5):
+                        mb.box([q[0], q[1], z(*q) + 0.9], [1.9, 1.0, 2.6], yaw)
+            for s in np.arange(corridor[0], corridor[1], 6.0):
+                p, u, n, yaw = frame(s)
+                for side in (-1, 1):
+                    q = p + n * side * rng.uniform(5.5, 7.5) + u * rng.normal(0, 1.0)
+                    if free(q[0], q[1], 0.4):
+                        _tree(mb, q, z(*q), rng, big=True)
+        for k_path, other_path in enumerate(paths):
+            earlier = cKDTree(np.concatenate([q.xy for q in paths[:k_path]])) if k_path else None
+            _along(mb, other_path, earlier, in_corr if k_path == 0 else (lambda s: False))
+        _lawn_trees(mb)
+
+    def _along(mb, path, earlier, in_corr):
+        ds = path.s[1] - path.s[0]
+
+        def frame(s):
+            i = min(int(s / ds), len(path.s) - 1)
+            yaw = path.yaw[i]
+            return path.xy[i], np.array([np.cos(yaw), np.sin(yaw)]), np.array([-np.sin(yaw), np.cos(yaw)]), yaw
+
+        def z(x, y):
+            return float(terrain.height(x, y))
+
+        s = 5.0
+        while s < path.length - 5:
+            p, u, n, yaw = frame(s)
+            if in_corr(s) or (earlier is not None and earlier.query(p)[0] < 4.0):
+                s += 3.0
+                continue
+            r = rng.random()
+            side = rng.choice([-1, 1])
+            if r < 0.18:  # lamp post
+                q = p + n * side * rng.uniform(3.0, 3.6)
+                if free(q[0], q[1], 0.15):
+                    mb.prism(q[0], q[1], z(*q) - 0.3, z(*q) + rng.uniform(4.0, 6.0), 0.09, sides=6)
+                s += rng.uniform(4, 10)
+            elif r < 0.45:  # a row of parked cars
+                for _ in range(int(rng.integers(1, 5))):
+                    p, u, n, yaw = frame(s)
+                    q = p + n * side * rng.uniform(3.3, 3.8)
+                    if free(q[0], q[1], 1.2):
+                        _car(mb, q, z(*q), yaw + rng.normal(0, 0.03), rng)
+                    s += rng.uniform(5.0, 6.5)
+            elif r < 0.7:  # tree
+                q = p + n * side * rng.uniform(4.0, 7.0)
+                if free(q[0], q[1], 0.4):
+                    _tree(mb, q, z(*q), rng)
+                s += rng.uniform(5, 12)
+            elif r < 0.85:  # hedge
+                length = rng.uniform(4, 18)
+                off = side * rng.uniform(3.5, 6.0)
+                h = rng.uniform(0.9, 1.8)
+                for k in np.arange(0, length, 1.5):
+                    p, u, n, yaw = frame(s + k)
+                    q = p + n * off
+                    if free(q[0], q[1], 0.5):
+                        mb.box([q[0], q[1], z(*q) + h / 2 - 0.3], [1.6, 0.8, h + 0.6], yaw)
+                s += length + rng.uniform(2, 6)
+            else:  # fence: posts and a thin panel
+                length = rng.uniform(8, 25)
+                off = side * rng.uniform(3.5, 7.0)
+                for k in np.arange(0, length, 2.5):
+                    p, u, n, yaw = frame(s + k)
+                    q = p + n * off
+                    if free(q[0], q[1], 0.3):
+                        mb.box([q[0], q[1], z(*q) + 0.45], [2.5, 0.04, 1.5], yaw)
+                s += length + rng.uniform(2, 6)
+            s += 1.0
+
+    def _lawn_trees(mb):
+        """Some trees on open lawns away from the streets."""
+        def z(x, y):
+            return float(terrain.height(x, y))
+
+        xmin, ymin = path.xy.min(0) - 20
+        xmax, ymax = path.xy.max(0) + 20
+        for _ in range(60):
+            q = np.array([rng.uniform(xmin, xmax), rng.uniform(ymin, ymax)])
+            if path_tree.query(q)[0] > 8 and free(q[0], q[1], 0.5):
+                _tree(mb, q, z(*q), rng)
+
+    return add
+
+
+def _tree(mb: MeshBuilder, q, z0, rng, big=False):
+    h = rng.uniform(2.0, 3.0)
+    mb.prism(q[0], q[1], z0 - 0.3, z0 + h + 0.5, rng.uniform(0.12, 0.3), sides=6)
+    r = rng.uniform(2.5, 3.8) if big else rng.uniform(1.5, 3.0)
+    mb.blob([q[0], q[1], z0 + h + r * 0.8], [r, r, r * rng.uniform(0.8, 1.2)])
+
+
+def _car(mb: MeshBuilder, q, z0, yaw, rng):
+    L, W = rng.uniform(3.9, 4.8), rng.uniform(1.7, 1.9)
+    mb.box([q[0], q[1], z0 + 0.2 + 0.35], [L, W, 0.7], yaw)
+    c = np.array([np.cos(yaw), np.sin(yaw)]) * rng.uniform(-0.3, 0.1)
+    mb.box([q[0] + c[0], q[1] + c[1], z0 + 0.9 + 0.3], [L * 0.55, W * 0.9, 0.6], yaw)
+
+
+WORLD_SEED = 0  # the built-in campus is one fixed world; a simulation's seed drives the sensors
+
+
+@functools.lru_cache(maxsize=2)
+def campus_world(seed: int = WORLD_SEED) -> tuple[World, CampusLayout]:
+    layout = campus_layout(seed)
+    rng = np.random.default_rng([seed, 1002])
+    clutter = street_clutter([layout.path, mini_path()], layout.buildings, layout.terrain, rng, corridor=layout.corridor)
+    world = build_world(layout.buildings, layout.terrain, np.random.default_rng([seed, 1003]), clutter=clutter)
+    return world, layout

@@ -1,0 +1,136 @@
+"""Drive a simulated robot through a world and record a Dataset (scans, odometry, gyro, GPS, map, truth).
+
+Time runs from 0 at the first scan's first line; the scanner scans back to back, so
+scan i starts at i * 1.2 s and its points are in the robot frame at that time. The
+truth is the exact 6D robot pose at each scan's start. Every random stream is seeded
+from (seed, stream id), so the same seed gives byte-identical arrays, and the first N
+scans of a long run equal a run of N scans.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..algorithms.trajectory import Trajectory
+from ..dataset import PAPER_CRS, PAPER_OFFSET, Dataset, Manifest, Scans
+from . import campus as campus_mod
+from .gps import GpsConfig, gps_fixes
+from .odometry import GyroConfig, OdometryConfig, fuse_odometry_gyro, simulate_gyro, simulate_wheel_odometry
+from .path import SmoothPath
+from .scandrive import ScanDriveConfig, raw_to_points, simulate_raw_scan
+from .world import World
+
+BUILTIN = ("campus", "campus-mini")
+TRUTH_RATE = 100.0  # Hz, the sampling of the true motion the sensors see
+
+
+@dataclass
+class SimulationConfig:
+    scanner: ScanDriveConfig = field(default_factory=ScanDriveConfig)
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    gyro: GyroConfig = field(default_factory=GyroConfig)
+    gps: GpsConfig = field(default_factory=GpsConfig)
+
+
+@dataclass
+class Scenario:
+    name: str
+    world: World
+    path: SmoothPath
+    n_scans: int
+    crs: str = PAPER_CRS
+    offset: tuple[float, float] = PAPER_OFFSET
+    extra: dict = field(default_factory=dict)
+    source: str = ""
+
+
+def builtin_scenario(name: str) -> Scenario:
+    world, layout = campus_mod.campus_world()
+    if name == "campus":
+        return Scenario("campus", world, layout.path, campus_mod.CAMPUS_SCANS, source="builtin:campus",
+                        extra={"landmark_poor": list(campus_mod.LANDMARK_POOR),
+                               "hill": list(campus_mod.HILL[:3]), "last_loop_after": 700})
+    if name == "campus-mini":
+        return Scenario("campus-mini", world, campus_mod.mini_path(), campus_mod.MINI_SCANS, source="builtin:campus-mini")
+    raise ValueError(f"unknown built-in world {name!r} (choose one of {', '.join(BUILTIN)})")
+
+
+def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progress=None,
+             config: SimulationConfig | None = None, name: str | None = None, path_waypoints=None) -> Dataset:
+    """Simulate a built-in world ('campus', 'campus-mini'), a Scenario, or a world on a ReferenceMap / MapFile.
+
+    progress: callable(done, total) called after each scan.
+    """
+    cfg = config or SimulationConfig()
+    if isinstance(world_name_or_map, Scenario):
+        sc = world_name_or_map
+    elif isinstance(world_name_or_map, str):
+        sc = builtin_scenario(world_name_or_map)
+    else:
+        from .mapworld import map_scenario
+
+        sc = map_scenario(world_name_or_map, seed=seed, n_scans=n_scans, path_waypoints=path_waypoints)
+    n = sc.n_scans if n_scans is None else int(n_scans)
+    period = cfg.scanner.scan_period
+    max_scans = int((sc.path.duration - 1e-6) // period)
+    if n < 1 or n > max_scans:
+        raise ValueError(f"n_scans: {n} outside 1..{max_scans} (the path of {sc.name!r} lasts {sc.path.duration:.0f} s)")
+    terrain = sc.world.terrain
+    t_end = n * period
+    scan_t = np.arange(n) * period
+
+    # The true motion, densely sampled: every sensor derives from it.
+    truth_t = np.arange(0.0, t_end + 1e-9, 1.0 / TRUTH_RATE)
+    truth_p = sc.path.poses_at(truth_t, terrain)
+
+    odo, wheel_ds = simulate_wheel_odometry(truth_t, truth_p, _rng(seed, 1), cfg.odometry)
+    imu = simulate_gyro(truth_t, truth_p, _rng(seed, 2), cfg.gyro)
+    og = fuse_odometry_gyro(odo.timestamps, wheel_ds, imu, truth_t, truth_p, _rng(seed, 3), cfg.gyro)
+
+    gps_t = np.arange(0.0, t_end + 1e-9, 1.0 / cfg.gps.rate)
+    gps_true = sc.path.poses_at(gps_t, terrain)
+    blockage = sc.world.sky_blockage(gps_true[:, :2], gps_true[:, 2])
+    gps = gps_fixes(gps_t, gps_true[:, :3], blockage, _rng(seed, 4), cfg.gps, sc.crs, sc.offset)
+
+    clouds, classes = [], []
+    offs = cfg.scanner.line_time_offsets()
+    for i in range(n):
+        line_t = scan_t[i] + offs
+        raw = simulate_raw_scan(sc.world, sc.path.poses_at(line_t, terrain), scan_t[i], _rng(seed, 100 + i), cfg.scanner)
+        # Motion compensation with the robot's own estimate (OdometryGyro), as on the real robot.
+        est = og.at_times(np.r_[scan_t[i], line_t])
+        pts, mask = raw_to_points(raw, est[1:], est[0])
+        clouds.append(pts)
+        classes.append(raw.classes.reshape(-1)[mask])
+        if progress is not None:
+            progress(i + 1, n)
+
+    truth = Trajectory(scan_t, sc.path.poses_at(scan_t, terrain), indices=np.arange(n), name="truth",
+                       meta={"source": "simulation"})
+    s_cfg = cfg.scanner
+    manifest = Manifest(
+        name=name or sc.name, n_scans=n, crs=sc.crs, offset=tuple(sc.offset), simulated=True,
+        provenance={"source": sc.source or sc.name, "seed": int(seed), "generator": "refpath simulator",
+                    "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")},
+        extra={**sc.extra, "points_per_scan": s_cfg.n_beams_per_scan, "lines_per_scan": s_cfg.n_lines,
+               "beams_per_line": s_cfg.n_beams, "scan_period": s_cfg.scan_period,
+               "scan_reference": "start of the scan (first line)", "start_pose": truth.poses[0].tolist(),
+               "path_length_m": float(sc.path.s_at(t_end)), "scanner": _cfg_dict(s_cfg)},
+    )
+    ds = Dataset(manifest, scan_t.copy(), Scans.from_list(clouds, classes), odometry=odo, odometry_gyro=og,
+                 imu=imu, gps=gps, map=sc.world.reference_map, truth=truth)
+    ds.validate()
+    return ds
+
+
+def _rng(seed: int, stream: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), int(stream)])
+
+
+def _cfg_dict(c) -> dict:
+    from dataclasses import asdict
+
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(c).items()}
