@@ -143,7 +143,7 @@ def read_kitti(path, times=None) -> Trajectory:
 
 def _csv_header(path):
     for no, line in iter_data_lines(path):
-        names = [c.strip().lower() for c in line.split(",")]
+        names = [c.strip().strip("\"'").strip().lower() for c in line.split(",")]
         return no, names
     raise FormatError(path, "empty file: no header line")
 

@@ -140,6 +140,20 @@ def test_csv_timestamp_column_degrees_and_any_order(tmp_path):
     np.testing.assert_allclose(t.poses[0], [1, 2, 3, 0, 0, np.pi / 2])
 
 
+def test_csv_quoted_header_spaces_and_crlf(tmp_path):
+    p = tmp_path / "q.csv"
+    p.write_bytes(b'"index", "x","y","z","roll","pitch","yaw"\r\n1, 0.5,0,0,0,0,0\r\n2 ,1,0,0,0,0,0.25\r\n')
+    t = tr.read_trajectory(p)
+    np.testing.assert_allclose(t.poses[:, [0, 5]], [[0.5, 0], [1, 0.25]])
+
+
+def test_single_frames_file(tmp_path):
+    p = _write(tmp_path / "scan010.frames", "1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1 1\n1 0 0 0 0 1 0 0 0 0 1 0 0 0 100 1 1\n")
+    t = tr.read_trajectory(p, history=True)
+    assert list(t.indices) == [10] and len(t.meta["history"][0]) == 2
+    np.testing.assert_allclose(t.poses[0], [1, 0, 0, 0, 0, 0], atol=1e-12)  # z_uos 100 cm = our x 1 m
+
+
 def test_csv_round_trip(tmp_path):
     for t in (_random_traj(), _random_traj(indices=False)):
         back = tr.read_trajectory(tr.write_trajectory(t, tmp_path / "o.csv"))
