@@ -29,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from backend.formats import pointclouds, trajectories  # noqa: E402
+from backend.formats import pointclouds, trajectories
 
 DATA = Path(os.environ.get("REFPATH_SHARED_DATA", ROOT.parent / "shared" / "data"))
 UOS = DATA / "uos" / "scan000.3d"
@@ -124,12 +124,12 @@ def main(argv=None) -> int:
 
 
 def report(rows, rep, command) -> str:
-    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
+    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout.splitlines()
     model = next((ln.split(":", 1)[1].strip() for ln in lscpu if ln.startswith("Model name")), platform.processor())
     out = ["# Benchmarks: file formats (point clouds, trajectories)", "",
            f"Command: `.venv/bin/{command}` (medians of {rep} runs after one warm-up, one process).",
-           f"Machine: {os.cpu_count()} cores, {model}; shared with other developers while measured, "
-           "so figures are noisy.", "",
+           (f"Machine: {os.cpu_count()} cores, {model}; shared with other developers while measured, "
+            "so figures are noisy."), "",
            "| task | implementation | median [ms] | ratio to refpath |", "|---|---|---:|---:|"]
     base: dict[str, float] = {}
     for task, impl, sec, _ in rows:
@@ -139,10 +139,10 @@ def report(rows, rep, command) -> str:
         ratio = sec / base[task] if task in base and base[task] > 0 else float("nan")
         out.append(f"| {task} | {impl} | {sec * 1000:.1f} | {ratio:.2f} |")
     out += ["", "Notes:",
-            "- refpath's text readers parse with numpy's C `loadtxt`, then check finiteness and convert "
-            "units/axes; only a file with a problem gets the slow line-by-line pass that names the bad line.",
-            "- refpath's PLY/PCD readers check the header against the body (line by line for ASCII, byte "
-            "size for binary) before Open3D reads, because Open3D returns partial clouds on broken files.",
+            ("- refpath's text readers parse with numpy's C `loadtxt`, then check finiteness and convert "
+             "units/axes; only a file with a problem gets the slow line-by-line pass that names the bad line."),
+            ("- refpath's PLY/PCD readers check the header against the body (line by line for ASCII, byte "
+             "size for binary) before Open3D reads, because Open3D returns partial clouds on broken files."),
             "- Ratio = time / the first refpath row of the same task (> 1: slower than refpath).", ""]
     return "\n".join(out)
 
