@@ -40,7 +40,7 @@ def read_numeric_table(
     a non-numeric or non-finite value, or an empty file.
     """
     path = Path(path)
-    allowed = None if ncols is None else ({ncols} if isinstance(ncols, int) else set(ncols))
+    allowed = None if ncols is None else ({ncols} if isinstance(ncols, int) else frozenset(ncols))
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # "input contained no data" -> handled below
@@ -118,6 +118,8 @@ def _locate_problem(path, allowed, comments, delimiter, skip_lines, what, allow_
 
 def _fmt_allowed(allowed) -> str:
     s = sorted(allowed)
+    if len(s) > 2 and s[-1] - s[0] == len(s) - 1:  # a range, e.g. "x y z [more columns]"
+        return f"at least {s[0]}" if s[-1] >= 32 else f"{s[0]} to {s[-1]}"
     return str(s[0]) if len(s) == 1 else " or ".join(map(str, s))
 
 

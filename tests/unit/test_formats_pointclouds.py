@@ -161,7 +161,7 @@ def test_uos_write_read_round_trip_with_pose(tmp_path):
     ("1 2 3\n4 5 6\n7 nan 9\n", r"scan\.3d:3: column 2: non-finite"),
     ("1 2 3\n4 5 6\ninf 8 9\n", r"scan\.3d:3: column 1: non-finite"),
     ("1 2 3\n4 5 6\n7 8", r"scan\.3d:3: 2 columns, expected 3 .*truncated"),
-    ("1 2\n3 4\n", r"scan\.3d:1: 2 columns, expected"),
+    ("1 2\n3 4\n", r"scan\.3d:1: 2 columns, expected at least 3$"),
     ("", r"scan\.3d: empty file"),
     ("360 x 225\n", r"scan\.3d: no point lines"),
     ("360 x 225\n1 2 3\n4 5 6 7\n", r"scan\.3d:3: 4 columns, expected 3"),
