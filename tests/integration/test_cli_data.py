@@ -17,11 +17,19 @@ from tests.conftest import real_file
 runner = CliRunner()
 
 
+class Result:
+    """exit_code, stdout, and stderr with rich's line wrapping undone (it wraps at 80 columns)."""
+
+    def __init__(self, r):
+        self.exit_code, self.stdout, self.exception = r.exit_code, r.stdout, r.exception
+        self.stderr = r.stderr.replace("\n", "")
+
+
 def run(*args, ok=True):
     r = runner.invoke(app, [str(a) for a in args])
     if ok:
         assert r.exit_code == 0, f"exit {r.exit_code}\nstdout: {r.stdout}\nstderr: {r.stderr}\n{r.exception!r}"
-    return r
+    return Result(r)
 
 
 def run_json(*args):
@@ -265,3 +273,29 @@ def test_bad_arguments(store_dir, tmp_path):
     r = run("export", "m", tmp_path / "x.txt", "--what", "scans", ok=False)
     assert r.exit_code == 2 and "has no scans" in r.stderr
     assert _leftovers(store_dir / "datasets") == ["m"]
+
+
+def test_scan_folder_errors_name_the_file(store_dir, tmp_path):
+    uos = tmp_path / "uos"
+    uos.mkdir()
+    for k in range(2):
+        (uos / f"scan00{k}.3d").write_text("1 2 3\n4 5 6\n")
+    (uos / "scan000.pose").write_text("0 0 0\n0 0 0\n")
+    r = run("import", "uos", uos, "--name", "u", ok=False)
+    assert r.exit_code == 2 and "scan001.pose" in r.stderr and "missing" in r.stderr
+    (uos / "scan001.3d").write_text("1 2 3\n4 five 6\n")
+    (uos / "scan001.pose").write_text("0 0 0\n0 0 0\n")
+    r = run("import", "uos", uos, "--name", "u", ok=False)
+    assert r.exit_code == 2 and "scan001.3d:2" in r.stderr
+    r = run("import", "uos", tmp_path, "--name", "u", ok=False)
+    assert r.exit_code == 2 and "no uos scanNNN.3d files" in r.stderr
+    rts = tmp_path / "rts"
+    rts.mkdir()
+    (rts / "scan3d_0_0.3d").write_text("1 2 3 0 0 0\n")
+    r = run("import", "rts", rts, "--name", "r", ok=False)
+    assert r.exit_code == 2 and "odometry_0_sync_interpol.dat" in r.stderr
+    (rts / "odometry_0_sync_interpol.dat").write_text("0 0 0 0 0 0 0\n")
+    (rts / "scan3d_0_1.3d").write_text("1 2 3 0 0 0\n")
+    r = run("import", "rts", rts, "--name", "r", ok=False)
+    assert r.exit_code == 2 and "scan3d_0_1.3d needs line 2" in r.stderr
+    assert _leftovers(store_dir / "datasets") == []
