@@ -31,6 +31,7 @@ class ApiConfig:
     cookie_secure: bool = False  # True behind HTTPS: also set Secure on the session cookie
     login_max_failures: int = 5
     login_window_s: float = 60.0
+    quorum: int = 1  # approved annotations needed for a scan to enter a released mask
     submission_quota: int = 50  # per user and dataset, unless the user row says otherwise
     max_upload_bytes: int = 200 * 1024 * 1024
     frontend_dist: Path | None = field(default_factory=lambda: ROOT / "frontend" / "dist")
@@ -100,8 +101,9 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     from .admin.router import router as admin_router
     from .auth.router import router as auth_router
     from .datasets.router import router as datasets_router
+    from .supervision.router import router as supervision_router
 
-    for r in (admin_router, auth_router, datasets_router):
+    for r in (admin_router, auth_router, datasets_router, supervision_router):
         app.include_router(r)
     dist = config.frontend_dist
     if dist is not None and (dist / "index.html").is_file():

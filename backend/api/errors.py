@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse
 
 from ..errors import RefpathError
@@ -35,7 +36,8 @@ def conflict(message: str, **extra: Any) -> ApiError:
 def install_handlers(app: FastAPI) -> None:
     @app.exception_handler(ApiError)
     async def _api_error(_request: Request, e: ApiError):
-        return JSONResponse({"detail": e.message, "code": e.code, **e.extra}, status_code=e.status, headers=e.headers)
+        body = jsonable_encoder({"detail": e.message, "code": e.code, **e.extra})
+        return JSONResponse(body, status_code=e.status, headers=e.headers)
 
     @app.exception_handler(RefpathError)
     async def _refpath_error(_request: Request, e: RefpathError):

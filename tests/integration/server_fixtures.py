@@ -15,7 +15,7 @@ from sqlalchemy.engine import make_url
 
 # Test modules do `from server_fixtures import *` to get every fixture.
 __all__ = ["pg_database", "db_url", "sqlite_template", "pg_template", "migrated_db_url", "server_settings",
-           "fast_password_hashing", "client", "tokens", "make_client", "add_user", "bearer"]
+           "fast_password_hashing", "client", "tokens", "make_client", "add_user", "bearer", "add_dataset_row"]
 
 
 def _admin_engine(url: str) -> sa.Engine:
@@ -173,3 +173,25 @@ def tokens(client, server_settings) -> dict[str, str]:
     """An API token for one user of each role (after the app has migrated the database)."""
     return {role: add_user(server_settings, f"{role}1", role) for role in ("admin", "supervisor", "submitter",
                                                                            "viewer")}
+
+
+def add_dataset_row(settings, name: str = "campus-mini", n_scans: int = 100, hidden: bool = False,
+                    kinds=("reference",)) -> tuple[int, list[int]]:
+    """A dataset row with trajectory rows of `kinds` (no store folder): (dataset id, trajectory ids)."""
+    from backend.db import create_engine, session_scope
+    from backend.db.models import DatasetRow, TrajectoryRow
+
+    eng = create_engine(settings.effective_database_url)
+    try:
+        with session_scope(eng) as s:
+            ds = DatasetRow(name=name, store_path=f"datasets/{name}", n_scans=n_scans, hidden=hidden,
+                            manifest={"name": name, "n_scans": n_scans})
+            s.add(ds)
+            s.flush()
+            trajs = [TrajectoryRow(dataset_id=ds.id, kind=k, method=k, run_id=f"{k}-1", n_poses=n_scans)
+                     for k in kinds]
+            s.add_all(trajs)
+            s.flush()
+            return ds.id, [t.id for t in trajs]
+    finally:
+        eng.dispose()
