@@ -175,24 +175,29 @@ def alignment_transform(ref: Trajectory, est: Trajectory, method: str = "se3", n
 
     `n` uses only the first n poses for the Umeyama fit (evo's --n_to_align).
     """
-    if method not in ALIGN_METHODS:
-        raise ValueError(f"alignment {method!r}: use one of {', '.join(ALIGN_METHODS)}")
     if len(ref) != len(est):
         raise ValueError(f"alignment needs associated trajectories, got {len(ref)} and {len(est)} poses")
-    if len(est) == 0:
+    return _transform_from_columns(ref.poses.T, est.poses.T, method, n)
+
+
+def _transform_from_columns(ref_cols, est_cols, method: str, n: int | None = None):
+    """alignment_transform on (6, N) pose columns (contiguous rows make Umeyama fast)."""
+    if method not in ALIGN_METHODS:
+        raise ValueError(f"alignment {method!r}: use one of {', '.join(ALIGN_METHODS)}")
+    if est_cols.shape[1] == 0:
         raise ValueError("cannot align an empty trajectory")
     if method == "none":
         return np.eye(3), np.zeros(3), 1.0
     if method == "start":
-        T = geometry.pose_to_matrix(ref.poses[0]) @ geometry.invert(geometry.pose_to_matrix(est.poses[0]))
+        T = geometry.pose_to_matrix(ref_cols[:, 0]) @ geometry.invert(geometry.pose_to_matrix(est_cols[:, 0]))
         return T[:3, :3], T[:3, 3], 1.0
-    k = len(est) if n is None or n < 0 else n
+    k = est_cols.shape[1] if n is None or n < 0 else n
     if method == "se2":
-        r2, t2, _ = umeyama(est.xyz[:k, :2].T, ref.xyz[:k, :2].T, False)
+        r2, t2, _ = umeyama(est_cols[:2, :k], ref_cols[:2, :k], False)
         R = np.eye(3)
         R[:2, :2] = r2
         return R, np.array([t2[0], t2[1], 0.0]), 1.0
-    return umeyama(est.xyz[:k].T, ref.xyz[:k].T, method == "sim3")
+    return umeyama(est_cols[:3, :k], ref_cols[:3, :k], method == "sim3")
 
 
 def align(ref: Trajectory, est: Trajectory, method: str = "se3", n: int | None = None) -> Trajectory:
@@ -264,26 +269,81 @@ def paper_scores(ref: Trajectory, est: Trajectory, valid_mask=None, wrap_yaw: bo
 
 # --------------------------------------------------------------------------- APE / RPE (evo)
 
-def _rel_rotation_angles(Ra, Rb):
-    """Angles of Ra^T Rb, batched."""
-    return rotation_angles(np.einsum("nji,njk->nik", Ra, Rb))
+def quat_from_euler(roll, pitch, yaw) -> np.ndarray:
+    """(N, 4) unit quaternions (w, x, y, z) of Rz(yaw) Ry(pitch) Rx(roll), without 3x3 matrices."""
+    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
+    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
+    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
+    return np.stack([cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
+                     cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr], axis=-1)
+
+
+def _quat_mul(a, b):
+    aw, ax, ay, az = np.moveaxis(np.asarray(a), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b), -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def _quat_angles(q_ref, q_est) -> np.ndarray:
+    """Rotation angles (rad) of conj(q_ref) * q_est: 2 atan2(|v|, |w|), exact near 0 and pi."""
+    conj = q_ref * np.array([1.0, -1.0, -1.0, -1.0])
+    d = _quat_mul(conj, q_est)
+    return 2.0 * np.arctan2(np.linalg.norm(d[..., 1:], axis=-1), np.abs(d[..., 0]))
 
 
 def ape(ref: Trajectory, est: Trajectory, align_method: str = "se3", by: str = "time",
-        max_diff: float = 0.01, n_to_align: int | None = None) -> dict:
+        max_diff: float = 0.01, n_to_align: int | None = None, rotation: bool = True) -> dict:
     """Absolute pose error as evo_ape: translation part (m) and rotation angle (deg).
 
-    Returns {'n', 'translation': summary + 'errors', 'rotation_deg': summary + 'errors',
-    'alignment', 'timestamps'}.
+    Returns {'n', 'translation': summary + 'errors', 'rotation_deg': summary + 'errors'
+    (None when rotation=False), 'alignment', 'timestamps'}. Computed on pose columns and
+    quaternions (no per-pose 4x4 matrices), so that 1 M poses take about a second.
     """
-    r, e = _prepare(ref, est, align_method, by, max_diff, n_to_align)
-    t_err = np.linalg.norm(e.xyz - r.xyz, axis=1)
-    Re = geometry.rot_from_euler(e.poses[:, 3], e.poses[:, 4], e.poses[:, 5])
-    Rr = geometry.rot_from_euler(r.poses[:, 3], r.poses[:, 4], r.poses[:, 5])
-    r_err = np.degrees(_rel_rotation_angles(Re, Rr))
-    return dict(n=len(r), translation=dict(summary(t_err), errors=t_err),
-                rotation_deg=dict(summary(r_err), errors=r_err),
-                alignment=e.meta["alignment"], timestamps=e.timestamps)
+    i_ref, i_est = associate_indices(ref, est, by, max_diff)
+    Pr = np.ascontiguousarray(ref.poses.T[:, i_ref])  # (6, M): one contiguous row per coordinate
+    Pe = np.ascontiguousarray(est.poses.T[:, i_est])
+    R, t, c = _transform_from_columns(Pr, Pe, align_method, n_to_align)
+    d = (c * R) @ Pe[:3] + t[:, None] - Pr[:3]
+    t_err = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    rot = None
+    if rotation:
+        q_a = geometry.quat_from_rot(R)[[3, 0, 1, 2]]  # (w, x, y, z)
+        q_est = _quat_mul_cols(q_a[:, None], quat_from_euler(Pe[3], Pe[4], Pe[5]))
+        r_err = np.degrees(_quat_angles_cols(quat_from_euler(Pr[3], Pr[4], Pr[5]), q_est))
+        rot = dict(summary(r_err), errors=r_err)
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = c * R, t
+    return dict(n=len(i_ref), translation=dict(summary(t_err), errors=t_err), rotation_deg=rot,
+                alignment={"method": align_method, "matrix": M, "scale": c}, timestamps=est.timestamps[i_est])
+
+
+def quat_from_euler(roll, pitch, yaw) -> np.ndarray:
+    """(4, N) unit quaternion rows (w, x, y, z) of Rz(yaw) Ry(pitch) Rx(roll), without matrices."""
+    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
+    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
+    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
+    cycp, sysp, cysp, sycp = cy * cp, sy * sp, cy * sp, sy * cp
+    return np.stack([cycp * cr + sysp * sr, cycp * sr - sysp * cr, cysp * cr + sycp * sr, sycp * cr - cysp * sr])
+
+
+def _quat_mul_cols(a, b):
+    """Hamilton product of (4, N) quaternion rows (w, x, y, z); either may be (4, 1)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw])
+
+
+def _quat_angles_cols(q_ref, q_est) -> np.ndarray:
+    """Angles (rad) of conj(q_ref) * q_est: 2 atan2(|v|, |w|), exact near 0 and near pi."""
+    rw, rx, ry, rz = q_ref
+    ew, ex, ey, ez = q_est
+    w = rw * ew + rx * ex + ry * ey + rz * ez
+    x = rw * ex - rx * ew - ry * ez + rz * ey
+    y = rw * ey + rx * ez - ry * ew - rz * ex
+    z = rw * ez - rx * ey + ry * ex - rz * ew
+    return 2.0 * np.arctan2(np.sqrt(x * x + y * y + z * z), np.abs(w))
 
 
 def rpe_pairs(poses_xyz, delta: float, delta_unit: str = "frames", all_pairs: bool = False,

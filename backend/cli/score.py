@@ -51,7 +51,7 @@ def register(app: typer.Typer) -> None:
 
         with user_errors():
             r = metrics.ape(_read(ref, ref_format), _read(est, est_format), align, by, max_diff,
-                            None if n_to_align < 0 else n_to_align)
+                            None if n_to_align < 0 else n_to_align, rotation=rotation)
         al = r["alignment"]
         out = dict(_stats(r["translation"]), unit="m", align=align, scale=al["scale"],
                    alignment_matrix=al["matrix"], max_diff=max_diff, by=by)
