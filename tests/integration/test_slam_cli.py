@@ -1,0 +1,90 @@
+"""`refpath register` on the real uos scan and `refpath run slam` on a small synthetic dataset."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from backend.algorithms import geometry as g
+from backend.cli import app
+from tests.conftest import real_file
+from tests.unit.slam_world import drifting_odometry, make_scans, square_path, world_points
+
+runner = CliRunner()
+
+
+def run(*args, ok=True):
+    r = runner.invoke(app, [str(a) for a in args])
+    if ok:
+        assert r.exit_code == 0, f"exit {r.exit_code}\nstdout: {r.stdout}\nstderr: {r.stderr}\n{r.exception!r}"
+    return r
+
+
+def test_register_recovers_known_transform_of_scan000(tmp_path):
+    from backend.formats.pointclouds import read_pointcloud, write_pointcloud
+
+    path = real_file("uos/scan000.3d")
+    pts = read_pointcloud(path).points.astype(np.float64)
+    T = g.pose_to_matrix([0.8, -0.5, 0.1, np.radians(2.0), np.radians(-1.5), np.radians(12.0)])
+    rng = np.random.default_rng(0)
+    src = g.transform_points(g.invert(T), pts[rng.random(len(pts)) < 0.7])  # another sample of the scene
+    src += rng.normal(0, 0.002, src.shape)
+    src_file = write_pointcloud(tmp_path / "moved.xyz", src.astype(np.float32))
+    r = run("register", src_file, path, "--json")
+    out = json.loads(r.stdout)
+    E = g.invert(T) @ np.asarray(out["transform"])
+    assert np.linalg.norm(E[:3, 3]) < 0.01
+    assert np.degrees(g.rotation_angle(E[:3, :3])) < 0.1
+    assert out["converged"] and out["pairs"] > 10000 and out["rmse"] < 0.02 and out["iterations"] > 0
+
+
+def test_register_reports_a_missing_file(tmp_path):
+    r = run("register", tmp_path / "nope.3d", tmp_path / "nope2.3d", "--json", ok=False)
+    assert r.exit_code == 2 and "nope.3d" in r.stderr
+
+
+@pytest.fixture(scope="module")
+def synth_store(tmp_path_factory):
+    from backend.dataset import Dataset, Manifest, Scans
+    from backend.algorithms.trajectory import Trajectory
+    from backend.store import Store
+
+    rng = np.random.default_rng(7)
+    W = world_points(rng, density=10)
+    P = square_path(14)
+    scans = make_scans(W, P, rng, keep=0.3)
+    t = np.arange(len(P)) * 1.2
+    O = drifting_odometry(P, rng)
+    ds = Dataset(Manifest("synth", len(P), sensors=["scans", "odometry", "truth"], simulated=True), t,
+                 scans=Scans.from_list(scans), odometry=Trajectory(t, O), truth=Trajectory(t, P))
+    root = tmp_path_factory.mktemp("store")
+    store = Store(root)
+    store.write_dataset(ds)
+    return store, P, t
+
+
+@pytest.mark.parametrize("strategy", ["pairwise-lum", "odometry"])
+def test_run_slam_writes_tum_and_artifact(synth_store, strategy, tmp_path):
+    store, P, t = synth_store
+    out = tmp_path / "path.txt"
+    r = run("run", "slam", store.path("synth"), "--strategy", strategy, "--out", out, "--json", "--quiet",
+            "--run-id", f"test-{strategy}")
+    summary = json.loads(r.stdout)
+    assert summary["n_scans"] == len(P) and summary["run_id"] == f"test-{strategy}"
+    rows = np.loadtxt(out)
+    np.testing.assert_allclose(rows[:, 0], t)  # the scans' own timestamps
+    arrays, meta = store.read_artifact("synth", "slam", f"test-{strategy}")
+    assert arrays["poses"].shape == (len(P), 6) and meta["strategy"] == strategy
+    if strategy == "pairwise-lum":
+        err = np.linalg.norm(arrays["poses"][:, :2] - P[:, :2], axis=1).max()
+        assert err < 0.1
+        assert "history_poses" in arrays and arrays["timing_icp"].shape == (len(P),)
+
+
+def test_run_slam_refuses_unknown_strategy(synth_store):
+    store, _, _ = synth_store
+    r = run("run", "slam", store.path("synth"), "--strategy", "magic", ok=False)
+    assert r.exit_code == 2 and "magic" in r.stderr
