@@ -141,3 +141,57 @@ def test_relation_metric_log_odometry_matches_direct_computation(name, n_expecte
                r["trans2_mean"], r["trans2_std"], r["rot2_mean_deg2"], r["rot2_std_deg2"]]
         np.testing.assert_allclose(got, [tm, tsd, rm, rsd, t2m, t2sd, r2m, r2sd], rtol=1e-9)
     assert r["trans_mean"] > 0 and r["rot_mean_deg"] > 0
+
+
+def kitti_devkit_direct(gt, est, lengths, step=10):
+    """The KITTI devkit's calcSequenceErrors written out as loops (independent of metrics.py)."""
+    dist = [0.0]
+    for i in range(1, len(gt)):
+        dist.append(dist[-1] + float(np.linalg.norm(gt[i][:3, 3] - gt[i - 1][:3, 3])))
+    t_errs, r_errs = [], []
+    for first in range(0, len(gt), step):
+        for L in lengths:
+            last = next((i for i in range(first, len(dist)) if dist[i] > dist[first] + L), -1)
+            if last == -1:
+                continue
+            dg = np.linalg.inv(gt[first]) @ gt[last]
+            de = np.linalg.inv(est[first]) @ est[last]
+            E = np.linalg.inv(de) @ dg
+            t_errs.append(float(np.linalg.norm(E[:3, 3])) / L)
+            c = max(min(0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0), 1.0), -1.0)
+            r_errs.append(math.acos(c) / L)
+    return len(t_errs), 100 * sum(t_errs) / len(t_errs), math.degrees(sum(r_errs) / len(r_errs))
+
+
+def test_kitti_segments_match_devkit_loops_on_real_trajectory():
+    ref = read_tum_local(real_file("trajectories/freiburg1_xyz-groundtruth.txt"))
+    est = read_tum_local(real_file("trajectories/freiburg1_xyz-rgbdslam.txt"))
+    r, e = m.associate(ref, est, "time", 0.01)
+    lengths = (0.5, 1.0, 2.0)  # a desk-sized trajectory: KITTI's 100..800 m would give no segment
+    ours = m.kitti_segments(r, e, lengths=lengths, by="index")
+    n, t_pct, r_dpm = kitti_devkit_direct(r.matrices(), e.matrices(), lengths)
+    assert ours["n_segments"] == n > 0
+    assert ours["t_err_pct"] == pytest.approx(t_pct, rel=1e-9)
+    assert ours["r_err_deg_per_m"] == pytest.approx(r_dpm, rel=1e-6)
+
+
+def test_relations_cli_with_a_trajectory_file_equals_log_odometry(tmp_path):
+    pytest.importorskip("backend.formats.trajectories")
+    import json
+
+    from typer.testing import CliRunner
+
+    from backend.cli import app
+    from backend.formats.trajectories import write_trajectory
+
+    log, rel_p = real_file("radish/aces.clf.bz2"), real_file("radish/aces.relations")
+    ts, od = read_flaser_odometry(log)
+    path = write_trajectory(m.planar_trajectory(ts, od), tmp_path / "odo.tum")
+    runner = CliRunner()
+    a = json.loads(runner.invoke(app, ["relations", str(log), str(rel_p), "--json"]).stdout)
+    b = runner.invoke(app, ["relations", str(log), str(rel_p), "--trajectory", str(path), "--json"])
+    assert b.exit_code == 0, b.output
+    b = json.loads(b.stdout)
+    assert a["n"] == b["n"] == 1279
+    assert b["trans_mean"] == pytest.approx(a["trans_mean"], rel=1e-6)
+    assert b["rot_mean_deg"] == pytest.approx(a["rot_mean_deg"], rel=1e-6)
