@@ -72,6 +72,9 @@ class CarmenLog:
     params: dict = field(default_factory=dict)
     lines: np.ndarray | None = None  # (L,) int64 line number of each laser record
 
+    def __repr__(self) -> str:  # the default one prints every range array
+        return f"CarmenLog({self.path!r}, n_odometry={self.n_odometry}, n_laser={self.n_laser})"
+
     @property
     def n_laser(self) -> int:
         return len(self.laser_timestamps)

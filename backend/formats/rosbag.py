@@ -79,6 +79,9 @@ class BagContents:
     static_tf: dict[str, tuple[str, np.ndarray]] = field(default_factory=dict)  # child -> (parent, 4x4)
     odom_child_frame: dict[str, str] = field(default_factory=dict)  # odometry topic -> child_frame_id
 
+    def __repr__(self) -> str:  # the default one prints every array
+        return f"BagContents({self.path!r}, ros{self.ros_version}, counts={self.counts})"
+
     def topics_of(self, msgtype: str) -> list[str]:
         return [t for t, m in self.msgtypes.items() if m == msgtype]
 
