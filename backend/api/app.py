@@ -101,9 +101,10 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     from .admin.router import router as admin_router
     from .auth.router import router as auth_router
     from .datasets.router import router as datasets_router
+    from .jobs.router import router as jobs_router
     from .supervision.router import router as supervision_router
 
-    for r in (admin_router, auth_router, datasets_router, supervision_router):
+    for r in (admin_router, auth_router, datasets_router, jobs_router, supervision_router):
         app.include_router(r)
     dist = config.frontend_dist
     if dist is not None and (dist / "index.html").is_file():

@@ -15,7 +15,8 @@ from sqlalchemy.engine import make_url
 
 # Test modules do `from server_fixtures import *` to get every fixture.
 __all__ = ["pg_database", "db_url", "sqlite_template", "pg_template", "migrated_db_url", "server_settings",
-           "fast_password_hashing", "client", "tokens", "make_client", "add_user", "bearer", "add_dataset_row"]
+           "fast_password_hashing", "client", "tokens", "make_client", "add_user", "bearer", "add_dataset_row",
+           "dask_client", "executor", "wait_for"]
 
 
 def _admin_engine(url: str) -> sa.Engine:
@@ -195,3 +196,50 @@ def add_dataset_row(settings, name: str = "campus-mini", n_scans: int = 100, hid
             return ds.id, [t.id for t in trajs]
     finally:
         eng.dispose()
+
+
+# --- jobs ------------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def dask_client():
+    """One real LocalCluster with two worker processes for the whole test session."""
+    import logging
+
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                           silence_logs=logging.ERROR)
+    client = Client(cluster)
+    try:
+        yield client
+    finally:
+        client.close()
+        cluster.close()
+
+
+@pytest.fixture
+def executor(dask_client, server_settings):
+    """A JobExecutor on the shared cluster, for the test's database (quick watchdog)."""
+    from backend.jobs.executor import JobExecutor
+
+    ex = JobExecutor(server_settings.effective_database_url, server_settings, client=dask_client,
+                     watch_interval_s=0.5)
+    ex.start()
+    try:
+        yield ex
+    finally:
+        ex.close()
+
+
+def wait_for(predicate, timeout: float = 60.0, interval: float = 0.1, what: str = "condition"):
+    """Poll until predicate() is truthy (returns it) or fail after `timeout` seconds."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(interval)

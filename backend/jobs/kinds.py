@@ -1,0 +1,148 @@
+"""The built-in job kinds. Each is a small function over the pipeline code of the
+other packages: it reads a dataset, calls the pipeline with a progress callback,
+and records what it made (artifacts in the store, rows in the database)."""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+from .registry import job_kind
+from .results import dataset_row, load_trajectory, register_dataset_parts, save_trajectory
+
+METRIC_VERSION = "paper2008-v1"  # bump when the scoring changes: scores are then recomputed
+
+
+# --- selftest -------------------------------------------------------------------------------
+
+class SelftestParams(BaseModel):
+    seconds: float = Field(0.0, ge=0, le=3600, description="hold the worker this long, reporting progress")
+    fail: bool = Field(False, description="end with an error (to check failure reporting)")
+
+
+@job_kind("selftest", SelftestParams, needs_dataset=False)
+def selftest(ctx, p: SelftestParams) -> dict:
+    """Check that a worker reaches the database and the store (optionally holding it for a while)."""
+    import sqlalchemy as sa
+
+    with ctx.sessions() as db:
+        db.execute(sa.text("select 1"))
+    names = ctx.store.names() if os.path.isdir(str(ctx.settings.datasets_dir)) else []
+    t0 = time.monotonic()
+    while (elapsed := time.monotonic() - t0) < p.seconds:
+        ctx.progress(elapsed / p.seconds, f"holding {elapsed:.1f}/{p.seconds:.1f} s")
+        time.sleep(min(0.1, p.seconds))
+    if p.fail:
+        raise ValueError("selftest asked to fail")
+    from .runner import worker_name
+
+    return {"worker": worker_name(), "pid": os.getpid(), "datasets_seen": len(names)}
+
+
+# --- datasets -------------------------------------------------------------------------------
+
+class ImportParams(BaseModel):
+    format: Literal["carmen", "rosbag", "uos", "rts", "map"]
+    path: str = Field(description="file or folder on the workers' file system")
+    name: str = Field(description="dataset name in the store")
+    crs: str | None = None
+    offset: tuple[float, float] | None = None
+    map_path: str | None = None
+    overwrite: bool = False
+
+
+@job_kind("import", ImportParams, needs_dataset=False)
+def import_(ctx, p: ImportParams) -> dict:
+    """Import recorded files into the store (as `refpath import`)."""
+    from ..importers import import_dataset
+
+    ds = import_dataset(p.format, p.path, p.name, crs=p.crs, offset=p.offset, map_path=p.map_path,
+                        progress=ctx.callback("reading", 0.0, 0.9))
+    ctx.progress(0.9, "writing the dataset", force=True)
+    ctx.store.write_dataset(ds, overwrite=p.overwrite)
+    return _register(ctx, p.name)
+
+
+class SimulateParams(BaseModel):
+    world: Literal["campus", "campus-mini"] = "campus-mini"
+    seed: int = 0
+    n_scans: int | None = Field(None, ge=1)
+    name: str | None = Field(None, description="dataset name (default: the world's)")
+    overwrite: bool = False
+
+
+@job_kind("simulate", SimulateParams, needs_dataset=False)
+def simulate(ctx, p: SimulateParams) -> dict:
+    """Simulate the robot in a built-in world and store the dataset."""
+    from ..hardware.simulate import simulate as run
+
+    ds = run(p.world, seed=p.seed, n_scans=p.n_scans, progress=ctx.callback("scan", 0.0, 0.9), name=p.name)
+    ctx.progress(0.9, "writing the dataset", force=True)
+    ctx.store.write_dataset(ds, overwrite=p.overwrite)
+    return _register(ctx, ds.manifest.name)
+
+
+def _register(ctx, name: str) -> dict:
+    with ctx.sessions() as db:
+        row = dataset_row(db, ctx.store, name)
+        traj_ids = register_dataset_parts(db, ctx.store, row)
+        db.commit()
+        return {"dataset": name, "dataset_id": row.id, "n_scans": row.n_scans, "trajectory_ids": traj_ids}
+
+
+# --- pipelines ------------------------------------------------------------------------------
+
+SLAM_STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum", "odometry", "odometry-gyro", "gps")
+
+
+class SlamParams(BaseModel):
+    dataset: str
+    strategy: Literal[SLAM_STRATEGIES]  # type: ignore[valid-type]
+    n_scans: int | None = Field(None, ge=1, description="only the first N scans")
+    odometry: Literal["auto", "gyro", "wheel"] = "auto"
+    run_id: str | None = None
+    overrides: dict = Field(default_factory=dict, description="SlamConfig fields, e.g. loop_dist, relax, method")
+
+
+@job_kind("slam", SlamParams)
+def slam(ctx, p: SlamParams) -> dict:
+    """Run one SLAM strategy (or baseline) on a dataset; store its trajectory."""
+    from ..cli.slam import result_arrays, run_slam_on_dataset
+
+    ds = ctx.store.read_dataset(p.dataset)
+    ctx.progress(0.02, "dataset loaded", force=True)
+    tr, res = run_slam_on_dataset(ds, p.strategy, p.n_scans, p.odometry, progress=ctx.callback(p.strategy, 0.02, 0.95),
+                                  **p.overrides)
+    run_id = p.run_id or f"{p.strategy}-job{ctx.job_id}"
+    kind = "baseline" if res is None else "slam"
+    arrays = {k: v for k, v in result_arrays(tr, res).items() if k not in ("poses", "timestamps", "indices")}
+    with ctx.sessions() as db:
+        row = dataset_row(db, ctx.store, p.dataset)
+        t = save_trajectory(db, ctx.store, row, kind, p.strategy, run_id, tr, arrays,
+                            {"strategy": p.strategy, "n_scans": len(tr), **({"config": res.config} if res else {})},
+                            job_id=ctx.job_id)
+        db.commit()
+        return {"trajectory_id": t.id, "run_id": run_id, "kind": kind, "n_poses": len(tr)}
+
+
+class ScoreParams(BaseModel):
+    trajectory_id: int | None = Field(None, description="a trajectory row to score")
+    submission_id: int | None = Field(None, description="or a submission (its trajectory)")
+    mask_release_id: int | None = Field(None, description="default: the dataset's current release")
+    against: Literal["reference", "truth"] = Field(
+        "reference", description="the released mask's reference run, or the simulated truth")
+    wrap_yaw: bool = True
+
+
+@job_kind("score", ScoreParams, needs_dataset=False)
+def score(ctx, p: ScoreParams) -> dict:
+    """Score a trajectory with the paper's metric over the valid scans of a released mask."""
+    from . import scoring
+
+    return scoring.score_job(ctx, p)
+
+
+__all__ = ["METRIC_VERSION", "load_trajectory"]

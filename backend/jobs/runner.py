@@ -1,0 +1,138 @@
+"""What a Dask worker runs for one job: claim the row, run the kind with a context that
+writes progress (and notices cancellation), keep a heartbeat, write the outcome."""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+import traceback
+from typing import Any
+
+from ..db import get_engine, session_factory
+from ..errors import RefpathError
+from . import service
+from .registry import JobCancelled, get_kind
+
+HEARTBEAT_S = 5.0
+PROGRESS_MIN_INTERVAL_S = 0.25  # progress callbacks may come per scan: write at most 4 per second
+
+
+class JobSuperseded(Exception):
+    """This attempt no longer owns the job (it was failed or re-run elsewhere)."""
+
+
+def worker_name() -> str:
+    try:
+        from distributed import get_worker
+
+        addr = get_worker().address
+    except (ImportError, ValueError):
+        addr = socket.gethostname()
+    return f"{addr} pid {os.getpid()}"
+
+
+class JobContext:
+    """Handed to a job kind: its parameters, the store, progress reporting."""
+
+    def __init__(self, job_id: int, attempt: int, params: dict, db_url: str, data_dir: str):
+        from ..settings import Settings
+        from ..store import Store
+
+        self.job_id, self.attempt, self.params = job_id, attempt, params
+        self.db_url = db_url
+        self.settings = Settings(data_dir=data_dir, database_url=db_url)
+        self.store = Store(self.settings.datasets_dir)
+        self.sessions = session_factory(get_engine(db_url))
+        self._last_write = 0.0
+        self._last_message = ""
+
+    def progress(self, fraction: float, message: str = "", force: bool = False) -> None:
+        """Report progress 0..1; raises JobCancelled when a cancel was requested."""
+        now = time.monotonic()
+        if not force and message == self._last_message and now - self._last_write < PROGRESS_MIN_INTERVAL_S:
+            return
+        self._last_write, self._last_message = now, message
+        with self.sessions() as db:
+            state = service.set_progress(db, self.job_id, self.attempt, fraction, message)
+        if state is None:
+            raise JobSuperseded(f"job {self.job_id} attempt {self.attempt} was superseded")
+        if state:
+            raise JobCancelled()
+
+    def callback(self, message: str, start: float = 0.0, end: float = 1.0):
+        """A `progress(done, total)` callable for pipeline functions, mapped into [start, end]."""
+
+        def cb(done, total=None):
+            frac = done / total if total else 0.0
+            self.progress(start + (end - start) * frac, f"{message} {done}/{total}" if total else message)
+
+        return cb
+
+
+def _heartbeat(ctx: JobContext, stop: threading.Event) -> None:
+    while not stop.wait(HEARTBEAT_S):
+        with ctx.sessions() as db:
+            if not service.heartbeat(db, ctx.job_id, ctx.attempt):
+                return
+
+
+def run_job(job_id: int, db_url: str, data_dir: str) -> str:
+    """Run job `job_id` to its end; returns the final status (for logs; the row is the truth)."""
+    sessions = session_factory(get_engine(db_url))
+    with sessions() as db:
+        attempt = service.claim(db, job_id, worker_name())
+        if attempt is None:
+            job = db.get(service.Job, job_id)
+            return job.status if job else "missing"
+        job = db.get(service.Job, job_id)
+        kind, params = job.kind, dict(job.parameters)
+    ctx = JobContext(job_id, attempt, params, db_url, str(data_dir))
+    stop = threading.Event()
+    beat = threading.Thread(target=_heartbeat, args=(ctx, stop), daemon=True, name=f"heartbeat-{job_id}")
+    beat.start()
+    status, result, error, message = "failed", None, None, ""
+    try:
+        k = get_kind(kind)
+        result = k.fn(ctx, k.params.model_validate(params)) or {}
+        status, message = "succeeded", "done"
+    except JobCancelled:
+        status, message = "cancelled", "cancelled while running"
+    except JobSuperseded:
+        return "superseded"
+    except (RefpathError, ValueError, FileNotFoundError) as e:
+        error, message = f"{type(e).__name__}: {e}", "failed"
+    except Exception as e:  # noqa: BLE001 - any failure of a job ends in its row, with the traceback
+        error = f"{type(e).__name__}: {e}\n{''.join(traceback.format_exc(limit=8))[-4000:]}"
+        message = "failed"
+    finally:
+        stop.set()
+    with sessions() as db:
+        service.finish(db, job_id, attempt, status, _jsonable(result), error, message)
+    return status
+
+
+def _jsonable(result: Any) -> dict | None:
+    """JSON-safe: numpy scalars and arrays to Python, NaN/inf to None (PostgreSQL's JSON
+    type rejects NaN)."""
+    import math
+
+    import numpy as np
+
+    def walk(o):
+        if isinstance(o, dict):
+            return {str(k): walk(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [walk(v) for v in o]
+        if isinstance(o, np.ndarray):
+            return walk(o.tolist())
+        if isinstance(o, np.generic):
+            o = o.item()
+        if isinstance(o, float):
+            return o if math.isfinite(o) else None
+        if o is None or isinstance(o, (str, int, bool)):
+            return o
+        return str(o)
+
+    return None if result is None else walk(result)

@@ -1,0 +1,117 @@
+"""The score job: the paper's metric of one trajectory against a reference, over the
+valid scans of a released (frozen) mask. The row cites the mask release and metric
+version; the per-scan errors are a store artifact."""
+
+from __future__ import annotations
+
+import numpy as np
+import sqlalchemy as sa
+
+from ..algorithms.ranges import mask_from_ranges
+from ..db.models import DatasetRow, MaskRelease, Score, Submission, TrajectoryRow
+from .results import load_trajectory
+
+SCORE_KEYS = ("rms_pos", "max_pos", "mean_pos", "median_pos", "rms_yaw_deg", "max_yaw_deg", "mean_yaw_deg",
+              "median_yaw_deg", "n", "n_valid", "coverage")
+
+
+def _reference(db, ds: DatasetRow, mask: MaskRelease | None, against: str) -> TrajectoryRow:
+    if against == "truth":
+        ref = db.scalar(sa.select(TrajectoryRow).where(TrajectoryRow.dataset_id == ds.id, TrajectoryRow.kind == "truth")
+                        .order_by(TrajectoryRow.id).limit(1))
+        if ref is None:
+            raise ValueError(f"dataset {ds.name!r} has no truth (only simulated datasets do)")
+        return ref
+    if mask is None:
+        raise ValueError(f"dataset {ds.name!r} has no released mask yet: release one, or score against truth")
+    if mask.trajectory_id is None:
+        raise ValueError(f"mask release {mask.version} of {ds.name!r} names no reference run")
+    return db.get(TrajectoryRow, mask.trajectory_id)
+
+
+def compute(ref, est, valid_scans: np.ndarray | None, wrap_yaw: bool) -> dict:
+    """paper_scores with the mask over scan numbers mapped onto the reference's poses."""
+    from ..algorithms.metrics import paper_scores
+
+    valid = None
+    if valid_scans is not None:
+        idx = ref.indices if ref.indices is not None else np.arange(len(ref))
+        if idx.size and idx.max() >= valid_scans.size:
+            raise ValueError(f"reference has scan index {idx.max()} beyond the mask's {valid_scans.size} scans")
+        valid = valid_scans[idx]
+    by = "index" if ref.indices is not None and est.indices is not None else "time"
+    return paper_scores(ref, est, valid_mask=valid, wrap_yaw=wrap_yaw, by=by)
+
+
+def score_job(ctx, p) -> dict:
+    try:
+        return _score(ctx, p)
+    except Exception as e:
+        if p.submission_id is not None:  # the submitter sees why, on the submission itself
+            with ctx.sessions() as db:
+                db.execute(sa.update(Submission).where(Submission.id == p.submission_id)
+                           .values(status="failed", error=f"{type(e).__name__}: {e}"[:2000]))
+                db.commit()
+        raise
+
+
+def _score(ctx, p) -> dict:
+    from .kinds import METRIC_VERSION
+
+    with ctx.sessions() as db:
+        sub = None
+        if p.submission_id is not None:
+            sub = db.get(Submission, p.submission_id)
+            if sub is None or sub.trajectory_id is None:
+                raise ValueError(f"submission {p.submission_id} not found or has no trajectory")
+            traj_row = db.get(TrajectoryRow, sub.trajectory_id)
+        elif p.trajectory_id is not None:
+            traj_row = db.get(TrajectoryRow, p.trajectory_id)
+        else:
+            raise ValueError("score: give trajectory_id or submission_id")
+        if traj_row is None:
+            raise ValueError(f"trajectory {p.trajectory_id} not found")
+        ds = db.get(DatasetRow, traj_row.dataset_id)
+        if p.mask_release_id is not None:
+            mask = db.get(MaskRelease, p.mask_release_id)
+            if mask is None or mask.dataset_id != ds.id:
+                raise ValueError(f"mask release {p.mask_release_id} not found for dataset {ds.name!r}")
+        else:
+            mask = db.scalar(sa.select(MaskRelease).where(MaskRelease.dataset_id == ds.id)
+                             .order_by(MaskRelease.version.desc()).limit(1))
+        ref_row = _reference(db, ds, mask, p.against)
+        if sub is not None:
+            sub.status = "scoring"
+            db.commit()
+        ds_name, mask_id, mask_version = ds.name, mask.id if mask else None, mask.version if mask else None
+        valid_scans = mask_from_ranges([tuple(r) for r in mask.ranges], ds.n_scans) if mask else None
+        ref_id, traj_id = ref_row.id, traj_row.id
+        ref = load_trajectory(ctx.store, ds_name, ref_row)
+        est = load_trajectory(ctx.store, ds_name, traj_row)
+    ctx.progress(0.3, "scoring", force=True)
+    s = compute(ref, est, valid_scans, p.wrap_yaw)
+    scores = {k: s[k] for k in SCORE_KEYS}
+    scores.update(against=p.against, reference_trajectory_id=ref_id, alignment=s["alignment"],
+                  wrap_yaw=p.wrap_yaw, mask_version=mask_version)
+    with ctx.sessions() as db:
+        row = Score(submission_id=p.submission_id, trajectory_id=None if p.submission_id else traj_id,
+                    mask_release_id=mask_id, metric_version=METRIC_VERSION, scores=_clean(scores), job_id=ctx.job_id)
+        db.add(row)
+        db.flush()
+        run_id = f"score-{row.id}"
+        ctx.store.write_artifact(ds_name, "scores", run_id, {
+            "e_pos": s["e_pos"], "e_yaw": s["e_yaw"], "ref_index": s["ref_index"], "est_index": s["est_index"],
+            "valid": s["valid"]}, {"score_id": row.id, "metric_version": METRIC_VERSION}, overwrite=True)
+        row.artifact_path = f"scores/{run_id}"
+        if p.submission_id is not None:
+            db.execute(sa.update(Submission).where(Submission.id == p.submission_id)
+                       .values(status="scored", error=None))
+        db.commit()
+        return {"score_id": row.id, "scores": row.scores, "metric_version": METRIC_VERSION,
+                "mask_release_id": mask_id}
+
+
+def _clean(d: dict) -> dict:
+    from .runner import _jsonable
+
+    return _jsonable(d)
