@@ -64,6 +64,9 @@ def validate_name(name: str, what: str = "dataset name") -> str:
 class _LocalFS:
     local = True
 
+    def __init__(self, durable: bool = True):
+        self.durable = durable  # fsync files and folders before the rename (off: tests, scratch stores)
+
     def join(self, *parts: str) -> str:
         return os.path.join(*parts)
 
@@ -96,9 +99,12 @@ class _LocalFS:
 
     def sync_file(self, f) -> None:
         f.flush()
-        os.fsync(f.fileno())
+        if self.durable:
+            os.fsync(f.fileno())
 
     def sync_dir(self, p: str) -> None:
+        if not self.durable:
+            return
         fd = os.open(p, os.O_RDONLY)
         try:
             os.fsync(fd)
@@ -173,17 +179,22 @@ class _FsspecFS:
             return np.load(io.BytesIO(f.read()), allow_pickle=False)
 
 
-def _filesystem(root) -> tuple[object, str]:
+def _durable_default() -> bool:
+    return os.environ.get("REFPATH_STORE_FSYNC", "1").strip().lower() not in ("0", "false", "no", "off")
+
+
+def _filesystem(root, durable: bool | None = None) -> tuple[object, str]:
     """(fs, root path) for a folder path, a `file://` URL or any fsspec URL."""
     s = os.fspath(root)
+    durable = _durable_default() if durable is None else durable
     if "://" not in s:
-        return _LocalFS(), os.path.abspath(s)
+        return _LocalFS(durable), os.path.abspath(s)
     import fsspec
     from fsspec.implementations.local import LocalFileSystem
 
     fs, path = fsspec.core.url_to_fs(s)
     if isinstance(fs, LocalFileSystem):
-        return _LocalFS(), os.path.abspath(path)
+        return _LocalFS(durable), os.path.abspath(path)
     return _FsspecFS(fs), path.rstrip("/") or "/"
 
 
@@ -238,9 +249,11 @@ class _FolderWriter:
             fs.rename(self.target, old)
         try:
             fs.rename(self.tmp, self.target)
-        except BaseException:
+        except BaseException as e:
             if old is not None:
                 fs.rename(old, self.target)  # put the previous version back
+            elif isinstance(e, OSError) and fs.exists(self.target):
+                raise DatasetError(f"{self.target}: already exists (written by someone else meanwhile)") from None
             raise
         if fs.local:
             fs.sync_dir(fs.parent(self.target))
@@ -339,15 +352,20 @@ def _check_finite(a: np.ndarray, path: str, chunk: int = 1 << 20) -> None:
 
 
 class Store:
-    """Datasets under one root folder (path or fsspec URL, default: the settings' datasets_dir)."""
+    """Datasets under one root folder (path or fsspec URL, default: the settings' datasets_dir).
 
-    def __init__(self, root=None):
+    durable: fsync every file and folder before the rename that publishes a write, so a
+    power cut leaves the old or the new version (default on; REFPATH_STORE_FSYNC=0 turns
+    it off for scratch stores, where it costs most of a small write's time).
+    """
+
+    def __init__(self, root=None, durable: bool | None = None):
         if root is None:
             from .settings import get_settings
 
             root = get_settings().datasets_dir
         self.url = os.fspath(root)
-        self.fs, self.root = _filesystem(root)
+        self.fs, self.root = _filesystem(root, durable)
 
     def __repr__(self) -> str:
         return f"Store({self.url!r})"
@@ -576,12 +594,21 @@ class Store:
         self.fs.rmtree(old)
 
     def cleanup(self) -> list[str]:
-        """Remove leftovers of interrupted writes (hidden .tmp-/.old- folders); returns their names."""
+        """Remove leftovers of interrupted writes (hidden .tmp-/.old- folders of datasets and
+        artifacts); returns their paths relative to the root. Only when no write is running."""
         gone = []
-        for n in self.fs.listdir(self.root):
-            if n.startswith((_TMP_PREFIX, _OLD_PREFIX)):
-                self.fs.rmtree(self.fs.join(self.root, n))
-                gone.append(n)
+
+        def sweep(folder: str, rel: str) -> None:
+            for n in self.fs.listdir(folder):
+                if n.startswith((_TMP_PREFIX, _OLD_PREFIX)):
+                    self.fs.rmtree(self.fs.join(folder, n))
+                    gone.append(f"{rel}{n}")
+
+        sweep(self.root, "")
+        for name in self.names():
+            base = self.fs.join(self.path(name), ARTIFACTS)
+            for kind in self.fs.listdir(base):
+                sweep(self.fs.join(base, kind), f"{name}/{ARTIFACTS}/{kind}/")
         return gone
 
     # -- artifacts --------------------------------------------------------------------
@@ -720,7 +747,7 @@ def resolve_dataset(arg, store: Store | None = None) -> tuple[Store, str]:
 def atomic_output_dir(path, overwrite: bool = False):
     """Yield a temporary sibling folder; on success it replaces `path` in one rename, on any
     error it is removed, so an export folder appears complete or not at all."""
-    fs, target = _LocalFS(), os.path.abspath(os.fspath(path))
+    fs, target = _LocalFS(_durable_default()), os.path.abspath(os.fspath(path))
     if fs.exists(target) and not overwrite:
         raise DatasetError(f"{target}: already exists (use overwrite)")
     w = _FolderWriter(fs, target)

@@ -87,7 +87,7 @@ def test_carmen_scan_times_match_the_relations(aces):
     rel = read_relations(real_file("radish/aces.relations"))
     t = store.read_dataset("aces", parts=[]).scan_timestamps
     stamps = np.unique(np.concatenate([rel.t1, rel.t2]))
-    assert np.isin(stamps, t).mean() > 0.99
+    assert np.isin(stamps, t).all()  # exactly: the relations name the records by their own stamps
 
 
 def test_datasets_json_lists_the_import(aces, tmp_path):

@@ -85,7 +85,26 @@ def assert_same(a: Dataset, b: Dataset) -> None:
 
 @pytest.fixture
 def store(tmp_path) -> Store:
-    return Store(tmp_path / "datasets")
+    # fsync off: it is most of a small write's time on a busy disk; test_durable_store_fsyncs covers it
+    return Store(tmp_path / "datasets", durable=False)
+
+
+def test_durable_store_fsyncs_files_and_folders(tmp_path, monkeypatch):
+    synced = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
+    st = Store(tmp_path / "datasets")
+    assert st.fs.durable
+    st.write_dataset(make_dataset(parts=("scans", "map")))
+    # 6 array files + manifest + the folders (scans/, map/, the dataset, the root)
+    assert len(synced) >= 7 + 4
+    synced.clear()
+    monkeypatch.setenv("REFPATH_STORE_FSYNC", "0")
+    quick = Store(tmp_path / "datasets")
+    assert not quick.fs.durable
+    quick.write_dataset(make_dataset(parts=("scans", "map")), overwrite=True)
+    assert synced == []
+    assert_same(make_dataset(parts=("scans", "map")), quick.read_dataset("campus"))
 
 
 def test_round_trip_every_part_bit_exact(store):
@@ -404,7 +423,32 @@ def test_leftover_temp_folders_are_invisible_and_cleaned(store):
     store.write_dataset(make_dataset())
     os.makedirs(os.path.join(store.root, ".tmp-campus-abc"))
     assert store.names() == ["campus"]
-    assert store.cleanup() == [".tmp-campus-abc"]
+    os.makedirs(os.path.join(store.path("campus"), "artifacts", "mcl", ".tmp-r1-abc"))
+    assert store.list_artifacts("campus") == []
+    assert store.cleanup() == [".tmp-campus-abc", "campus/artifacts/mcl/.tmp-r1-abc"]
+    assert os.listdir(store.root) == ["campus"]
+    assert os.listdir(os.path.join(store.path("campus"), "artifacts", "mcl")) == []
+
+
+def test_concurrent_writer_of_the_same_name_gets_a_clear_error(store, monkeypatch):
+    from backend import store as store_mod
+
+    real_commit = store_mod._FolderWriter.commit
+
+    raced = []
+
+    def commit(self, overwrite):
+        # someone else finishes the same dataset between our check and our rename
+        if not raced:
+            raced.append(True)
+            Store(store.root, durable=False).write_dataset(make_dataset(seed=9))
+        return real_commit(self, overwrite)
+
+    monkeypatch.setattr(store_mod._FolderWriter, "commit", commit)
+    with pytest.raises(DatasetError, match="already exists"):
+        store.write_dataset(make_dataset(seed=1))
+    monkeypatch.undo()
+    assert_same(make_dataset(seed=9), store.read_dataset("campus"))
     assert os.listdir(store.root) == ["campus"]
 
 
@@ -545,13 +589,14 @@ def test_fsspec_memory_interrupted_write_leaves_nothing(monkeypatch):
 
 
 def test_file_url_is_local(tmp_path):
-    store = Store(f"file://{tmp_path}/ds")
+    store = Store(f"file://{tmp_path}/ds", durable=False)
     store.write_dataset(make_dataset())
     assert store.fs.local and os.path.isfile(tmp_path / "ds" / "campus" / "manifest.json")
     assert isinstance(store.read_dataset("campus").scans.points, np.memmap)
 
 
-def test_resolve_dataset_by_name_and_by_folder(store_dir, tmp_path):
+def test_resolve_dataset_by_name_and_by_folder(store_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("REFPATH_STORE_FSYNC", "0")
     st = open_store()
     assert st.root == str((store_dir / "datasets").resolve())
     st.write_dataset(make_dataset())
