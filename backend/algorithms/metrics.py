@@ -269,29 +269,6 @@ def paper_scores(ref: Trajectory, est: Trajectory, valid_mask=None, wrap_yaw: bo
 
 # --------------------------------------------------------------------------- APE / RPE (evo)
 
-def quat_from_euler(roll, pitch, yaw) -> np.ndarray:
-    """(N, 4) unit quaternions (w, x, y, z) of Rz(yaw) Ry(pitch) Rx(roll), without 3x3 matrices."""
-    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
-    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
-    cy, sy = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
-    return np.stack([cy * cp * cr + sy * sp * sr, cy * cp * sr - sy * sp * cr,
-                     cy * sp * cr + sy * cp * sr, sy * cp * cr - cy * sp * sr], axis=-1)
-
-
-def _quat_mul(a, b):
-    aw, ax, ay, az = np.moveaxis(np.asarray(a), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b), -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
-
-def _quat_angles(q_ref, q_est) -> np.ndarray:
-    """Rotation angles (rad) of conj(q_ref) * q_est: 2 atan2(|v|, |w|), exact near 0 and pi."""
-    conj = q_ref * np.array([1.0, -1.0, -1.0, -1.0])
-    d = _quat_mul(conj, q_est)
-    return 2.0 * np.arctan2(np.linalg.norm(d[..., 1:], axis=-1), np.abs(d[..., 0]))
-
-
 def ape(ref: Trajectory, est: Trajectory, align_method: str = "se3", by: str = "time",
         max_diff: float = 0.01, n_to_align: int | None = None, rotation: bool = True) -> dict:
     """Absolute pose error as evo_ape: translation part (m) and rotation angle (deg).
