@@ -114,11 +114,36 @@ class _LocalFS:
     def rename(self, src: str, dst: str) -> None:
         os.rename(src, dst)  # atomic on POSIX; fails if dst is a non-empty folder
 
+    def exchange(self, a: str, b: str) -> bool:
+        """Swap two folders in one atomic step (Linux renameat2 RENAME_EXCHANGE), so that
+        an overwrite never has a moment without the dataset. False where unsupported."""
+        return _rename_exchange(a, b)
+
     def rmtree(self, p: str) -> None:
         shutil.rmtree(p, ignore_errors=True)
 
     def load_npy(self, p: str, mmap: bool):
         return np.load(p, mmap_mode="r" if mmap else None, allow_pickle=False)
+
+
+def _rename_exchange(a: str, b: str) -> bool:
+    import ctypes
+    import errno
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        renameat2 = ctypes.CDLL(None, use_errno=True).renameat2
+    except (OSError, AttributeError):  # glibc < 2.28
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    if renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    err = ctypes.get_errno()
+    if err in (errno.ENOSYS, errno.EINVAL, errno.EOPNOTSUPP, errno.EXDEV):
+        return False  # kernel or file system without it: the caller falls back to two renames
+    raise OSError(err, os.strerror(err), a)
 
 
 class _FsspecFS:
@@ -169,6 +194,9 @@ class _FsspecFS:
         if self.fs.exists(dst):
             raise FileExistsError(dst)
         self.fs.mv(src, dst, recursive=True)
+
+    def exchange(self, a: str, b: str) -> bool:
+        return False
 
     def rmtree(self, p: str) -> None:
         if self.fs.exists(p):
@@ -245,6 +273,12 @@ class _FolderWriter:
         if fs.exists(self.target):
             if not overwrite:
                 raise DatasetError(f"{self.target}: already exists (use overwrite)")
+            if fs.exchange(self.tmp, self.target):
+                # the new version is in place; the old one now sits in the temp folder
+                if fs.local:
+                    fs.sync_dir(fs.parent(self.target))
+                fs.rmtree(self.tmp)
+                return self.target
             old = fs.join(fs.parent(self.target), f"{_OLD_PREFIX}{fs.basename(self.target)}-{uuid.uuid4().hex[:12]}")
             fs.rename(self.target, old)
         try:

@@ -401,9 +401,26 @@ def test_interrupted_overwrite_keeps_the_old_version(store, monkeypatch):
     assert_same(old, store.read_dataset("campus"))
 
 
+def test_overwrite_never_leaves_a_moment_without_the_dataset(store, monkeypatch):
+    from backend import store as store_mod
+
+    store.write_dataset(make_dataset(seed=1))
+    if not store_mod._rename_exchange(store.path("campus"), store.path("campus")):
+        pytest.skip("this kernel or file system has no renameat2 RENAME_EXCHANGE")
+    real = os.rename
+    monkeypatch.setattr(os, "rename", lambda *a: pytest.fail(f"two-step rename used: {a}"))
+    store.write_dataset(make_dataset(seed=2), overwrite=True)
+    monkeypatch.setattr(os, "rename", real)
+    assert_same(make_dataset(seed=2), store.read_dataset("campus"))
+    assert os.listdir(store.root) == ["campus"]
+
+
 def test_failed_rename_into_place_restores_the_old_version(store, monkeypatch):
+    from backend import store as store_mod
+
     old = make_dataset(seed=1)
     store.write_dataset(old)
+    monkeypatch.setattr(store_mod, "_rename_exchange", lambda a, b: False)  # the two-step fallback
     real = os.rename
 
     def rename(src, dst):
