@@ -48,8 +48,9 @@ def open_text(path):
 def read_lines(path):
     """(line number, text) of a possibly compressed text file; truncated archives raise FormatError."""
     n = 0
+    f = open_text(path)  # a missing or unreadable file raises its own OSError here
     try:
-        with open_text(path) as f:
+        with f:
             for n, line in enumerate(f, 1):
                 yield n, line
     except (EOFError, OSError, lzma.LZMAError, zlib.error) as e:

@@ -357,6 +357,29 @@ def bag_to_dataset(contents: BagContents, name: str, scan_topic: str | None = No
     return ds
 
 
+def import_bag(path, name: str, scan_topic: str | None = None, odom_topic: str | None = None,
+               imu_topic: str | None = None, gps_topic: str | None = None, crs: str | None = None, offset=None,
+               progress=None, provenance: dict | None = None):
+    """read_bag + bag_to_dataset, decoding only the topics the dataset uses.
+
+    progress: optional callable(n) called per decoded message.
+    """
+    types = describe_bag(path)["msgtypes"]
+
+    def first(kind):
+        return next(iter(sorted(t for t, m in types.items() if m == kind)), None)
+
+    scan_topic = scan_topic or first(POINTCLOUD2) or first(LASERSCAN)
+    odom_topic = odom_topic or first(ODOMETRY)
+    imu_topic = imu_topic or first(IMU)
+    gps_topic = gps_topic or first(NAVSATFIX)
+    chosen = {t for t in (scan_topic, odom_topic, imu_topic, gps_topic) if t is not None}
+    if scan_topic is None:
+        raise FormatError(path, "no PointCloud2 or LaserScan topic to make scans of")
+    contents = read_bag(path, topics=sorted(chosen), progress=progress)  # FormatError names unknown topics
+    return bag_to_dataset(contents, name, scan_topic, odom_topic, imu_topic, gps_topic, crs, offset, provenance)
+
+
 def points_per_scan(contents: BagContents, topic: str) -> list[int]:
     if topic in contents.pointclouds:
         return [len(c) for c in contents.pointclouds[topic].clouds]

@@ -197,3 +197,13 @@ def test_empty_bag_file(tmp_path):
     p.write_bytes(b"")
     with pytest.raises(FormatError):
         describe_bag(p)
+
+
+def test_import_bag_decodes_only_what_it_uses(bag):
+    path, _ = bag
+    ds = rosbag.import_bag(path, "imp")
+    assert ds.manifest.scan_kind == "3d" and ds.manifest.extra["topics"]["scans"] == "/points"
+    ds2 = rosbag.import_bag(path, "imp2", scan_topic="/scan", gps_topic="/fix")
+    assert ds2.manifest.scan_kind == "2d" and ds2.gps is not None and len(ds2.odometry) == 3
+    with pytest.raises(FormatError, match="/nope"):
+        rosbag.import_bag(path, "x", scan_topic="/nope")
