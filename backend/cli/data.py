@@ -264,7 +264,11 @@ def _export_scans(store, name, out: Path, fmt, which, scans_arg, merge, overwrit
         raise ValueError(f"dataset {name!r} has no scans")
     n = ds.manifest.n_scans
     sel = _parse_scan_ranges(scans_arg, n) if scans_arg else np.arange(n)
-    fmt = (fmt or (out.suffix.lower().lstrip(".") if merge else "uos")).lower()
+    suffix = out.suffix.lower().lstrip(".")
+    if not merge and suffix in ("xyz", "ply", "pcd", "las"):
+        raise ValueError(f"{out}: looks like one file; add --merge to write all scans into it, "
+                         "or give a folder for one file per scan")
+    fmt = (fmt or (suffix if merge else "uos")).lower()
     if fmt == "3d":
         fmt = "uos"
     if fmt not in _SCAN_EXT:

@@ -145,6 +145,8 @@ def test_export_scans_per_scan_files_and_merged(aces, tmp_path):
                    "--no-progress")
     assert out["n_points"] == int(ds.scans.offsets[20]) and out["trajectory"] == "odometry"
     assert len(read_pointcloud(tmp_path / "m.ply").points) == out["n_points"]
+    r = run("export", folder, tmp_path / "one.xyz", "--what", "scans", ok=False)
+    assert r.exit_code == 2 and "add --merge" in r.stderr
     r = run("export", folder, tmp_path / "bad", "--what", "scans", "--scans", "7000-8000", ok=False)
     assert r.exit_code == 2 and "outside scans 1..7374" in r.stderr
     assert not (tmp_path / "bad").exists()
