@@ -80,6 +80,7 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
             app.state.executor = own_executor
         if app.state.executor is not None:
             app.state.executor.recover_and_resubmit()
+            _rescore_all(app)
         try:
             yield
         finally:
@@ -102,15 +103,30 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     from .auth.router import router as auth_router
     from .datasets.router import router as datasets_router
     from .jobs.router import router as jobs_router
+    from .results.router import router as results_router
+    from .submissions.router import router as submissions_router
     from .supervision.router import router as supervision_router
 
-    for r in (admin_router, auth_router, datasets_router, jobs_router, supervision_router):
+    for r in (admin_router, auth_router, datasets_router, jobs_router, supervision_router, submissions_router,
+              results_router):
         app.include_router(r)
     dist = config.frontend_dist
     if dist is not None and (dist / "index.html").is_file():
         # Last, so /api/* wins; html=True serves index.html for "/".
         app.mount("/", StaticFiles(directory=dist, html=True), name="frontend")
     return app
+
+
+def _rescore_all(app: FastAPI) -> None:
+    """Results scored with an older metric version or mask are queued again."""
+    import sqlalchemy as sa
+
+    from ..db.models import DatasetRow
+    from .results.service import rescore_stale
+
+    with app.state.sessions() as s:
+        for ds in s.scalars(sa.select(DatasetRow)).all():
+            rescore_stale(s, ds, app.state.executor)
 
 
 def _version() -> str:

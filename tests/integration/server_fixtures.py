@@ -16,7 +16,8 @@ from sqlalchemy.engine import make_url
 # Test modules do `from server_fixtures import *` to get every fixture.
 __all__ = ["pg_database", "db_url", "sqlite_template", "pg_template", "migrated_db_url", "server_settings",
            "fast_password_hashing", "client", "tokens", "make_client", "add_user", "bearer", "add_dataset_row",
-           "dask_client", "executor", "wait_for"]
+           "dask_client", "executor", "wait_for",
+           "write_small_dataset", "add_reference_run"]
 
 
 def _admin_engine(url: str) -> sa.Engine:
@@ -243,3 +244,56 @@ def wait_for(predicate, timeout: float = 60.0, interval: float = 0.1, what: str 
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
         time.sleep(interval)
+
+
+# --- a small dataset in the store --------------------------------------------------------
+
+def write_small_dataset(settings, name: str = "loop", n: int = 60, seed: int = 0):
+    """A simulated-looking dataset (truth, odometry, map, a few points per scan) in the
+    settings' store; returns the in-memory Dataset."""
+    import numpy as np
+
+    from backend.algorithms.trajectory import Trajectory
+    from backend.dataset import Dataset, Manifest, ReferenceMap, Scans
+    from backend.store import Store
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 2.0
+    a = np.linspace(0, 1.5 * np.pi, n)
+    truth = np.zeros((n, 6))
+    truth[:, 0], truth[:, 1], truth[:, 5] = 30 * np.cos(a), 30 * np.sin(a), a + np.pi / 2
+    odo = truth.copy()
+    odo[:, :2] += np.cumsum(rng.normal(0, 0.05, (n, 2)), axis=0)
+    clouds = [rng.normal(scale=10, size=(20, 3)).astype(np.float32) for _ in range(n)]
+    ds = Dataset(
+        manifest=Manifest(name=name, n_scans=n, simulated=True, provenance={"source": "test"},
+                          sensors=["scans", "odometry", "map", "truth"]),
+        scan_timestamps=t, scans=Scans.from_list(clouds),
+        odometry=Trajectory(t, odo, name="odometry"),
+        map=ReferenceMap(np.array([[0.0, 0, 10, 0], [10, 0, 10, 10]]), np.array([0, 0], dtype=np.int32)),
+        truth=Trajectory(t, truth, indices=np.arange(n), name="truth"))
+    Store(settings.datasets_dir).write_dataset(ds)
+    return ds
+
+
+def add_reference_run(settings, dataset: str, noise: float = 0.05, seed: int = 1) -> tuple[int, object]:
+    """A 'reference' trajectory (truth plus noise, as MCL would give) with its row; (id, Trajectory)."""
+    import numpy as np
+
+    from backend.algorithms.trajectory import Trajectory
+    from backend.db import create_engine, session_scope
+    from backend.jobs.results import dataset_row, save_trajectory
+    from backend.store import Store
+
+    store = Store(settings.datasets_dir)
+    truth = store.read_dataset(dataset, parts=["truth"]).truth
+    poses = truth.poses + np.random.default_rng(seed).normal(0, noise, truth.poses.shape) * [1, 1, 0, 0, 0, 0.01]
+    ref = Trajectory(truth.timestamps, poses, indices=truth.indices, name="reference")
+    eng = create_engine(settings.effective_database_url)
+    try:
+        with session_scope(eng) as s:
+            row = save_trajectory(s, store, dataset_row(s, store, dataset), "reference", "mcl", "mcl-test", ref,
+                                  meta={"method": "mcl"})
+            return row.id, ref
+    finally:
+        eng.dispose()

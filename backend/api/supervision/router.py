@@ -116,12 +116,18 @@ def consensus(name: str, request: Request, user: Reader, db: Db, trajectory_id: 
 @router.post("/datasets/{name}/masks", response_model=MaskReleaseOut, status_code=201,
              responses={409: {"description": "fewer approved annotations than the quorum"}})
 def release_mask(name: str, body: ReleaseIn, request: Request, user: Supervisor, db: Db):
-    """Freeze the consensus of the approved annotations as the dataset's next mask version."""
+    """Freeze the consensus of the approved annotations as the dataset's next mask version
+    (and queue the rescoring of results made with an older one)."""
     ds = get_dataset(db, name)
     if body.ranges is not None and any(len(r) != 2 for r in body.ranges):
         raise bad_request("ranges: pairs [first, last]", "ranges")
-    return service.release(db, user, ds, body.trajectory_id, body.quorum or request.app.state.config.quorum,
-                           body.note, body.ranges)
+    m = service.release(db, user, ds, body.trajectory_id, body.quorum or request.app.state.config.quorum,
+                        body.note, body.ranges)
+    # Every score cites a mask version: results made with an older one are recomputed.
+    from ..results.service import rescore_stale
+
+    rescore_stale(db, ds, request.app.state.executor, user.id)
+    return m
 
 
 @router.get("/datasets/{name}/masks", response_model=list[MaskReleaseOut])

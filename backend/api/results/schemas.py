@@ -1,0 +1,34 @@
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict
+
+
+class LeaderboardRow(BaseModel):
+    rank: int
+    submission_id: int | None
+    trajectory_id: int | None
+    method: str
+    user: str
+    created_at: datetime
+    score_id: int
+    scores: dict[str, Any]
+
+
+class LeaderboardOut(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "dataset": "campus-mini", "mask_version": 2, "metric_version": "paper2008-v1", "rank_by": "rms_pos",
+        "rows": [{"rank": 1, "submission_id": 5, "trajectory_id": 9, "method": "my-slam", "user": "sam",
+                  "created_at": "2026-12-14T01:00:00Z", "score_id": 3,
+                  "scores": {"rms_pos": 0.41, "max_pos": 1.2, "rms_yaw_deg": 0.8, "coverage": 1.0}}]}]})
+    dataset: str
+    mask_version: int | None
+    metric_version: str
+    rank_by: str
+    rows: list[LeaderboardRow]
+
+
+class RescoreOut(BaseModel):
+    job_ids: list[int]

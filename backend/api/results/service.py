@@ -1,0 +1,90 @@
+"""Scores and leaderboards; rescoring when a new mask is released or the metric changes."""
+
+from __future__ import annotations
+
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from ...db.models import DatasetRow, Job, MaskRelease, Score, Submission, TrajectoryRow, User
+from ...jobs import service as jobs
+from ...jobs.kinds import METRIC_VERSION
+
+RANK_KEY = "rms_pos"  # the paper's sigma of the position error
+
+
+def score_out(s: Score) -> dict:
+    return {"id": s.id, "submission_id": s.submission_id, "trajectory_id": s.trajectory_id,
+            "mask_release_id": s.mask_release_id, "metric_version": s.metric_version, "scores": s.scores,
+            "created_at": s.created_at, "errors_url": f"/api/scores/{s.id}/errors.bin" if s.artifact_path else None}
+
+
+def current_mask(db: Session, ds: DatasetRow) -> MaskRelease | None:
+    return db.scalar(sa.select(MaskRelease).where(MaskRelease.dataset_id == ds.id)
+                     .order_by(MaskRelease.version.desc()).limit(1))
+
+
+def _is_current(s: Score, mask: MaskRelease | None) -> bool:
+    return s.metric_version == METRIC_VERSION and s.mask_release_id == (mask.id if mask else None)
+
+
+def leaderboard(db: Session, ds: DatasetRow, include_runs: bool = False) -> dict:
+    """One row per submission (and, with include_runs, per server-made trajectory) scored
+    with the current mask and metric version, best `rms_pos` first."""
+    mask = current_mask(db, ds)
+    rows = []
+    subs = db.scalars(sa.select(Submission).where(Submission.dataset_id == ds.id)).all()
+    users = {u.id: u.username for u in db.scalars(sa.select(User))}
+    for sub in subs:
+        scores = db.scalars(sa.select(Score).where(Score.submission_id == sub.id).order_by(Score.id.desc())).all()
+        cur = next((s for s in scores if _is_current(s, mask)), None)
+        if cur is not None:
+            rows.append({"submission_id": sub.id, "trajectory_id": sub.trajectory_id, "method": sub.method,
+                         "user": users.get(sub.user_id, ""), "created_at": sub.created_at, "score_id": cur.id,
+                         "scores": cur.scores})
+    if include_runs:
+        trajs = db.scalars(sa.select(TrajectoryRow).where(TrajectoryRow.dataset_id == ds.id,
+                                                          TrajectoryRow.kind.in_(["slam", "baseline"]))).all()
+        for t in trajs:
+            scores = db.scalars(sa.select(Score).where(Score.trajectory_id == t.id).order_by(Score.id.desc())).all()
+            cur = next((s for s in scores if _is_current(s, mask)), None)
+            if cur is not None:
+                rows.append({"submission_id": None, "trajectory_id": t.id, "method": t.method, "user": "(server)",
+                             "created_at": t.created_at, "score_id": cur.id, "scores": cur.scores})
+
+    def key(r):
+        v = r["scores"].get(RANK_KEY)
+        return (v is None, v if v is not None else 0.0)
+
+    rows.sort(key=key)
+    for i, r in enumerate(rows, 1):
+        r["rank"] = i
+    return {"dataset": ds.name, "mask_version": mask.version if mask else None, "metric_version": METRIC_VERSION,
+            "rank_by": RANK_KEY, "rows": rows}
+
+
+def rescore_stale(db: Session, ds: DatasetRow, executor=None, user_id: int | None = None) -> list[int]:
+    """Queue score jobs for everything scored before with another mask or metric version."""
+    mask = current_mask(db, ds)
+    if mask is None:
+        return []
+    pending = {(j.parameters.get("submission_id"), j.parameters.get("trajectory_id"))
+               for j in db.scalars(sa.select(Job).where(Job.kind == "score", Job.status.in_(["queued", "running"])))}
+    todo: list[dict] = []
+    for sub in db.scalars(sa.select(Submission).where(Submission.dataset_id == ds.id)):
+        scores = db.scalars(sa.select(Score).where(Score.submission_id == sub.id)).all()
+        if sub.trajectory_id and not any(_is_current(s, mask) for s in scores) and (sub.id, None) not in pending:
+            todo.append({"submission_id": sub.id})
+    scored_trajs = db.scalars(sa.select(Score.trajectory_id).join(TrajectoryRow, TrajectoryRow.id == Score.trajectory_id)
+                              .where(TrajectoryRow.dataset_id == ds.id).distinct()).all()
+    for tid in scored_trajs:
+        scores = db.scalars(sa.select(Score).where(Score.trajectory_id == tid)).all()
+        against = scores[-1].scores.get("against", "reference") if scores else "reference"
+        if not any(_is_current(s, mask) for s in scores) and (None, tid) not in pending:
+            todo.append({"trajectory_id": tid, "against": against})
+    ids = []
+    for params in todo:
+        job = jobs.create_job(db, "score", params, user_id=user_id)
+        ids.append(job.id)
+        if executor is not None:
+            executor.submit(job.id)
+    return ids

@@ -1,0 +1,66 @@
+"""Submissions: a submitter's trajectory for a dataset, stored and scored by a job."""
+
+from __future__ import annotations
+
+import numpy as np
+import sqlalchemy as sa
+from sqlalchemy.orm import Session
+
+from ...db.models import DatasetRow, Score, Submission, TrajectoryRow, User
+from ...jobs import service as jobs
+from ...jobs.results import save_trajectory
+from ..errors import ApiError, bad_request
+from .upload import read_upload
+
+
+def quota_left(db: Session, user: User, ds: DatasetRow, default_quota: int) -> int:
+    quota = user.submission_quota if user.submission_quota is not None else default_quota
+    used = db.scalar(sa.select(sa.func.count()).select_from(Submission)
+                     .where(Submission.user_id == user.id, Submission.dataset_id == ds.id))
+    return quota - used
+
+
+def submit(db: Session, store, executor, user: User, ds: DatasetRow, method: str, file_name: str, data: bytes,
+           fmt: str | None, default_quota: int) -> Submission:
+    if user.role != "admin" and quota_left(db, user, ds, default_quota) <= 0:
+        raise ApiError(429, f"submission quota for dataset {ds.name!r} used up", "quota")
+    if not method.strip():
+        raise bad_request("method: give the name of your method", "method")
+    try:
+        traj, fmt = read_upload(data, file_name, fmt)
+    except ValueError as e:
+        raise bad_request(str(e), "file") from None
+    sub = Submission(dataset_id=ds.id, user_id=user.id, method=method.strip()[:200], file_name=file_name[:500],
+                     file_format=fmt, status="received")
+    db.add(sub)
+    db.flush()
+    run_id = f"sub-{sub.id}"
+    meta = {"user_id": user.id, "method": sub.method, "file_name": sub.file_name, "format": fmt}
+    t = save_trajectory(db, store, ds, "submission", sub.method, run_id, traj,
+                        {"upload": np.frombuffer(data, dtype=np.uint8)}, meta)
+    sub.trajectory_id = t.id
+    sub.artifact_path = t.artifact_path
+    db.commit()
+    job = jobs.create_job(db, "score", {"submission_id": sub.id}, user_id=user.id)
+    sub.job_id = job.id
+    db.commit()
+    if executor is not None:
+        executor.submit(job.id)
+    return sub
+
+
+def latest_score(db: Session, sub: Submission) -> Score | None:
+    return db.scalar(sa.select(Score).where(Score.submission_id == sub.id).order_by(Score.id.desc()).limit(1))
+
+
+def to_out(db: Session, sub: Submission) -> dict:
+    from ..results.service import score_out
+
+    ds = db.get(DatasetRow, sub.dataset_id)
+    user = db.get(User, sub.user_id) if sub.user_id else None
+    t = db.get(TrajectoryRow, sub.trajectory_id) if sub.trajectory_id else None
+    s = latest_score(db, sub)
+    return {"id": sub.id, "dataset": ds.name, "user": user.username if user else "", "method": sub.method,
+            "file_name": sub.file_name, "file_format": sub.file_format, "status": sub.status, "error": sub.error,
+            "job_id": sub.job_id, "trajectory_id": sub.trajectory_id, "n_poses": t.n_poses if t else 0,
+            "created_at": sub.created_at, "score": score_out(s) if s else None}
