@@ -501,6 +501,8 @@ class Store:
                                f"supports ({FORMAT_VERSION})")
         if m.n_scans < 0:
             raise DatasetError(f"{p}: n_scans {m.n_scans} is negative")
+        if len(m.offset) != 2 or not all(np.isfinite(m.offset)):
+            raise DatasetError(f"{p}: offset must be two finite numbers (easting, northing), got {list(m.offset)}")
         unknown = set(m.sensors) - set(Dataset.PARTS)
         if unknown:
             raise DatasetError(f"{p}: unknown sensors {sorted(unknown)}; known: {list(Dataset.PARTS)}")

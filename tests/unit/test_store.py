@@ -290,6 +290,16 @@ def test_manifest_unknown_sensor_and_future_version(store):
         store.read_dataset("campus")
 
 
+def test_manifest_bad_offset(store):
+    store.write_dataset(make_dataset())
+    _edit_manifest(store, lambda d: d.update(offset=[1.0, 2.0, 3.0]))
+    with pytest.raises(DatasetError, match=r"manifest\.json: offset must be two finite numbers"):
+        store.read_dataset("campus")
+    _edit_manifest(store, lambda d: d.update(offset="east"))
+    with pytest.raises(DatasetError, match=r"manifest\.json: bad field value"):
+        store.read_dataset("campus")
+
+
 def test_sensor_listed_but_files_missing(store):
     store.write_dataset(make_dataset(parts=("scans",)))
     _edit_manifest(store, lambda d: d["sensors"].append("imu"))
