@@ -128,3 +128,26 @@ def test_describe_dataset_folder(tmp_path):
 def test_describe_empty_folder(tmp_path):
     with pytest.raises(FormatError, match="no supported data"):
         describe(tmp_path)
+
+
+def test_describe_rts_folder(tmp_path):
+    for i in range(3):
+        # mm, type flag 0x10 = invalid
+        (tmp_path / f"scan3d_0_{i}.3d").write_text("1000 2000 3000 0 0 0\n1500 0 0 16 0 0\n" + "10 20 30 0 0 0\n" * i)
+    (tmp_path / "odometry_0_sync_interpol.dat").write_text("".join(f"{i} 0 0 0 0 0 0\n" for i in range(3)))
+    d = describe(tmp_path)
+    assert d["format"] == "rts-folder" and d["n_scans"] == 3
+    assert d["points_per_scan"] == [1, 2, 3] and d["n_points"] == 6 and d["n_odometry"] == 3
+
+
+def test_info_store_dataset_by_name(store_dir):
+    from backend.dataset import Dataset, Manifest, Scans
+    from backend.store import open_store
+
+    ds = Dataset(Manifest("named", 1, sensors=["scans"]), np.array([0.0]),
+                 scans=Scans.from_list([np.zeros((5, 3), np.float32)]))
+    open_store().write_dataset(ds)
+    d = _info("named")
+    assert d["format"] == "refpath-dataset" and d["name"] == "named" and d["n_points"] == 5
+    r = runner.invoke(app, ["info", "no-such-name", "--json"])
+    assert r.exit_code == 2
