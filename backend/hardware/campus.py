@@ -41,7 +41,7 @@ CAMPUS_WAYPOINTS = [
 # across the park by a side path, and back along the street (one loop, a short open stretch).
 MINI_WAYPOINTS = [(66, -35), (92, -35), (98, -48), (112, -66), (128, -50), (140, -35), (100, -35), (60, -35)]
 HILL = (235.0, 12.0, 4.0, 8.0, 50.0)  # cx, cy, height, flat-top radius, foot radius
-CORRIDOR_S = None  # computed from the path (arc lengths of the landmark-poor scans)
+CORRIDOR_CLEAR = 22.0  # m: no building this close to the park corridor (its hedges hide the rest)
 
 
 @dataclass
@@ -54,11 +54,11 @@ class CampusLayout:
 
 
 def campus_path() -> SmoothPath:
-    return SmoothPath.through(CAMPUS_WAYPOINTS, corner_radius=5.0, speed=1.2, turn_slowdown=1.0)
+    return SmoothPath.through(CAMPUS_WAYPOINTS, corner_radius=5.0, speed=1.15, turn_slowdown=1.0)
 
 
 def mini_path() -> SmoothPath:
-    return SmoothPath.through(MINI_WAYPOINTS, corner_radius=5.0, speed=1.2, turn_slowdown=1.0)
+    return SmoothPath.through(MINI_WAYPOINTS, corner_radius=5.0, speed=1.15, turn_slowdown=1.0)
 
 
 def campus_terrain() -> Terrain:
@@ -75,7 +75,7 @@ def campus_layout(seed: int = 0) -> CampusLayout:
     # Corridor: from a few scans before the landmark-poor range (sight lines back to the
     # street need some metres to close) to a few scans after it.
     a, b = LANDMARK_POOR
-    corridor = (float(s[a - 1] - 12.0), float(s[b - 1] + 6.0))
+    corridor = (float(s[a - 1] - 7.0), float(s[b - 1] - 6.0))
     buildings = _place_buildings(path, corridor, rng, also=[mini_path()])
     return CampusLayout(path, scan_times, buildings, campus_terrain(), corridor)
 
@@ -90,7 +90,7 @@ def _rect_with_risalits(cx, cy, w, d, yaw, rng) -> np.ndarray:
         u = (B - A) / L
         n = np.array([u[1], -u[0]])
         pts.append(A)
-        k = int(rng.integers(1, 4)) if L > 20 else int(rng.integers(0, 3)) if L > 10 else int(rng.integers(0, 2))
+        k = int(rng.integers(1, 4)) if L > 20 else int(rng.choice([0, 1, 1, 2])) if L > 10 else int(rng.integers(0, 2))
         if k == 0 or L < 6:
             continue
         cuts = np.sort(rng.uniform(1.5, L - 1.5, 2 * k))
@@ -109,7 +109,7 @@ def _rect_with_risalits(cx, cy, w, d, yaw, rng) -> np.ndarray:
 def _place_buildings(path: SmoothPath, corridor, rng, n_target: int = 28, also=()) -> list[Building]:
     """Buildings fronting the streets (set back 7-12 m, parallel to the street), none near the
     park corridor or the hill top; candidates are tried in random order so they spread out."""
-    in_corr = (path.s >= corridor[0] - 25) & (path.s <= corridor[1] + 20)
+    in_corr = (path.s >= corridor[0]) & (path.s <= corridor[1])
     corr_tree = cKDTree(path.xy[in_corr])
     paths = [path, *also]
     all_xy = np.concatenate([p.xy for p in paths])
@@ -138,7 +138,7 @@ def _place_buildings(path: SmoothPath, corridor, rng, n_target: int = 28, also=(
                 break
             P = _rect_with_risalits(c[0], c[1], w, d, yaw + rng.normal(0, 0.02), rng)
             dense = _densify(P, 1.0)
-            if corr_tree.query(dense)[0].min() < 36.0 or path_tree.query(dense)[0].min() < 7.0:
+            if corr_tree.query(dense)[0].min() < CORRIDOR_CLEAR or path_tree.query(dense)[0].min() < 7.0:
                 continue
             if MplPath(P).contains_points(all_xy[::40]).any():
                 continue
@@ -160,7 +160,7 @@ def _place_buildings(path: SmoothPath, corridor, rng, n_target: int = 28, also=(
             continue
         P = _rect_with_risalits(c[0], c[1], w, d, rng.choice([0.0, np.pi / 2]) + rng.normal(0, 0.03), rng)
         dense = _densify(P, 1.0)
-        if corr_tree.query(dense)[0].min() < 36.0 or path_tree.query(dense)[0].min() < 12.0:
+        if corr_tree.query(dense)[0].min() < CORRIDOR_CLEAR or path_tree.query(dense)[0].min() < 12.0:
             continue
         if any(_poly_distance(dense, o) < 5.0 for o in outlines):
             continue
@@ -334,7 +334,7 @@ def _car(mb: MeshBuilder, q, z0, yaw, rng):
     mb.box([q[0] + c[0], q[1] + c[1], z0 + 0.9 + 0.3], [L * 0.55, W * 0.9, 0.6], yaw)
 
 
-WORLD_SEED = 0  # the built-in campus is one fixed world; a simulation's seed drives the sensors
+WORLD_SEED = 6  # the built-in campus is one fixed world; a simulation's seed drives the sensors
 
 
 @functools.lru_cache(maxsize=2)

@@ -25,7 +25,7 @@ class GpsConfig:
     rate: float = 1.0
     bias_sigma: float = 2.0  # m, slow Gauss-Markov error (atmosphere, orbits)
     bias_tau: float = 120.0  # s
-    noise: float = 0.7  # m, white
+    noise: float = 0.4  # m, white
     multipath_scale: float = 60.0  # m of multipath error sigma at a fully blocked sky
     multipath_tau: float = 15.0  # s
     multipath_exponent: float = 2.0

@@ -26,9 +26,9 @@ from ..dataset import Imu
 class OdometryConfig:
     rate: float = 10.0  # Hz
     track_width: float = 0.50  # m, true distance between the wheels
-    radius_error_left: float = 0.003  # relative wheel radius errors (scale of the measured distance)
-    radius_error_right: float = -0.004
-    track_width_error: float = 0.04  # the robot believes the track is 4 % wider: turns come out short
+    radius_error_left: float = 0.002  # relative wheel radius errors (scale of the measured distance)
+    radius_error_right: float = 0.0017
+    track_width_error: float = 0.03  # the robot believes the track is 3 % wider: turns come out short
     slip_noise: float = 0.004  # m per sqrt(m) of travel, per wheel
     turn_slip: float = 0.03  # extra yaw noise, relative to the turned angle
 

@@ -59,10 +59,12 @@ def builtin_scenario(name: str) -> Scenario:
 
 
 def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progress=None,
-             config: SimulationConfig | None = None, name: str | None = None, path_waypoints=None) -> Dataset:
+             config: SimulationConfig | None = None, name: str | None = None, path_waypoints=None,
+             with_scans: bool = True) -> Dataset:
     """Simulate a built-in world ('campus', 'campus-mini'), a Scenario, or a world on a ReferenceMap / MapFile.
 
-    progress: callable(done, total) called after each scan.
+    progress: callable(done, total) called after each scan. with_scans=False skips the
+    3D scans (the streams, map and truth only: quick, for calibrating the sensors).
     """
     cfg = config or SimulationConfig()
     if isinstance(world_name_or_map, Scenario):
@@ -97,7 +99,7 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
 
     clouds, classes = [], []
     offs = cfg.scanner.line_time_offsets()
-    for i in range(n):
+    for i in range(n if with_scans else 0):
         line_t = scan_t[i] + offs
         raw = simulate_raw_scan(sc.world, sc.path.poses_at(line_t, terrain), scan_t[i], _rng(seed, 100 + i), cfg.scanner)
         # Motion compensation with the robot's own estimate (OdometryGyro), as on the real robot.
@@ -120,7 +122,7 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
                "scan_reference": "start of the scan (first line)", "start_pose": truth.poses[0].tolist(),
                "path_length_m": float(sc.path.s_at(t_end)), "scanner": _cfg_dict(s_cfg)},
     )
-    ds = Dataset(manifest, scan_t.copy(), Scans.from_list(clouds, classes), odometry=odo, odometry_gyro=og,
+    ds = Dataset(manifest, scan_t.copy(), Scans.from_list(clouds, classes) if with_scans else None, odometry=odo, odometry_gyro=og,
                  imu=imu, gps=gps, map=sc.world.reference_map, truth=truth)
     ds.validate()
     return ds

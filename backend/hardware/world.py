@@ -197,7 +197,7 @@ class World:
 
 def build_world(buildings: list[Building], terrain: Terrain, rng: np.random.Generator,
                 clutter=None, margin: float = 60.0, survey_noise: float = 0.04,
-                balcony_rate: float = 0.35) -> World:
+                balcony_rate: float = 0.35, porch_rate: float = 0.25) -> World:
     """Extrude buildings, add their balconies and porches, the terrain, the given clutter, the noisy map.
 
     clutter: a callable(MeshBuilder) adding unmapped street objects (trees, cars, ...).
@@ -208,7 +208,7 @@ def build_world(buildings: list[Building], terrain: Terrain, rng: np.random.Gene
     ground, walls, other = MeshBuilder(), MeshBuilder(), MeshBuilder()
     _terrain_mesh(ground, terrain, (xmin, ymin, xmax, ymax))
     for b in buildings:
-        _extrude(walls, other, b, terrain, rng, balcony_rate)
+        _extrude(walls, other, b, terrain, rng, balcony_rate, porch_rate)
     if clutter is not None:
         clutter(other)
     return World(terrain, buildings, ground, walls, other, noisy_map(buildings, rng, survey_noise),
@@ -229,7 +229,7 @@ def _terrain_mesh(mb: MeshBuilder, terrain: Terrain, bounds, step: float = 2.0):
     mb.add(v, np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)]))
 
 
-def _extrude(walls: MeshBuilder, other: MeshBuilder, b: Building, terrain: Terrain, rng, balcony_rate):
+def _extrude(walls: MeshBuilder, other: MeshBuilder, b: Building, terrain: Terrain, rng, balcony_rate, porch_rate):
     W = b.walls()
     C = b.corners()
     centre = C.mean(axis=0)
@@ -256,7 +256,7 @@ def _extrude(walls: MeshBuilder, other: MeshBuilder, b: Building, terrain: Terra
                     other.box([m[0], m[1], zf + 0.1], [w, dpt, 0.2], yaw)
                     mf = p + u * c + n * (dpt - 0.05)
                     other.box([mf[0], mf[1], zf + 0.6], [w, 0.1, 1.0], yaw)
-        elif rng.random() < 0.25:
+        elif rng.random() < porch_rate:
             # A porch or stairs at ground level in front of the wall.
             w, dpt, h = rng.uniform(2.0, 4.0), rng.uniform(1.0, 2.0), rng.uniform(0.5, 2.8)
             c = rng.uniform(w / 2 + 0.3, max(w / 2 + 0.31, L - w / 2 - 0.3))

@@ -1,0 +1,81 @@
+"""The simulated campus: determinism, what a dataset holds, the map's survey noise."""
+
+import numpy as np
+import pytest
+
+from backend.dataset import CLASS_GROUND, CLASS_OTHER, CLASS_WALL
+from backend.hardware import campus
+from backend.hardware.simulate import simulate
+
+
+@pytest.fixture(scope="module")
+def mini3():
+    return simulate("campus-mini", seed=7, n_scans=3)
+
+
+def _arrays(ds):
+    out = {"t": ds.scan_timestamps, "pts": ds.scans.points, "off": ds.scans.offsets, "cls": ds.scans.classes,
+           "odo": ds.odometry.poses, "og": ds.odometry_gyro.poses, "imu": ds.imu.angular_velocity,
+           "gps": ds.gps.xy, "q": ds.gps.quality, "map": ds.map.segments, "truth": ds.truth.poses}
+    return {k: np.ascontiguousarray(v).tobytes() for k, v in out.items()}
+
+
+def test_same_seed_same_bytes(mini3):
+    again = simulate("campus-mini", seed=7, n_scans=3)
+    assert _arrays(again) == _arrays(mini3)
+    other = simulate("campus-mini", seed=8, n_scans=3)
+    a, b = _arrays(other), _arrays(mini3)
+    assert a["pts"] != b["pts"] and a["odo"] != b["odo"] and a["gps"] != b["gps"]
+    assert a["map"] == b["map"] and a["truth"] == b["truth"]  # one fixed world, one path
+
+
+def test_dataset_contents(mini3):
+    ds = mini3
+    ds.validate()
+    m = ds.manifest
+    assert m.n_scans == 3 and m.simulated and m.extra["points_per_scan"] == 32580
+    np.testing.assert_allclose(ds.scan_timestamps, [0.0, 1.2, 2.4])
+    counts = np.diff(ds.scans.offsets)
+    assert np.all((counts > 5000) & (counts <= 32580))
+    assert set(np.unique(ds.scans.classes)) == {CLASS_GROUND, CLASS_WALL, CLASS_OTHER}
+    assert np.allclose(ds.odometry.timestamps[1] - ds.odometry.timestamps[0], 0.1)
+    assert np.allclose(ds.imu.timestamps[1] - ds.imu.timestamps[0], 0.01)
+    assert np.allclose(np.diff(ds.gps.timestamps), 1.0)
+    assert ds.truth.poses.shape == (3, 6) and np.all(ds.truth.indices == np.arange(3))
+    # Ground points lie around z = -0.8 m (the scanner is mounted 0.8 m above the ground frame).
+    g = ds.scans[0][ds.scans.classes_of(0) == CLASS_GROUND]
+    near = np.linalg.norm(g[:, :2], axis=1) < 5
+    assert abs(np.median(g[near, 2])) < 0.15
+
+
+def test_shorter_run_is_a_prefix(mini3):
+    two = simulate("campus-mini", seed=7, n_scans=2)
+    np.testing.assert_array_equal(two.scans.points, mini3.scans.points[: mini3.scans.offsets[2]])
+    np.testing.assert_array_equal(two.odometry.poses, mini3.odometry.poses[: len(two.odometry)])
+
+
+def test_campus_world_and_map_noise():
+    world, layout = campus.campus_world()
+    m = world.reference_map
+    assert len(layout.buildings) == 28 and 380 <= len(m.segments) <= 480
+    true = np.concatenate([np.c_[b.outline, np.roll(b.outline, -1, axis=0)] for b in layout.buildings])
+    d = np.hypot(m.segments[:, 0] - true[:, 0], m.segments[:, 1] - true[:, 1])
+    assert d.max() <= 0.04 + 1e-12 and d.mean() > 0.01  # survey noise up to 4 cm
+    # Joined corners stay joined: each segment starts where the previous one ended.
+    for bid in np.unique(m.building_ids):
+        s = m.segments[m.building_ids == bid]
+        np.testing.assert_allclose(s[1:, :2], s[:-1, 2:])
+    assert len(m.building_heights) == 28 and np.all((m.building_heights >= 8) & (m.building_heights <= 22))
+
+
+def test_campus_path_has_the_papers_shape():
+    p = campus.campus_path()
+    t = np.arange(campus.CAMPUS_SCANS) * campus.SCAN_PERIOD
+    assert p.duration > t[-1] + campus.SCAN_PERIOD
+    s = p.s_at(t)
+    assert 1150 < s[-1] < 1300
+    v = np.diff(s) / campus.SCAN_PERIOD
+    assert v.max() <= 6 / 3.6 and 3.5 / 3.6 < np.median(v) < 4.5 / 3.6
+    # The last loop returns over the hill: its elevation change is on the path after scan 700.
+    z = campus.campus_terrain().height(*p.planar_at(t)[:, :2].T)
+    assert z[700:].max() - z[700:].min() > 3.5 and z[:650].max() - z[:650].min() < 2.5
