@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from backend.algorithms.trajectory import Trajectory
-from backend.dataset import (CLASS_GROUND, CLASS_WALL, Dataset, GpsFixes, Imu, Manifest, ReferenceMap, Scans)
+from backend.dataset import Dataset, GpsFixes, Imu, Manifest, ReferenceMap, Scans
 from backend.errors import DatasetError
 from backend.store import Store, is_dataset_dir, open_store, resolve_dataset, validate_name
 
@@ -532,7 +532,8 @@ def test_artifact_round_trip_and_listing(store):
     assert [(a["kind"], a["run_id"]) for a in store.list_artifacts("campus")] == [("mcl", "run-1"), ("slam", "7")]
     assert [a["run_id"] for a in store.list_artifacts("campus", kind="slam")] == ["7"]
     assert store.list_artifacts("campus", kind="none") == []
-    assert store.describe("campus")["artifacts"] == [{"kind": "mcl", "run_id": "run-1"}, {"kind": "slam", "run_id": "7"}]
+    assert store.describe("campus")["artifacts"] == [{"kind": "mcl", "run_id": "run-1"},
+                                                     {"kind": "slam", "run_id": "7"}]
     # the dataset itself is unaffected by its artifacts folder
     store.read_dataset("campus")
 
