@@ -35,13 +35,13 @@ def open_text(path):
     with open(path, "rb") as f:
         magic = f.read(6)
     if magic[:2] == b"\x1f\x8b":
-        raw = gzip.open(path, "rb")
+        raw = gzip.open(path, "rb")  # noqa: SIM115 - closed by the wrapper
     elif magic[:3] == b"BZh":
-        raw = bz2.open(path, "rb")
+        raw = bz2.open(path, "rb")  # noqa: SIM115 - closed by the wrapper
     elif magic[:6] == b"\xfd7zXZ\x00":
-        raw = lzma.open(path, "rb")
+        raw = lzma.open(path, "rb")  # noqa: SIM115 - closed by the wrapper
     else:
-        raw = open(path, "rb")
+        raw = open(path, "rb")  # noqa: SIM115 - closed by the wrapper
     return io.TextIOWrapper(raw, encoding="utf-8", errors="replace")
 
 

@@ -92,7 +92,7 @@ def _dataset_summary(d: dict, store, name) -> dict:
             from .maps import map_extent
 
             out["extent"] = map_extent(ds.map) if ds.map is not None else None
-        except Exception:  # noqa: BLE001 - the summary still stands without the map details
+        except Exception:  # noqa: BLE001, S110 - the summary still stands without the map details
             pass
     return out
 
@@ -328,7 +328,7 @@ def _describe_relations(p: Path) -> dict:
 
     r = read_relations(p)
     return {"format": "relations", "n_relations": len(r),
-            "n_poses": int(len(np.unique(np.concatenate([r.t1, r.t2])))),
+            "n_poses": len(np.unique(np.concatenate([r.t1, r.t2]))),
             "start_time": float(min(r.t1.min(), r.t2.min())), "end_time": float(max(r.t1.max(), r.t2.max()))}
 
 
@@ -362,7 +362,7 @@ def _describe_map(p: Path, fmt: str) -> dict:
 
     mf = read_map(p, fmt)
     m = mf.map
-    out = {"format": fmt, "n_segments": int(len(m.segments)), "n_buildings": int(m.n_buildings),
+    out = {"format": fmt, "n_segments": len(m.segments), "n_buildings": int(m.n_buildings),
            "crs": mf.crs, "offset": list(mf.offset), "extent": map_extent(m),
            "wall_length": float(np.hypot(m.segments[:, 2] - m.segments[:, 0], m.segments[:, 3] - m.segments[:, 1]).sum()),
            "has_heights": m.building_heights is not None}

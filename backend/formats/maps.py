@@ -101,7 +101,7 @@ def map_to_lonlat(x, y, crs: str = PAPER_CRS, offset=PAPER_OFFSET) -> np.ndarray
 
 
 def utm_crs(lon: float, lat: float) -> str:
-    zone = int(math.floor((lon + 180.0) / 6.0)) % 60 + 1
+    zone = math.floor((lon + 180.0) / 6.0) % 60 + 1
     return f"EPSG:{32600 + zone if lat >= 0 else 32700 + zone}"
 
 

@@ -127,7 +127,7 @@ def _num(path, lineno, val, what):
 
 
 def _epoch_of(date: dt.date) -> float:
-    return dt.datetime(date.year, date.month, date.day, tzinfo=dt.timezone.utc).timestamp()
+    return dt.datetime(date.year, date.month, date.day, tzinfo=dt.UTC).timestamp()
 
 
 def _as_date(date) -> dt.date | None:
@@ -249,7 +249,7 @@ def write_nmea(path, timestamps, latlon, altitude=None, quality=None, hdop=None,
     base = _epoch_of(_as_date(date)) if date is not None else 0.0
     out = []
     for i in range(k):
-        when = dt.datetime.fromtimestamp(round((base + t[i]) * 100) / 100, tz=dt.timezone.utc)
+        when = dt.datetime.fromtimestamp(round((base + t[i]) * 100) / 100, tz=dt.UTC)
         hms = f"{when:%H%M%S}.{when.microsecond // 10000:02d}"
         lat, ns = _fmt_latlon(ll[i, 0], True)
         lon, ew = _fmt_latlon(ll[i, 1], False)

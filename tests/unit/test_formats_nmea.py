@@ -29,7 +29,7 @@ def test_gga_with_rmc_date(tmp_path):
     p.write_text(_s(RMC) + _s(GGA) + _s("GPGSV,3,1,11,03,03,111,00") + "garbage line\n")
     f = read_nmea(p)
     assert len(f) == 1 and f.absolute_time
-    when = dt.datetime(1994, 3, 23, 12, 35, 19, tzinfo=dt.timezone.utc).timestamp()
+    when = dt.datetime(1994, 3, 23, 12, 35, 19, tzinfo=dt.UTC).timestamp()
     assert f.timestamps[0] == pytest.approx(when)
     assert f.latlon[0] == pytest.approx([48 + 7.038 / 60, 11 + 31.0 / 60])
     assert f.altitude[0] == 545.4 and f.quality[0] == 1 and f.hdop[0] == 0.9
@@ -52,7 +52,7 @@ def test_no_date_gives_seconds_of_day_across_midnight(tmp_path):
     assert f.timestamps.tolist() == [86399.0, 86401.0]
     g = read_nmea(p, date="2008-05-01")
     assert g.absolute_time and g.timestamps[0] == pytest.approx(
-        dt.datetime(2008, 5, 1, 23, 59, 59, tzinfo=dt.timezone.utc).timestamp())
+        dt.datetime(2008, 5, 1, 23, 59, 59, tzinfo=dt.UTC).timestamp())
 
 
 def test_logger_time_prefix(tmp_path):
@@ -109,7 +109,7 @@ def test_write_read_round_trip(tmp_path):
 def test_write_with_date_and_project(tmp_path):
     p = write_nmea(tmp_path / "o.nmea", [3600.0], [[52.3887593, 9.7113251]], date="2008-01-02")
     f = read_nmea(p)
-    assert f.timestamps[0] == dt.datetime(2008, 1, 2, 1, tzinfo=dt.timezone.utc).timestamp()
+    assert f.timestamps[0] == dt.datetime(2008, 1, 2, 1, tzinfo=dt.UTC).timestamp()
     g = f.to_gps()
     assert np.abs(g.xy[0]).max() < 1.0  # the paper's offset is at this spot
     assert g.quality.dtype == np.int8

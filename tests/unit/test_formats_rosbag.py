@@ -12,7 +12,7 @@ from backend.formats import rosbag
 from backend.formats.rosbag import bag_to_dataset, describe_bag, read_bag
 
 rosbags = pytest.importorskip("rosbags")
-from rosbags.typesys import Stores, get_typestore  # noqa: E402
+from rosbags.typesys import Stores, get_typestore
 
 
 class _Msgs:
@@ -26,7 +26,7 @@ class _Msgs:
         self.T = self.ts.types
 
     def header(self, t, frame):
-        stamp = self.T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=int(round((t % 1) * 1e9)))
+        stamp = self.T["builtin_interfaces/msg/Time"](sec=int(t), nanosec=round((t % 1) * 1e9))
         if self.ros == 1:
             return self.T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id=frame)
         return self.T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
