@@ -34,7 +34,9 @@ def _summary(d: dict) -> dict:
     return {"name": d["name"], "n_scans": d["n_scans"], "sensors": d["sensors"], "simulated": d["simulated"],
             "scan_kind": d.get("scan_kind"), "crs": d["crs"], "offset": d["offset"],
             "source": prov.get("source") or prov.get("world") or prov.get("command"),
-            "format": prov.get("format"), "created": prov.get("imported") or prov.get("created")}
+            "format": prov.get("format"), "created": prov.get("imported") or prov.get("created"),
+            "n_points": d.get("n_points"), "n_segments": d.get("n_segments"), "bytes": d.get("bytes"),
+            "n_artifacts": len(d.get("artifacts", []))}
 
 
 def _parse_scan_ranges(text: str, n: int) -> np.ndarray:
@@ -151,16 +153,19 @@ def register(app: typer.Typer) -> None:
         json_out: bool = typer.Option(False, "--json"),
     ) -> None:
         """List the datasets in the store."""
+        from ..errors import DatasetError
         from ..store import Store
 
         with user_errors():
             store = Store(store_root)
             rows, broken = [], []
             for name, m in store.list_entries():
-                if isinstance(m, Exception):
-                    broken.append({"name": name, "error": str(m)})
-                else:
-                    rows.append(_summary(m.to_json()))
+                try:
+                    if isinstance(m, Exception):
+                        raise m
+                    rows.append(_summary(store.describe(name)))
+                except DatasetError as e:
+                    broken.append({"name": name, "error": str(e)})
         if json_out:
             print_json({"store": store.url, "datasets": rows, "broken": broken})
             return
@@ -168,11 +173,12 @@ def register(app: typer.Typer) -> None:
         from rich.table import Table
 
         table = Table(title=f"datasets in {store.url}")
-        for col in ("name", "scans", "parts", "simulated", "source"):
+        for col in ("name", "scans", "points", "parts", "simulated", "runs", "source"):
             table.add_column(col)
         for r in rows:
-            table.add_row(r["name"], str(r["n_scans"]), ", ".join(r["sensors"]), "yes" if r["simulated"] else "",
-                          str(r["source"] or ""))
+            table.add_row(r["name"], str(r["n_scans"]), str(r["n_points"]), ", ".join(r["sensors"]),
+                          "yes" if r["simulated"] else "", str(r["n_artifacts"] or ""),
+                          Path(str(r["source"])).name if r["source"] else "")
         Console().print(table)
         for b in broken:
             err_console.print(f"[yellow]broken:[/] {b['name']}: {b['error']}", highlight=False)

@@ -97,9 +97,26 @@ def test_datasets_json_lists_the_import(aces, tmp_path):
     (row,) = d["datasets"]
     assert row["name"] == "aces" and row["n_scans"] == 7374 and row["sensors"] == ["scans", "odometry"]
     assert row["simulated"] is False and row["source"].endswith("aces.clf.bz2") and row["format"] == "carmen"
+    assert row["n_points"] == int(store.read_dataset("aces", parts=["scans"]).scans.offsets[-1])
+    assert row["n_artifacts"] == 0 and row["bytes"] > row["n_points"] * 12
     table = run("datasets", "--store", store.root).stdout
     assert "aces" in table and "7374" in table
     assert run_json("datasets", "--store", tmp_path / "empty")["datasets"] == []
+    # a broken dataset is listed apart, with the reason
+    broken = Store(tmp_path / "s")
+    broken.write_dataset(make_map_only("ok"))
+    broken.write_dataset(make_map_only("bad"))
+    (tmp_path / "s" / "bad" / "manifest.json").write_text("{")
+    d = run_json("datasets", "--store", tmp_path / "s")
+    assert [r["name"] for r in d["datasets"]] == ["ok"]
+    assert d["broken"][0]["name"] == "bad" and "bad JSON" in d["broken"][0]["error"]
+
+
+def make_map_only(name):
+    from backend.dataset import Dataset, Manifest, ReferenceMap
+
+    seg = np.array([[0.0, 0, 1, 0], [1, 0, 1, 1]])
+    return Dataset(Manifest(name, 0), np.zeros(0), map=ReferenceMap(seg, np.zeros(2, np.int32)))
 
 
 def test_export_trajectory_formats_round_trip(aces, tmp_path):
