@@ -27,8 +27,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from backend.algorithms import geometry, metrics  # noqa: E402
-from backend.algorithms.trajectory import Trajectory  # noqa: E402
+from backend.algorithms import geometry, metrics
+from backend.algorithms.trajectory import Trajectory
 
 DATA = Path(os.environ.get("REFPATH_SHARED_DATA", ROOT.parent / "shared" / "data")) / "trajectories"
 VENV_BIN = ROOT / ".venv" / "bin"
@@ -92,13 +92,13 @@ def bench_paper(repeat: int) -> dict:
     est = Trajectory(np.arange(n) * 1.2, random_walk(n, 2), indices=np.arange(n))
     valid = np.ones(n, bool)
     valid[197:241] = False  # the paper's invalid scans 198-241
-    f = lambda: metrics.paper_scores(ref, est, valid)  # noqa: E731
+    f = lambda: metrics.paper_scores(ref, est, valid)
     ours = timeit(f, repeat)
     eref, eest = to_evo(ref), to_evo(est)
     import copy
 
     theirs = timeit(lambda: evo_ape(copy.deepcopy(eref), copy.deepcopy(eest), origin=True), max(3, repeat // 10))
-    return dict(n=n, ours=ours, ours_cpu=CPU[f], evo=theirs)
+    return {"n": n, "ours": ours, "ours_cpu": CPU[f], "evo": theirs}
 
 
 def bench_ape_1m(n: int, repeat: int, evo_n: int) -> dict:
@@ -108,10 +108,10 @@ def bench_ape_1m(n: int, repeat: int, evo_n: int) -> dict:
     ref = Trajectory(t_ref, random_walk(n, 3))
     G = geometry.pose_to_matrix([5, -3, 1, 0.1, -0.05, 0.7])
     est = metrics.apply_sim3(Trajectory(t_est, random_walk(n, 3) + rng.normal(0, 0.01, (n, 6))), G[:3, :3], G[:3, 3])
-    f = lambda: metrics.ape(ref, est, "se3")  # noqa: E731
+    f = lambda: metrics.ape(ref, est, "se3")
     ours = timeit(f, repeat)
     ours_cpu = CPU[f]
-    g = lambda: metrics.ape(ref, est, "se3", rotation=False)  # noqa: E731
+    g = lambda: metrics.ape(ref, est, "se3", rotation=False)
     ours_t = timeit(g, repeat)
     ours_t_cpu = CPU[g]
     # evo on the same kind of data, on evo_n poses (its per-pose Python loops make 1 M take minutes)
@@ -122,8 +122,8 @@ def bench_ape_1m(n: int, repeat: int, evo_n: int) -> dict:
     evo_ape(copy.deepcopy(er), copy.deepcopy(ee))
     evo_t = time.perf_counter() - t0
     ours_small = timeit(lambda: metrics.ape(ref.subset(slice(0, evo_n)), est.subset(slice(0, evo_n)), "se3"), 3)
-    return dict(n=n, ours=ours, ours_cpu=ours_cpu, ours_t=ours_t, ours_t_cpu=ours_t_cpu, evo_n=evo_n, evo=evo_t,
-                ours_small=ours_small)
+    return {"n": n, "ours": ours, "ours_cpu": ours_cpu, "ours_t": ours_t, "ours_t_cpu": ours_t_cpu, "evo_n": evo_n, "evo": evo_t,
+                "ours_small": ours_small}
 
 
 def bench_cli(repeat: int) -> list[dict]:
@@ -138,31 +138,33 @@ def bench_cli(repeat: int) -> list[dict]:
         def run(cmd):
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
-        ours_cli = timeit(lambda: run(ours_cmd), repeat)
-        evo_cli = timeit(lambda: run(evo_cmd), repeat)
+        ours_cli = timeit(lambda cmd=ours_cmd: run(cmd), repeat)
+        evo_cli = timeit(lambda cmd=evo_cmd: run(cmd), repeat)
 
-        from backend.formats.trajectories import read_trajectory
         from evo.tools import file_interface
 
-        def ours_api():
+        from backend.formats.trajectories import read_trajectory
+
+        def ours_api(ref_p=ref_p, est_p=est_p, al=al):
             return metrics.ape(read_trajectory(ref_p, "tum"), read_trajectory(est_p, "tum"), al)
 
-        def evo_api():
+        def evo_api(ref_p=ref_p, est_p=est_p, al=al):
             r = file_interface.read_tum_trajectory_file(str(ref_p))
             s = file_interface.read_tum_trajectory_file(str(est_p))
             return evo_ape(r, s, sim3=al == "sim3")
 
         a, b = ours_api(), evo_api()
         assert abs(a["translation"]["rmse"] - b[0]["rmse"]) <= 1e-6 * b[0]["rmse"]
-        out.append(dict(case=f"{g.split('-')[0].split('_g')[0]} ({al})", ours_cli=ours_cli, evo_cli=evo_cli,
-                        ours_api=timeit(ours_api, repeat * 2), evo_api=timeit(evo_api, repeat * 2),
-                        rmse=a["translation"]["rmse"]))
+        out.append({"case": f"{g.split('-')[0].split('_g')[0]} ({al})", "ours_cli": ours_cli, "evo_cli": evo_cli,
+                        "ours_api": timeit(ours_api, repeat * 2), "evo_api": timeit(evo_api, repeat * 2),
+                        "rmse": a["translation"]["rmse"]})
     return out
 
 
 def machine() -> str:
     try:
-        model = next(l.split(":", 1)[1].strip() for l in open("/proc/cpuinfo") if l.startswith("model name"))
+        with open("/proc/cpuinfo") as f:
+            model = next(line.split(":", 1)[1].strip() for line in f if line.startswith("model name"))
     except (OSError, StopIteration):
         model = platform.processor()
     return f"{os.cpu_count()} cores, {model}, Python {platform.python_version()}, numpy {np.__version__}"
@@ -180,23 +182,25 @@ def main() -> None:
     p = bench_paper(rep * 10)
     m = bench_ape_1m(n, 3 if a.quick else 5, 5_000 if a.quick else 20_000)
     c = bench_cli(3 if a.quick else 7)
-    ms = lambda s: f"{s * 1e3:.2f} ms"  # noqa: E731
+    def ms(s):
+        return f"{s * 1e3:.2f} ms"
+
     lines = [
         "# Benchmarks: metrics", "",
-        f"Command: `.venv/bin/python -m bench.bench_metrics{' --quick' if a.quick else ''}` "
-        f"(run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}).",
-        f"Machine: {machine()}; evo {evo.__version__}. Shared by other developers during the run: "
-        "medians of repeated runs, expect noise.", "",
+        (f"Command: `.venv/bin/python -m bench.bench_metrics{' --quick' if a.quick else ''}` "
+        f"(run {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})."),
+        (f"Machine: {machine()}; evo {evo.__version__}. Shared by other developers during the run: "
+        "medians of repeated runs, expect noise."), "",
         "| what | refpath | evo | ratio (evo / refpath) | target |", "|---|---:|---:|---:|---|",
-        f"| paper scores, {p['n']} poses (evo: APE with origin alignment) | {ms(p['ours'])} | {ms(p['evo'])} | "
+        (f"| paper scores, {p['n']} poses (evo: APE with origin alignment) | {ms(p['ours'])} | {ms(p['evo'])} | "
         f"{p['evo'] / p['ours']:.1f}x | <= 5 ms: {'met' if p['ours'] <= 5e-3 else 'NOT met'} "
-        f"(CPU {ms(p['ours_cpu'])}) |",
-        f"| APE SE(3), time association, translation + rotation, {m['n']:,} poses | {ms(m['ours'])} | - | - | "
-        f"<= 1 s: {'met' if m['ours'] <= 1.0 else 'NOT met'} (CPU {ms(m['ours_cpu'])}) |",
-        f"| APE SE(3), time association, translation only (evo's default), {m['n']:,} poses | {ms(m['ours_t'])} | "
-        f"- | - | <= 1 s: {'met' if m['ours_t'] <= 1.0 else 'NOT met'} (CPU {ms(m['ours_t_cpu'])}) |",
-        f"| APE SE(3) incl. time association, {m['evo_n']:,} poses (one evo run) | {ms(m['ours_small'])} | "
-        f"{ms(m['evo'])} | {m['evo'] / m['ours_small']:.0f}x | - |",
+        f"(CPU {ms(p['ours_cpu'])}) |"),
+        (f"| APE SE(3), time association, translation + rotation, {m['n']:,} poses | {ms(m['ours'])} | - | - | "
+        f"<= 1 s: {'met' if m['ours'] <= 1.0 else 'NOT met'} (CPU {ms(m['ours_cpu'])}) |"),
+        (f"| APE SE(3), time association, translation only (evo's default), {m['n']:,} poses | {ms(m['ours_t'])} | "
+        f"- | - | <= 1 s: {'met' if m['ours_t'] <= 1.0 else 'NOT met'} (CPU {ms(m['ours_t_cpu'])}) |"),
+        (f"| APE SE(3) incl. time association, {m['evo_n']:,} poses (one evo run) | {ms(m['ours_small'])} | "
+        f"{ms(m['evo'])} | {m['evo'] / m['ours_small']:.0f}x | - |"),
     ]
     for r in c:
         lines.append(f"| CLI `refpath ape` vs `evo_ape`, {r['case']} (process wall time) | {ms(r['ours_cli'])} | "
@@ -205,10 +209,10 @@ def main() -> None:
         lines.append(f"| API read + associate + align + APE, {r['case']} | {ms(r['ours_api'])} | {ms(r['evo_api'])} | "
                      f"{r['evo_api'] / r['ours_api']:.1f}x | faster: {'yes' if r['ours_api'] < r['evo_api'] else 'NO'} |")
     lines += ["", "Both compute the same numbers (the benchmark asserts RMSE agreement to 1e-6 relative).",
-              "evo on 1 M poses is not run: its per-pose Python loops (association, SE(3) matrices) "
-              "take minutes; the smaller row shows the ratio.",
-              "Wall times include waiting for the CPU on the shared machine; the CPU column is this "
-              "process's own CPU time (all threads)."]
+              ("evo on 1 M poses is not run: its per-pose Python loops (association, SE(3) matrices) "
+              "take minutes; the smaller row shows the ratio."),
+              ("Wall times include waiting for the CPU on the shared machine; the CPU column is this "
+              "process's own CPU time (all threads).")]
     text = "\n".join(lines) + "\n"
     print(text)
     if a.out:

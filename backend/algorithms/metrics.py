@@ -40,10 +40,10 @@ def summary(errors) -> dict:
     e = np.asarray(errors, float).reshape(-1)
     if e.size == 0:
         nan = float("nan")
-        return dict(rmse=nan, mean=nan, median=nan, std=nan, min=nan, max=nan, sse=0.0, n=0)
+        return {"rmse": nan, "mean": nan, "median": nan, "std": nan, "min": nan, "max": nan, "sse": 0.0, "n": 0}
     sq = e * e
-    return dict(rmse=float(np.sqrt(sq.mean())), mean=float(e.mean()), median=float(np.median(e)),
-                std=float(e.std()), min=float(e.min()), max=float(e.max()), sse=float(sq.sum()), n=int(e.size))
+    return {"rmse": float(np.sqrt(sq.mean())), "mean": float(e.mean()), "median": float(np.median(e)),
+                "std": float(e.std()), "min": float(e.min()), "max": float(e.max()), "sse": float(sq.sum()), "n": int(e.size)}
 
 
 def rotation_angles(R) -> np.ndarray:
@@ -256,15 +256,15 @@ def paper_scores(ref: Trajectory, est: Trajectory, valid_mask=None, wrap_yaw: bo
     def _s(a, f):
         return float(f(a)) if a.size else nan
 
-    return dict(
-        e_pos=e_pos, e_yaw=e_yaw, ref_index=i_ref, est_index=i_est, valid=valid, aligned_xy=e.poses[:, :2],
-        rms_pos=_s(p, lambda a: np.sqrt(np.mean(a * a))), max_pos=_s(p, np.max),
-        mean_pos=_s(p, np.mean), median_pos=_s(p, np.median),
-        rms_yaw_deg=_s(y, lambda a: np.sqrt(np.mean(a * a))), max_yaw_deg=_s(y, np.max),
-        mean_yaw_deg=_s(y, np.mean), median_yaw_deg=_s(y, np.median),
-        n=n, n_valid=n_valid, coverage=(n / n_valid) if n_valid else nan,
-        wrap_yaw=wrap_yaw, alignment=e.meta["alignment"],
-    )
+    return {
+        "e_pos": e_pos, "e_yaw": e_yaw, "ref_index": i_ref, "est_index": i_est, "valid": valid, "aligned_xy": e.poses[:, :2],
+        "rms_pos": _s(p, lambda a: np.sqrt(np.mean(a * a))), "max_pos": _s(p, np.max),
+        "mean_pos": _s(p, np.mean), "median_pos": _s(p, np.median),
+        "rms_yaw_deg": _s(y, lambda a: np.sqrt(np.mean(a * a))), "max_yaw_deg": _s(y, np.max),
+        "mean_yaw_deg": _s(y, np.mean), "median_yaw_deg": _s(y, np.median),
+        "n": n, "n_valid": n_valid, "coverage": (n / n_valid) if n_valid else nan,
+        "wrap_yaw": wrap_yaw, "alignment": e.meta["alignment"],
+    }
 
 
 # --------------------------------------------------------------------------- APE / RPE (evo)
@@ -291,8 +291,8 @@ def ape(ref: Trajectory, est: Trajectory, align_method: str = "se3", by: str = "
         rot = dict(summary(r_err), errors=r_err)
     M = np.eye(4)
     M[:3, :3], M[:3, 3] = c * R, t
-    return dict(n=len(i_ref), translation=dict(summary(t_err), errors=t_err), rotation_deg=rot,
-                alignment={"method": align_method, "matrix": M, "scale": c}, timestamps=est.timestamps[i_est])
+    return {"n": len(i_ref), "translation": dict(summary(t_err), errors=t_err), "rotation_deg": rot,
+                "alignment": {"method": align_method, "matrix": M, "scale": c}, "timestamps": est.timestamps[i_est]}
 
 
 def quat_from_euler(roll, pitch, yaw) -> np.ndarray:
@@ -384,8 +384,8 @@ def rpe(ref: Trajectory, est: Trajectory, delta: float = 1, delta_unit: str = "f
     E = geometry.invert(Qrel) @ Prel
     t_err = np.linalg.norm(E[:, :3, 3], axis=1)
     r_err = np.degrees(rotation_angles(E[:, :3, :3]))
-    return dict(n=len(i), pairs=np.stack([i, j], axis=1), translation=dict(summary(t_err), errors=t_err),
-                rotation_deg=dict(summary(r_err), errors=r_err), alignment=e.meta["alignment"])
+    return {"n": len(i), "pairs": np.stack([i, j], axis=1), "translation": dict(summary(t_err), errors=t_err),
+                "rotation_deg": dict(summary(r_err), errors=r_err), "alignment": e.meta["alignment"]}
 
 
 # --------------------------------------------------------------------------- KITTI
@@ -411,7 +411,7 @@ def kitti_segments(ref: Trajectory, est: Trajectory, lengths: Sequence[float] = 
         ok = last < len(r)
         a, b = first[ok], last[ok]
         if a.size == 0:
-            per_length[float(L)] = dict(n=0, t_err_pct=float("nan"), r_err_deg_per_m=float("nan"))
+            per_length[float(L)] = {"n": 0, "t_err_pct": float("nan"), "r_err_deg_per_m": float("nan")}
             continue
         dq = geometry.invert(Q[a]) @ Q[b]
         dp = geometry.invert(P[a]) @ P[b]
@@ -420,15 +420,15 @@ def kitti_segments(ref: Trajectory, est: Trajectory, lengths: Sequence[float] = 
         re = rotation_angles(E[:, :3, :3]) / L
         t_all.append(te)
         r_all.append(re)
-        per_length[float(L)] = dict(n=int(a.size), t_err_pct=float(te.mean() * 100),
-                                    r_err_deg_per_m=float(np.degrees(re.mean())))
+        per_length[float(L)] = {"n": int(a.size), "t_err_pct": float(te.mean() * 100),
+                                    "r_err_deg_per_m": float(np.degrees(re.mean()))}
     if not t_all:
-        return dict(n_segments=0, t_err_pct=float("nan"), r_err_deg_per_m=float("nan"),
-                    r_err_deg_per_100m=float("nan"), per_length=per_length, path_length=float(dist[-1]))
+        return {"n_segments": 0, "t_err_pct": float("nan"), "r_err_deg_per_m": float("nan"),
+                    "r_err_deg_per_100m": float("nan"), "per_length": per_length, "path_length": float(dist[-1])}
     te, re = np.concatenate(t_all), np.concatenate(r_all)
-    return dict(n_segments=int(te.size), t_err_pct=float(te.mean() * 100),
-                r_err_deg_per_m=float(np.degrees(re.mean())), r_err_deg_per_100m=float(np.degrees(re.mean()) * 100),
-                per_length=per_length, path_length=float(dist[-1]))
+    return {"n_segments": int(te.size), "t_err_pct": float(te.mean() * 100),
+                "r_err_deg_per_m": float(np.degrees(re.mean())), "r_err_deg_per_100m": float(np.degrees(re.mean()) * 100),
+                "per_length": per_length, "path_length": float(dist[-1])}
 
 
 # --------------------------------------------------------------------------- relations (Kümmerle 2009)
@@ -507,10 +507,10 @@ def relation_errors(traj: Trajectory, relations, lookup: str = "interpolate", ma
     rm, rsd = ms(re)
     t2m, t2sd = ms(te * te)
     r2m, r2sd = ms(re * re)
-    return dict(n=n, n_skipped=int(len(t1) - n), trans_mean=tm, trans_std=tsd, rot_mean_deg=rm, rot_std_deg=rsd,
-                trans2_mean=t2m, trans2_std=t2sd, rot2_mean_deg2=r2m, rot2_std_deg2=r2sd,
-                trans_max=float(te.max()) if n else nan, rot_max_deg=float(re.max()) if n else nan,
-                lookup=lookup, trans_errors=te, rot_errors_deg=re)
+    return {"n": n, "n_skipped": int(len(t1) - n), "trans_mean": tm, "trans_std": tsd, "rot_mean_deg": rm, "rot_std_deg": rsd,
+                "trans2_mean": t2m, "trans2_std": t2sd, "rot2_mean_deg2": r2m, "rot2_std_deg2": r2sd,
+                "trans_max": float(te.max()) if n else nan, "rot_max_deg": float(re.max()) if n else nan,
+                "lookup": lookup, "trans_errors": te, "rot_errors_deg": re}
 
 
 def planar_trajectory(timestamps, xytheta, name: str = "") -> Trajectory:

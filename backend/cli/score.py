@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Annotated
 
 import typer
 
@@ -25,7 +25,7 @@ def _print_stats(title: str, stats: dict, unit: str) -> None:
         typer.echo(f"  {k:>7}  {v}" if k == "n" else f"  {k:>7}  {v:.6f} {u}")
 
 
-def _read(path: Path, fmt: Optional[str]):
+def _read(path: Path, fmt: str | None):
     from ..formats.trajectories import read_trajectory
 
     return read_trajectory(path, fmt)
@@ -34,17 +34,17 @@ def _read(path: Path, fmt: Optional[str]):
 def register(app: typer.Typer) -> None:
     @app.command()
     def ape(
-        ref: Path = typer.Argument(..., help="reference trajectory file (or 3DTK folder)"),
-        est: Path = typer.Argument(..., help="estimated trajectory file (or 3DTK folder)"),
-        ref_format: Optional[str] = typer.Option(None, "--ref-format", help=FORMATS_HELP),
-        est_format: Optional[str] = typer.Option(None, "--est-format", help=FORMATS_HELP),
-        align: str = typer.Option("se3", "--align", help="start|se2|se3|sim3|none (start = the paper's way: "
-                                  "move the estimate so that its first pose is the reference's)"),
-        by: str = typer.Option("time", "--by", help="associate poses by 'time' or scan 'index'"),
-        max_diff: float = typer.Option(0.01, "--max-diff", help="max. time difference for association (s)"),
-        n_to_align: int = typer.Option(-1, "--n-to-align", help="use only the first N poses for Umeyama"),
-        rotation: bool = typer.Option(False, "--rotation", help="also the rotation part (angle, degrees)"),
-        as_json: bool = typer.Option(False, "--json", help="one JSON object on stdout"),
+        ref: Annotated[Path, typer.Argument(help="reference trajectory file (or 3DTK folder)")],
+        est: Annotated[Path, typer.Argument(help="estimated trajectory file (or 3DTK folder)")],
+        ref_format: Annotated[str | None, typer.Option("--ref-format", help=FORMATS_HELP)] = None,
+        est_format: Annotated[str | None, typer.Option("--est-format", help=FORMATS_HELP)] = None,
+        align: Annotated[str, typer.Option("--align", help="start|se2|se3|sim3|none (start = the paper's way: "
+                                           "move the estimate so that its first pose is the reference's)")] = "se3",
+        by: Annotated[str, typer.Option("--by", help="associate poses by 'time' or scan 'index'")] = "time",
+        max_diff: Annotated[float, typer.Option("--max-diff", help="max. time difference for association (s)")] = 0.01,
+        n_to_align: Annotated[int, typer.Option("--n-to-align", help="use only the first N poses for Umeyama")] = -1,
+        rotation: Annotated[bool, typer.Option("--rotation", help="also the rotation part (angle, degrees)")] = False,
+        as_json: Annotated[bool, typer.Option("--json", help="one JSON object on stdout")] = False,
     ) -> None:
         """Absolute pose error (evo's APE): translation part in metres, rotation angle in degrees."""
         from ..algorithms import metrics
@@ -66,17 +66,17 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def rpe(
-        ref: Path = typer.Argument(..., help="reference trajectory"),
-        est: Path = typer.Argument(..., help="estimated trajectory"),
-        ref_format: Optional[str] = typer.Option(None, "--ref-format", help=FORMATS_HELP),
-        est_format: Optional[str] = typer.Option(None, "--est-format", help=FORMATS_HELP),
-        delta: float = typer.Option(1.0, "--delta", help="pose distance of a pair"),
-        delta_unit: str = typer.Option("frames", "--delta-unit", help="frames|m"),
-        all_pairs: bool = typer.Option(False, "--all-pairs", help="every pair at that distance, not consecutive"),
-        align: str = typer.Option("none", "--align", help="start|se2|se3|sim3|none"),
-        by: str = typer.Option("time", "--by", help="time|index"),
-        max_diff: float = typer.Option(0.01, "--max-diff", help="max. time difference for association (s)"),
-        as_json: bool = typer.Option(False, "--json"),
+        ref: Annotated[Path, typer.Argument(help="reference trajectory")],
+        est: Annotated[Path, typer.Argument(help="estimated trajectory")],
+        ref_format: Annotated[str | None, typer.Option("--ref-format", help=FORMATS_HELP)] = None,
+        est_format: Annotated[str | None, typer.Option("--est-format", help=FORMATS_HELP)] = None,
+        delta: Annotated[float, typer.Option("--delta", help="pose distance of a pair")] = 1.0,
+        delta_unit: Annotated[str, typer.Option("--delta-unit", help="frames|m")] = "frames",
+        all_pairs: Annotated[bool, typer.Option("--all-pairs", help="every pair at that distance, not consecutive")] = False,
+        align: Annotated[str, typer.Option("--align", help="start|se2|se3|sim3|none")] = "none",
+        by: Annotated[str, typer.Option("--by", help="time|index")] = "time",
+        max_diff: Annotated[float, typer.Option("--max-diff", help="max. time difference for association (s)")] = 0.01,
+        as_json: Annotated[bool, typer.Option("--json")] = False,
     ) -> None:
         """Relative pose error (evo's RPE): translation (m) and rotation angle (deg) of pose pairs."""
         from ..algorithms import metrics
@@ -94,14 +94,14 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def relations(
-        log: Path = typer.Argument(..., help="CARMEN log (.clf, .gz, .bz2): its timestamps and odometry"),
-        relations_file: Path = typer.Argument(..., metavar="RELATIONS", help="Kümmerle et al. relations file"),
-        trajectory: Optional[Path] = typer.Option(None, "--trajectory", help="score this trajectory "
-                                                  "instead of the log's odometry"),
-        traj_format: Optional[str] = typer.Option(None, "--traj-format", help=FORMATS_HELP),
-        lookup: str = typer.Option("interpolate", "--lookup", help="interpolate|nearest: the pose at t1, t2"),
-        max_diff: float = typer.Option(0.01, "--max-diff", help="for --lookup nearest (s)"),
-        as_json: bool = typer.Option(False, "--json"),
+        log: Annotated[Path, typer.Argument(help="CARMEN log (.clf, .gz, .bz2): its timestamps and odometry")],
+        relations_file: Annotated[Path, typer.Argument(metavar="RELATIONS", help="Kümmerle et al. relations file")],
+        trajectory: Annotated[Path | None, typer.Option("--trajectory", help="score this trajectory "
+                                                  "instead of the log's odometry")] = None,
+        traj_format: Annotated[str | None, typer.Option("--traj-format", help=FORMATS_HELP)] = None,
+        lookup: Annotated[str, typer.Option("--lookup", help="interpolate|nearest: the pose at t1, t2")] = "interpolate",
+        max_diff: Annotated[float, typer.Option("--max-diff", help="for --lookup nearest (s)")] = 0.01,
+        as_json: Annotated[bool, typer.Option("--json")] = False,
     ) -> None:
         """The relation metric of Kümmerle et al. 2009 for the log's odometry or a given trajectory."""
         from ..algorithms import metrics
@@ -132,18 +132,19 @@ def register(app: typer.Typer) -> None:
 
     @app.command()
     def report(
-        dataset: str = typer.Argument(..., help="dataset: store name or dataset folder"),
-        out: Path = typer.Option(..., "--out", help="folder for the tables and figures"),
-        wrap_yaw: bool = typer.Option(True, "--wrap-yaw/--no-wrap-yaw", help="yaw errors in [0, 180] deg, "
-                                      "or followed continuously (the paper's maxima exceed 180)"),
-        as_json: bool = typer.Option(False, "--json", help="print the scores as one JSON object"),
+        dataset: Annotated[str, typer.Argument(help="dataset: store name or dataset folder")],
+        out: Annotated[Path, typer.Option("--out", help="folder for the tables and figures")],
+        wrap_yaw: Annotated[bool, typer.Option("--wrap-yaw/--no-wrap-yaw", help="yaw errors in [0, 180] deg, "
+                                      "or followed continuously (the paper's maxima exceed 180)")] = True,
+        as_json: Annotated[bool, typer.Option("--json", help="print the scores as one JSON object")] = False,
     ) -> None:
         """Score every trajectory of a dataset against its reference; write tables and plots."""
-        from ..reports.dataset_report import build_report
         from ..formats.report_files import write_report
+        from ..reports.dataset_report import build_report
 
         with user_errors():
-            rep = build_report(dataset, progress=lambda msg: err_console.print(msg, highlight=False))
+            rep = build_report(dataset, wrap_yaw=wrap_yaw,
+                               progress=lambda msg: err_console.print(msg, highlight=False))
             written = write_report(rep, out)
         if as_json:
             print_json(dict(rep.summary(), files=[str(p) for p in written]))

@@ -118,8 +118,11 @@ def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajecto
         rep.tables[f"table1-position-{slug}"] = tables.position_table(sc, ref.name, extended=True)
         rep.tables[f"table2-orientation-{slug}"] = tables.orientation_table(sc, ref.name, extended=True)
         col = figures.colours(list(methods))
-        num = lambda s: ranges.scan_number(ref.trajectory.indices[s["ref_index"]]  # noqa: E731
-                                           if ref.trajectory.indices is not None else s["ref_index"])
+        idx = ref.trajectory.indices
+
+        def num(s, idx=idx):  # 1-based scan numbers of the scored reference poses
+            return ranges.scan_number(idx[s["ref_index"]] if idx is not None else s["ref_index"])
+
         rep.figures[f"fig-position-errors-{slug}"] = figures.error_figure(
             {k: (num(s), s["e_pos"]) for k, s in sc.items()}, ref.invalid_ranges,
             "position error [m]", f"Position errors (Euclidean distance to {ref.name})", col)

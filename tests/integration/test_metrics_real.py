@@ -13,8 +13,8 @@ from backend.algorithms.trajectory import Trajectory
 from tests.conftest import real_file
 
 evo_sync = pytest.importorskip("evo.core.sync")
-from evo.core import metrics as evo_metrics  # noqa: E402
-from evo.tools import file_interface  # noqa: E402
+from evo.core import metrics as evo_metrics
+from evo.tools import file_interface
 
 
 def read_tum_local(path):
@@ -39,8 +39,8 @@ def evo_ape(ref_path, est_path, sim3, relation):
 CASES = [
     # files, alignment, evo 1.38.1's published translation figures
     ("freiburg1_xyz-groundtruth.txt", "freiburg1_xyz-rgbdslam.txt", "se3",
-     dict(rmse=0.013470, max=0.034760, mean=0.012024), 2.0577),
-    ("fr2_desk_groundtruth.txt", "fr2_desk_ORB.txt", "sim3", dict(rmse=0.006123), None),
+     {"rmse": 0.013470, "max": 0.034760, "mean": 0.012024}, 2.0577),
+    ("fr2_desk_groundtruth.txt", "fr2_desk_ORB.txt", "sim3", {"rmse": 0.006123}, None),
 ]
 
 

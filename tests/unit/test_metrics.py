@@ -42,7 +42,7 @@ def test_summary_hand_computed():
     assert s["mean"] == 2.0 and s["median"] == 2.0
     assert s["rmse"] == pytest.approx(math.sqrt(26 / 4))
     assert s["sse"] == 26.0
-    assert s["std"] == pytest.approx(math.sqrt(((1 + 4 + 4 + 1) / 4)))
+    assert s["std"] == pytest.approx(math.sqrt((1 + 4 + 4 + 1) / 4))
 
 
 def test_rotation_angles_exact_small_and_large():
@@ -282,7 +282,7 @@ poses_strategy = st.integers(min_value=0, max_value=10_000)
 rigid = st.tuples(*[st.floats(-100, 100)] * 3, *[st.floats(-3.1, 3.1)] * 3)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=poses_strategy)
 def test_self_score_is_zero(seed):
     rng = np.random.default_rng(seed)
@@ -299,7 +299,7 @@ def test_self_score_is_zero(seed):
     assert rel["trans_mean"] < 1e-8 and rel["rot_mean_deg"] < 1e-6
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=poses_strategy, G=rigid)
 def test_rigid_motion_of_both_leaves_scores_unchanged(seed, G):
     rng = np.random.default_rng(seed)

@@ -10,10 +10,10 @@ import numpy as np
 from backend.reports import figures, tables
 
 SCORES = {
-    "Odometry": dict(rms_pos=55.1234, max_pos=261.2, rms_yaw_deg=77.2, max_yaw_deg=256.6, n=881, coverage=1.0),
-    "metascan_ICP & co": dict(rms_pos=1.6, max_pos=6.6, rms_yaw_deg=2.4, max_yaw_deg=11.8, n=881, coverage=1.0),
-    "GPS": dict(rms_pos=float("nan"), max_pos=float("nan"), rms_yaw_deg=float("nan"), max_yaw_deg=float("nan"),
-                n=0, coverage=0.0),
+    "Odometry": {"rms_pos": 55.1234, "max_pos": 261.2, "rms_yaw_deg": 77.2, "max_yaw_deg": 256.6, "n": 881, "coverage": 1.0},
+    "metascan_ICP & co": {"rms_pos": 1.6, "max_pos": 6.6, "rms_yaw_deg": 2.4, "max_yaw_deg": 11.8, "n": 881, "coverage": 1.0},
+    "GPS": {"rms_pos": float("nan"), "max_pos": float("nan"), "rms_yaw_deg": float("nan"), "max_yaw_deg": float("nan"),
+                "n": 0, "coverage": 0.0},
 }
 
 
