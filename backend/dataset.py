@@ -73,9 +73,12 @@ class Scans:
     def from_list(cls, clouds, classes=None, intensity=None) -> "Scans":
         counts = np.array([len(c) for c in clouds], dtype=np.int64)
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        pts = np.concatenate(clouds).astype(np.float32) if len(clouds) else np.zeros((0, 3), np.float32)
-        cls_ = np.concatenate(classes).astype(np.uint8) if classes is not None else None
-        inten = np.concatenate(intensity).astype(np.float32) if intensity is not None else None
+        def cat(parts, dtype, shape):
+            return np.concatenate(parts).astype(dtype) if len(parts) else np.zeros(shape, dtype)
+
+        pts = cat(clouds, np.float32, (0, 3))
+        cls_ = cat(classes, np.uint8, (0,)) if classes is not None else None
+        inten = cat(intensity, np.float32, (0,)) if intensity is not None else None
         return cls(pts, offsets, cls_, inten)
 
     def __len__(self) -> int:
