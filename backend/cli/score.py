@@ -31,6 +31,22 @@ def _read(path: Path, fmt: str | None):
     return read_trajectory(path, fmt)
 
 
+def parse_ranges(text: str) -> list[tuple[int, int]]:
+    """'1-197,242-924' (or '5') -> [(1, 197), (242, 924)]; ValueError names the bad part."""
+    out = []
+    for part in text.replace(" ", "").split(","):
+        if not part:
+            continue
+        a, sep, b = part.partition("-")
+        try:
+            out.append((int(a), int(b) if sep else int(a)))
+        except ValueError:
+            raise ValueError(f"--valid: {part!r} is not a scan range like 1-197") from None
+    if not out:
+        raise ValueError("--valid: no scan range given")
+    return out
+
+
 def register(app: typer.Typer) -> None:
     @app.command()
     def ape(
@@ -136,6 +152,8 @@ def register(app: typer.Typer) -> None:
         out: Annotated[Path, typer.Option("--out", help="folder for the tables and figures")],
         wrap_yaw: Annotated[bool, typer.Option("--wrap-yaw/--no-wrap-yaw", help="yaw errors in [0, 180] deg, "
                                       "or followed continuously (the paper's maxima exceed 180)")] = True,
+        valid: Annotated[str | None, typer.Option("--valid", help="supervised valid scan ranges of the MCL "
+                                                  "reference, 1-based inclusive, e.g. 1-197,242-924")] = None,
         as_json: Annotated[bool, typer.Option("--json", help="print the scores as one JSON object")] = False,
     ) -> None:
         """Score every trajectory of a dataset against its reference; write tables and plots."""
@@ -143,7 +161,14 @@ def register(app: typer.Typer) -> None:
         from ..reports.dataset_report import build_report
 
         with user_errors():
-            rep = build_report(dataset, wrap_yaw=wrap_yaw,
+            mask = None
+            if valid is not None:
+                from ..algorithms.ranges import mask_from_ranges
+                from ..store import resolve_dataset
+
+                st, name = resolve_dataset(dataset)
+                mask = mask_from_ranges(parse_ranges(valid), st.read_manifest(name).n_scans)
+            rep = build_report(dataset, wrap_yaw=wrap_yaw, valid=mask,
                                progress=lambda msg: err_console.print(msg, highlight=False))
             written = write_report(rep, out)
         if as_json:

@@ -7,12 +7,16 @@ baselines) and every stored run artifact that holds a `poses` array (SLAM strate
 ICP, MCL itself).
 
 Artifact convention read here: arrays `poses` ((n, 6) x y z roll pitch yaw, or (n, 3)
-x y yaw), optional `indices` (0-based scan indices, default 0..n-1), `timestamps`
-(default the scans' timestamps) and, for a reference, `valid` (bool per scan: the
-supervised mask); meta may name the method (`name` or `strategy`) and its frame (`frame`:
-"map" for paths already in the map frame, which are then not moved). Paths in their own
-frame are moved by the known start pose, as in the paper. A separate artifact of kind
-`supervision` with a `valid` array overrides the MCL run's mask.
+x y yaw; an MCL run's `estimates` (n, 3) serve too), optional `indices` (0-based scan
+indices, default 0..n-1) and `timestamps` (default the scans' timestamps); meta may name the
+method (`name` or `strategy`) and its frame (`frame`: "map" for paths already in the map
+frame, which are then not moved; MCL runs are in the map frame). Paths in their own frame
+are moved by the known start pose, as in the paper.
+
+The validity mask of the MCL reference, first found of: the `valid` argument (the
+supervised ranges, e.g. from the CLI's --valid), an artifact of kind `supervision` with a
+`valid` array, the MCL run's own `valid` array, the complement of its automatic
+`suggested_invalid` (said so in the notes: not a human decision), else all scans.
 """
 
 from __future__ import annotations
@@ -147,8 +151,15 @@ def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajecto
 
 # --------------------------------------------------------------------------- from the store
 
+POSE_KEYS = ("poses", "estimates")
+
+
+def _pose_key(arrays) -> str | None:
+    return next((k for k in POSE_KEYS if k in arrays), None)
+
+
 def _artifact_trajectory(arrays: dict, meta: dict, scan_times: np.ndarray, name: str) -> Trajectory:
-    poses = np.asarray(arrays["poses"], float)
+    poses = np.asarray(arrays[_pose_key(arrays)], float)
     if poses.ndim != 2 or poses.shape[1] not in (3, 6):
         raise ValueError(f"{name}: 'poses' must be (n, 6) or (n, 3), got {poses.shape}")
     if poses.shape[1] == 3:
@@ -171,8 +182,10 @@ def _method_name(kind: str, run_id: str, meta: dict) -> str:
 
 
 def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], None] | None = None,
-                 store=None) -> Report:
-    """Load a dataset (store name or folder) with its runs and build its report."""
+                 store=None, valid: np.ndarray | None = None) -> Report:
+    """Load a dataset (store name or folder) with its runs and build its report.
+
+    valid: optional (n_scans,) bool mask of the supervised scans for the MCL reference."""
     from ..store import resolve_dataset
 
     say = progress or (lambda msg: None)
@@ -202,10 +215,13 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
             supervision = np.asarray(arrays["valid"], bool)
     mcl = None
     for a in arts:
-        if "poses" not in a["arrays"]:
+        pk = _pose_key(a["arrays"])
+        if pk is None or (pk == "estimates" and a["kind"] not in REFERENCE_KINDS):
             continue
-        keys = [k for k in ("poses", "indices", "timestamps", "valid") if k in a["arrays"]]
+        keys = [k for k in (pk, "indices", "timestamps", "valid", "suggested_invalid") if k in a["arrays"]]
         arrays, meta = st.read_artifact(name, a["kind"], a["run_id"], keys=keys)
+        if a["kind"] in REFERENCE_KINDS:
+            meta = {"frame": "map", **meta}
         label = _method_name(a["kind"], a["run_id"], meta)
         t = _artifact_trajectory(arrays, meta, ds.scan_timestamps, label)
         say(f"run {a['kind']}/{a['run_id']}: {len(t)} poses")
@@ -213,15 +229,22 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
         if a["kind"] in VALIDATION_KINDS:
             validation[label] = t
         if a["kind"] in REFERENCE_KINDS:
-            mcl = (label, t, arrays.get("valid"))  # the last (newest run id) wins
+            auto = arrays.get("suggested_invalid")
+            mcl = (label, t, arrays.get("valid"), None if auto is None else ~np.asarray(auto, bool))
+            # the last (newest run id) wins
     if ds.truth is not None:
         truth = Trajectory(ds.truth.timestamps, ds.truth.poses,
                            ds.truth.indices if ds.truth.indices is not None else np.arange(len(ds.truth)),
                            name="truth", meta={"frame": "map"})
         refs.append(Reference("truth", truth, np.ones(len(truth), bool)))
+    notes = []
     if mcl is not None:
-        label, t, valid = mcl
-        mask = supervision if supervision is not None else valid
+        label, t, own_valid, suggested = mcl
+        mask = next((m for m in (valid, supervision, own_valid) if m is not None), None)
+        if mask is None and suggested is not None:
+            mask = suggested
+            notes.append(f"MCL validity: the automatic suggestion of run {label}, not a human supervision "
+                         "(give the supervised ranges with --valid)")
         mask = np.ones(len(t), bool) if mask is None else np.asarray(mask, bool)
         if len(mask) == n and len(t) != n:
             mask = mask[t.indices]
@@ -236,6 +259,7 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
         raise ValueError(f"dataset {name}: no reference to score against (no truth and no MCL run)")
     segments = ds.map.segments if ds.map is not None else None
     rep = assemble(name, refs, methods, segments, validation, wrap_yaw)
+    rep.notes += notes
     for r in refs:
         if r.invalid_ranges:
             rep.notes.append(f"{r.name}: scans {', '.join(f'{a}-{b}' for a, b in r.invalid_ranges)} not valid, not scored")
