@@ -19,7 +19,7 @@ class Column:
     key: str  # key in a row's scores
     text: str  # header in Markdown / CSV
     latex: str  # header in LaTeX
-    digits: int = 1
+    digits: int | None = None  # None: enough decimals for 2 significant digits of the smallest value (>= 1)
 
 
 @dataclass
@@ -31,13 +31,23 @@ class Table:
     label: str = ""
     notes: list[str] = field(default_factory=list)
 
+    def _decimals(self, c: Column) -> int:
+        """The paper prints one decimal (5.2 m); small errors (a reference's 0.06 m) need more."""
+        if c.digits is not None:
+            return c.digits
+        vals = [abs(r[c.key]) for r in self.rows
+                if isinstance(r.get(c.key), float) and math.isfinite(r[c.key]) and r[c.key] != 0]
+        if not vals:
+            return 1
+        return max(1, min(4, 1 - math.floor(math.log10(min(vals)))))
+
     def _cell(self, row: dict, c: Column) -> str:
         v = row.get(c.key)
         if v is None or (isinstance(v, float) and not math.isfinite(v)):
             return "-"
         if isinstance(v, int):
             return str(v)
-        return f"{v:.{c.digits}f}"
+        return f"{v:.{self._decimals(c)}f}"
 
     def to_markdown(self) -> str:
         head = ["method"] + [c.text for c in self.columns]

@@ -50,3 +50,8 @@ def test_error_figure_shades_invalid_ranges():
     assert ax.get_xlabel() == "scan index" and len(ax.lines) == 1
     fig2 = figures.trajectory_figure(np.array([[0, 0, 1, 0]]), {"ref": np.zeros((3, 2)), "b": np.ones((3, 2))}, "ref")
     assert len(fig2.axes[0].collections) == 1
+
+
+def test_decimals_follow_the_smallest_value():
+    t3, _ = tables.validation_tables({"MCL": dict(rms_pos=0.0647, max_pos=0.30, rms_yaw_deg=1.24, max_yaw_deg=4.0)})
+    assert "| MCL | 0.065 | 0.30 |" in t3.to_markdown()  # two significant digits, as the journal's 0.30
