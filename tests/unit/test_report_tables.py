@@ -53,5 +53,5 @@ def test_error_figure_shades_invalid_ranges():
 
 
 def test_decimals_follow_the_smallest_value():
-    t3, _ = tables.validation_tables({"MCL": dict(rms_pos=0.0647, max_pos=0.30, rms_yaw_deg=1.24, max_yaw_deg=4.0)})
+    t3, _ = tables.validation_tables({"MCL": {"rms_pos": 0.0647, "max_pos": 0.30, "rms_yaw_deg": 1.24, "max_yaw_deg": 4.0}})
     assert "| MCL | 0.065 | 0.30 |" in t3.to_markdown()  # two significant digits, as the journal's 0.30
