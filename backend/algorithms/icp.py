@@ -141,10 +141,12 @@ def transform_change(T: np.ndarray) -> float:
 
 # ---------------------------------------------------------------- the loop
 
+PARALLEL_MIN_POINTS = 4000
+
 def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray | None = None,
         max_dist: float = 0.5, max_iter: int = 50, tol: float = 1e-6, min_pairs: int = 6,
         method: str = "point", tree: cKDTree | None = None, target_normals: np.ndarray | None = None,
-        workers: int = -1) -> IcpResult:
+        workers: int | None = None) -> IcpResult:
     """Register `source` (N, 3) to `target` (M, 3); returns the transform source -> target.
 
     `tree`: a prebuilt cKDTree over `target` (then `target` may be None), so that a
@@ -164,6 +166,9 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
     T = np.eye(4) if init is None else np.array(init, dtype=np.float64)
     if len(src) == 0:
         raise ValueError("icp: empty source")
+    if workers is None:
+        # scipy starts threads per query: worth it only for large batches (2-core machine).
+        workers = -1 if len(src) >= PARALLEL_MIN_POINTS else 1
     converged = False
     it = 0
     pairs, d = 0, np.zeros(0)

@@ -40,7 +40,7 @@ FRAME_ICP, FRAME_LUM = 1, 3
 class SlamConfig:
     voxel: float = 0.25  # data (source) reduction, m; 0 = none
     model_voxel: float = 0.1  # reduction of each scan as a model (pairwise target, LUM, map), m
-    stages: tuple = ((1.0, 30), (0.5, 50))  # ICP (distance limit m, iteration cap) coarse to fine
+    stages: tuple = ((0.5, 50),)  # ICP (distance limit m, iteration cap), coarse to fine
     tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
     method: str = "point"  # "point" (paper) or "plane"
     # metascan model
@@ -56,11 +56,14 @@ class SlamConfig:
     relax: str = "loop"  # "loop" (each detected loop, the paper) or "end" (once, at the end)
     relax_every: int = 10  # while a loop stays closed, relax again at most every N scans
     lum_max_dist: float = 0.5
-    lum_voxel: float = 0.25  # LUM data points per scan, m
+    lum_voxel: float = 0.5  # LUM data points per scan, m
+    lum_max_points: int = 1500  # at most this many LUM data points per scan (evenly spread subsample)
     lum_max_iter: int = 10
     lum_tol: float = 1e-4
     lum_min_pairs: int = 30
     min_pairs: int = 20  # below this ICP is not trusted: keep the odometry prediction
+    min_move: float = 0.0  # a scan becomes a graph node after this much motion (m) ...
+    min_turn: float = 0.0  # ... or turn (rad) from the last node; 0/0 = every scan (paper)
 
     @classmethod
     def for_scan_kind(cls, kind: str, **kw) -> "SlamConfig":
@@ -68,7 +71,8 @@ class SlamConfig:
         if kind == "2d":
             base = dict(voxel=0.05, model_voxel=0.0, stages=((0.5, 30), (0.2, 50)), map_voxel=0.05,
                         max_per_voxel=5, tile=5.0, margin=1.0, loop_dist=3.0, lum_max_dist=0.2,
-                        lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30, loop_2d=True)
+                        lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30, loop_2d=True,
+                        min_move=0.5, min_turn=np.radians(25.0), relax_every=20)
             base.update(kw)
             return cls(**base)
         return cls(**kw)
@@ -92,6 +96,7 @@ class SlamResult:
     icp_stats: dict  # per-scan arrays: iterations, pairs, rmse, converged
     relaxations: list = field(default_factory=list)  # per relaxation: step, iterations, seconds, ...
     config: dict = field(default_factory=dict)
+    nodes: np.ndarray | None = None  # scan indices that are graph nodes (all, unless min_move > 0)
 
 
 # ---------------------------------------------------------------- the metascan model
@@ -195,10 +200,15 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     stats = {"iterations": np.zeros(n, np.int32), "pairs": np.zeros(n, np.int64),
              "rmse": np.full(n, np.nan), "converged": np.zeros(n, bool), "fallback": np.zeros(n, bool)}
     max_dl = max(dl for dl, _ in cfg.stages)
-    model_pts: list[np.ndarray] = []  # each scan as a model, own frame
+    # Graph nodes: scans that moved at least min_move / min_turn from the last node (all
+    # scans by default, as in the paper). Other scans are registered against the last node
+    # (or the map) and then ride on it rigidly, so the graph of a slow 2D log stays small.
+    nodes: list[int] = []
+    attached: dict[int, tuple[int, np.ndarray]] = {}  # scan -> (node number, pose relative to the node)
+    model_pts: list[np.ndarray] = []  # per node: its scan as a model, own frame
     model_trees: list[cKDTree] = []
     lum_pts: list[np.ndarray] = []
-    edges: list[tuple[int, int]] = []
+    edges: list[tuple[int, int]] = []  # node numbers
     seq_edges: set = set()
     relaxations = []
     vmap = VoxelMap(cfg.map_voxel, cfg.max_per_voxel, cfg.tile) if metascan and not cfg.exact_metascan else None
@@ -206,12 +216,16 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     last_relax = -10 ** 9
     loop_open = False
 
-    def add_model(i: int):
+    def add_node(i: int):
+        nodes.append(i)
         mp = voxel_reduce(scans[i], cfg.model_voxel)
         model_pts.append(mp)
         model_trees.append(build_tree(mp) if (not metascan or use_lum) else None)
         if use_lum:
-            lum_pts.append(voxel_reduce(scans[i], cfg.lum_voxel))
+            lp = voxel_reduce(scans[i], cfg.lum_voxel)
+            if len(lp) > cfg.lum_max_points:
+                lp = lp[np.linspace(0, len(lp) - 1, cfg.lum_max_points).astype(int)]
+            lum_pts.append(lp)
         if metascan:
             g = _moved(T[i], mp)
             if vmap is not None:
@@ -219,8 +233,17 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             else:
                 exact_all.append(g)
 
+    def relax_now(step: int):
+        nonlocal T
+        Tn = _relax(T[nodes], edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes)
+        T[nodes] = Tn
+        for s_, (k_, rel) in attached.items():
+            T[s_] = Tn[k_] @ rel
+        if metascan:  # the map follows the relaxed poses
+            _rebuild_map(vmap, exact_all, Tn, model_pts, cfg)
+
     t0 = time.perf_counter()
-    add_model(0)
+    add_node(0)
     t_tot[0] = time.perf_counter() - t0
     if progress:
         progress(1)
@@ -228,6 +251,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         t_start = time.perf_counter()
         pred = T[i - 1] @ np.linalg.solve(O[i - 1], O[i])
         src = voxel_reduce(scans[i], cfg.voxel)
+        kf = nodes[-1]
         if metascan:
             g = _moved(pred, src)
             grow = max_dl + cfg.margin
@@ -240,9 +264,9 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
                 res, _ = _register(src, build_tree(local), pred, cfg)
             Ti = res.transform if res is not None else pred
         else:
-            rel0 = np.linalg.solve(T[i - 1], pred)
-            res, _ = _register(src, model_trees[i - 1], rel0, cfg)
-            Ti = T[i - 1] @ res.transform if res is not None else pred
+            rel0 = np.linalg.solve(T[kf], pred)
+            res, _ = _register(src, model_trees[-1], rel0, cfg)
+            Ti = T[kf] @ res.transform if res is not None else pred
         T[i] = Ti
         if res is not None:
             stats["iterations"][i], stats["pairs"][i] = res.iterations, res.pairs
@@ -250,64 +274,70 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         else:
             stats["fallback"][i] = True
         hist.append((i, i, Ti.copy(), FRAME_ICP))
-        edges.append((i - 1, i))
-        seq_edges.add((i - 1, i))
-        add_model(i)
+        rel = np.linalg.solve(T[kf], Ti)
+        is_node = (np.linalg.norm(rel[:3, 3]) >= cfg.min_move
+                   or geometry.rotation_angle(rel[:3, :3]) >= cfg.min_turn)
+        if not is_node:
+            attached[i] = (len(nodes) - 1, rel)
+        else:
+            add_node(i)
+            m = len(nodes) - 1
+            edges.append((m - 1, m))
+            seq_edges.add((m - 1, m))
         t_icp[i] = time.perf_counter() - t_start
-        if use_lum:
-            new = detect_loop_edges(T, i, cfg)
+        if use_lum and is_node:
+            new = detect_loop_edges(T[nodes], m, cfg)
             known = set(edges)
             new = [e for e in new if e not in known]
             edges.extend(new)
-            is_loop = any(i - j >= cfg.loop_min_gap for j, _ in new)
-            if cfg.relax == "loop" and is_loop and (not loop_open or i - last_relax >= cfg.relax_every):
+            is_loop = any(m - j >= cfg.loop_min_gap for j, _ in new)
+            if cfg.relax == "loop" and is_loop and (not loop_open or m - last_relax >= cfg.relax_every):
                 t1 = time.perf_counter()
-                T = _relax(T, i + 1, edges, model_pts, model_trees, lum_pts, seq_edges, cfg, relaxations, i, hist)
-                last_relax = i
-                if metascan:  # the map follows the relaxed poses
-                    _rebuild_map(vmap, exact_all, T, model_pts, i + 1, cfg)
+                relax_now(i)
+                last_relax = m
                 t_lum[i] = time.perf_counter() - t1
             loop_open = is_loop
         t_tot[i] = time.perf_counter() - t_start
         if progress:
             progress(1)
-    if use_lum and cfg.relax == "end" and n > 1:
+    if use_lum and cfg.relax == "end" and len(nodes) > 1:
         t1 = time.perf_counter()
-        T = _relax(T, n, edges, model_pts, model_trees, lum_pts, seq_edges, cfg, relaxations, n - 1, hist)
+        relax_now(n - 1)
         dt = time.perf_counter() - t1
         t_lum[-1] += dt
         t_tot[-1] += dt
+    if relaxations:  # scans riding on a node: their final pose closes their history
+        for s_ in attached:
+            hist.append((s_, n - 1, T[s_].copy(), FRAME_LUM))
+    node_arr = np.array(nodes, np.int64)
     return SlamResult(
         strategy=strategy, poses=geometry.matrix_to_pose(T),
         history_scan=np.array([h[0] for h in hist], np.int64), history_step=np.array([h[1] for h in hist], np.int64),
         history_poses=geometry.matrix_to_pose(np.array([h[2] for h in hist])),
         history_type=np.array([h[3] for h in hist], np.int8),
         timings={"icp": t_icp, "lum": t_lum, "total": t_tot},
-        edges=np.array(edges, np.int64).reshape(-1, 2), icp_stats=stats, relaxations=relaxations,
-        config=cfg.to_json())
+        edges=node_arr[np.array(edges, np.int64).reshape(-1, 2)], icp_stats=stats, relaxations=relaxations,
+        config=cfg.to_json(), nodes=node_arr)
 
 
-def _relax(T, m, edges, model_pts, model_trees, lum_pts, seq_edges, cfg, relaxations, step, hist):
-    """LUM over scans 0..m-1; records the relaxation and the moved poses."""
-    sub = [e for e in edges if e[0] < m and e[1] < m]
+def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes):
+    """LUM over all nodes so far; records the relaxation and the moved node poses."""
     t0 = time.perf_counter()
-    r = lum.relax(T[:m], sub, lum_pts[:m], model_trees[:m], max_dist=cfg.lum_max_dist, max_iter=cfg.lum_max_iter,
+    r = lum.relax(Tn, edges, lum_pts, model_trees, max_dist=cfg.lum_max_dist, max_iter=cfg.lum_max_iter,
                   tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges)
-    T = T.copy()
-    T[:m] = r.poses
-    relaxations.append({"step": int(step), "scans": int(m), "edges": len(sub), "edges_used": r.edges_used,
+    relaxations.append({"step": int(step), "nodes": len(Tn), "edges": len(edges), "edges_used": r.edges_used,
                         "iterations": r.iterations, "converged": r.converged, "changes": r.changes,
                         "seconds": time.perf_counter() - t0, "solve_seconds": r.solve_seconds,
                         "corr_seconds": r.corr_seconds})
-    for k in range(m):
-        hist.append((k, step, T[k].copy(), FRAME_LUM))
-    return T
+    for k, i in enumerate(nodes):
+        hist.append((i, step, r.poses[k].copy(), FRAME_LUM))
+    return r.poses
 
 
-def _rebuild_map(vmap, exact_all, T, model_pts, m, cfg):
+def _rebuild_map(vmap, exact_all, Tn, model_pts, cfg):
     if vmap is not None:
         vmap.tiles.clear()
-        for k in range(m):
-            vmap.add(_moved(T[k], model_pts[k]))
+        for k in range(len(Tn)):
+            vmap.add(_moved(Tn[k], model_pts[k]))
     else:
-        exact_all[:] = [_moved(T[k], model_pts[k]) for k in range(m)]
+        exact_all[:] = [_moved(Tn[k], model_pts[k]) for k in range(len(Tn))]

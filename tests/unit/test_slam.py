@@ -17,7 +17,7 @@ def run():
     P = square_path(24)
     scans = make_scans(W, P, rng, keep=0.4)
     O = drifting_odometry(P, rng)
-    cfg = slam.SlamConfig(loop_min_gap=10)
+    cfg = slam.SlamConfig(loop_min_gap=10, lum_voxel=0.25)  # the test world is sparse
     results = {s: slam.run_strategy(scans, O, s, cfg) for s in slam.STRATEGIES}
     return P, O, scans, results
 
