@@ -179,11 +179,11 @@ def main(argv=None):
         for peer, tp, ratio in res:
             text.append(f"| {case} | {name} | {ms(t)} | {peer} | {ms(tp)} | {ratio} |")
     text += ["", "Reading the figures:",
-             "- CARMEN: refpath checks every record (field counts, numbers, NaN/inf) at the cost of a bare "
+             ("- CARMEN: refpath checks every record (field counts, numbers, NaN/inf) at the cost of a bare "
              "split+float loop; half of the time is bz2 decompression. The speed target (intel.clf.bz2 in a "
-             "few seconds) holds in CPU time even on the loaded machine.",
-             "- ROS bag: the extra over rosbags' own loop is turning messages into arrays (LaserScan ranges, "
-             "odometry quaternions to Euler angles, static transforms).",
+             "few seconds) holds in CPU time even on the loaded machine."),
+             ("- ROS bag: the extra over rosbags' own loop is turning messages into arrays (LaserScan ranges, "
+             "odometry quaternions to Euler angles, static transforms)."),
              "- OSM: libosmium's C++ parser is faster on this 170 kB file; both are far below a second.",
              "- NMEA: refpath verifies every checksum and still beats pynmea2 per-sentence parsing.",
              "- pynmea2 and osmium are benchmark peers only (pip-installed into .venv, not dependencies).", ""]
