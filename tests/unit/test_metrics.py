@@ -294,6 +294,8 @@ def test_self_score_is_zero(seed):
     assert p["max_pos"] < 1e-8 and p["max_yaw_deg"] < 1e-6 and p["coverage"] == 1.0
     r = m.rpe(t, t)
     assert r["translation"]["max"] < 1e-8 and r["rotation_deg"]["max"] < 1e-6
+    k = m.kitti_segments(t, t, lengths=(5.0, 10.0), step=2, by="time")
+    assert k["n_segments"] > 0 and k["t_err_pct"] < 1e-6 and k["r_err_deg_per_m"] < 1e-6
     rel = m.relation_errors(t, (t.timestamps[:-5], t.timestamps[5:],
                                 g.matrix_to_pose(g.relative(t.matrices()[:-5], t.matrices()[5:]))))
     assert rel["trans_mean"] < 1e-8 and rel["rot_mean_deg"] < 1e-6
@@ -314,6 +316,12 @@ def test_rigid_motion_of_both_leaves_scores_unchanged(seed, G):
         assert b["rotation_deg"]["rmse"] == pytest.approx(a["rotation_deg"]["rmse"], rel=1e-6, abs=1e-6)
     a, b = m.rpe(ref, est, 2), m.rpe(ref2, est2, 2)
     assert b["translation"]["rmse"] == pytest.approx(a["translation"]["rmse"], rel=1e-6, abs=1e-8)
+    k1 = m.kitti_segments(ref, est, lengths=(10.0, 20.0), step=2, by="time")
+    k2 = m.kitti_segments(ref2, est2, lengths=(10.0, 20.0), step=2, by="time")
+    assert k1["n_segments"] == k2["n_segments"]
+    if k1["n_segments"]:
+        assert k2["t_err_pct"] == pytest.approx(k1["t_err_pct"], rel=1e-6, abs=1e-8)
+        assert k2["r_err_deg_per_m"] == pytest.approx(k1["r_err_deg_per_m"], rel=1e-6, abs=1e-8)
     # the paper's metric is planar: a motion in the plane (rotation about z) leaves it unchanged
     Tp = g.pose_to_matrix([G[0], G[1], G[2], 0.0, 0.0, G[5]])
     ref3 = m.apply_sim3(ref, Tp[:3, :3], Tp[:3, 3])
