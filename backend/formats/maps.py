@@ -633,9 +633,54 @@ def _geojson_text(seg, ids, heights, crs, offset) -> str:
 
 # ---------------------------------------------------------------- DXF
 
+def _float_code(c: int) -> bool:
+    return 10 <= c <= 59 or 110 <= c <= 149 or 210 <= c <= 239 or 460 <= c <= 469 or 1010 <= c <= 1059
+
+
+def _int_code(c: int) -> bool:
+    return 60 <= c <= 99 or 170 <= c <= 179 or 270 <= c <= 289 or 370 <= c <= 389 or 1060 <= c <= 1071
+
+
+def _check_dxf_tags(path: Path) -> None:
+    """Line-exact errors for ASCII DXF (ezdxf reports structure errors without a line).
+
+    A DXF is pairs of lines (group code, value); codes fix the value type.
+    """
+    with open(path, "rb") as f:
+        if f.read(22).startswith(b"AutoCAD Binary DXF"):
+            return
+    with open(path, encoding="utf-8", errors="replace") as f:
+        lines = f.read().splitlines()
+    if not any(ln.strip() for ln in lines):
+        raise FormatError(path, "empty file", line=1)
+    if len(lines) % 2 and lines[-1].strip() == "":
+        lines = lines[:-1]
+    for i in range(0, len(lines) - 1, 2):
+        code_s, value = lines[i].strip(), lines[i + 1].strip()
+        try:
+            code = int(code_s)
+        except ValueError:
+            raise FormatError(path, f"group code {code_s!r} is not an integer", line=i + 1) from None
+        if _float_code(code):
+            try:
+                v = float(value)
+            except ValueError:
+                raise FormatError(path, f"group code {code} needs a number, found {value!r}", line=i + 2) from None
+            if not math.isfinite(v):
+                raise FormatError(path, f"group code {code}: non-finite value", line=i + 2)
+        elif _int_code(code):
+            try:
+                int(value)
+            except ValueError:
+                raise FormatError(path, f"group code {code} needs an integer, found {value!r}", line=i + 2) from None
+    if len(lines) % 2 or (lines[-2].strip(), lines[-1].strip()) != ("0", "EOF"):
+        raise FormatError(path, "truncated: the file does not end with the EOF tag", line=len(lines))
+
+
 def _read_dxf(path: Path, crs, offset) -> MapFile:
     import ezdxf
 
+    _check_dxf_tags(path)
     try:
         doc = ezdxf.readfile(str(path))
     except ezdxf.DXFStructureError as e:

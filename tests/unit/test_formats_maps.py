@@ -313,12 +313,37 @@ def test_dxf_lines_and_lwpolylines(tmp_path):
     assert np.allclose(mf.map.segments[4:], TRI)
 
 
-def test_dxf_garbage(tmp_path):
-    p = tmp_path / "bad.dxf"
-    p.write_text("0\nSECTION\n2\nENTITIES\n0\nLINE\n10\nabc\n")
-    with pytest.raises(FormatError) as e:
+def _dxf_text(tmp_path):
+    import ezdxf
+
+    doc = ezdxf.new()
+    doc.modelspace().add_line((0, 0), (1, 1))
+    doc.saveas(tmp_path / "ok.dxf")
+    return (tmp_path / "ok.dxf").read_text().splitlines()
+
+
+def test_dxf_non_numeric_coordinate_names_line(tmp_path):
+    lines = _dxf_text(tmp_path)
+    k = max(i for i in range(0, len(lines) - 1, 2) if lines[i].strip() == "10")  # the LINE's start x
+    for bad, needle in (("abc", "needs a number"), ("nan", "non-finite")):
+        broken = lines[: k + 1] + [bad] + lines[k + 2:]
+        p = tmp_path / "bad.dxf"
+        p.write_text("\n".join(broken) + "\n")
+        with pytest.raises(FormatError) as e:
+            read_map(p)
+        assert e.value.line == k + 2 and needle in str(e.value)
+
+
+def test_dxf_truncated_and_empty(tmp_path):
+    lines = _dxf_text(tmp_path)
+    p = tmp_path / "cut.dxf"
+    p.write_text("\n".join(lines[: (len(lines) // 4) * 2]) + "\n")  # an even number of lines, half the file
+    with pytest.raises(FormatError, match="truncated|EOF") as e:
         read_map(p)
-    assert str(p) in str(e.value)
+    assert e.value.line is not None
+    p.write_text("")
+    with pytest.raises(FormatError, match="empty"):
+        read_map(p)
 
 
 def test_unknown_extension(tmp_path):
