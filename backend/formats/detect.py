@@ -114,6 +114,9 @@ def _describe_dir(p: Path) -> dict:
     traj = _try_trajectory(p)
     if traj is not None:
         return traj
+    files = {e.name: f for e in sorted(p.iterdir())[:500] if e.is_file() and (f := _quick_format(e))}
+    if files:
+        return {"format": "folder", "path": str(p), "n_files": len(files), "files": files}
     raise FormatError(p, "no supported data in this folder (uos scanNNN.3d, rts scan3d_0_N.3d, "
                          "scanNNN.frames/.pose, a ROS 2 bag or a refpath dataset)")
 
@@ -221,6 +224,36 @@ def _describe_file(p: Path) -> dict:
         return _describe_relations(p)
     raise FormatError(p, "not a file format refpath knows (point clouds, trajectories, maps, CARMEN logs, "
                          "relations, NMEA/GPS CSV, ROS bags)")
+
+
+def _quick_format(p: Path) -> str | None:
+    """The format of a file from its name and first lines only (for folder listings)."""
+    from . import maps, rosbag
+
+    name = p.name.lower()
+    if rosbag.is_bag(p):
+        return "rosbag"
+    if name.endswith(".relations"):
+        return "relations"
+    if re.search(r"\.clf(\.gz|\.bz2|\.xz)?$", name) or _sniff_carmen(p):
+        return "carmen"
+    if name.endswith((".nmea", ".gps")) or _sniff_nmea(p):
+        return "nmea"
+    if name.endswith(".csv") and _sniff_gps_csv(p):
+        return "gps-csv"
+    try:
+        fmt = maps.detect_map_format(p)
+        if fmt is None and not _is_pointcloud_name(p):
+            from .trajectories import detect_trajectory_format
+
+            fmt = detect_trajectory_format(p)
+        if fmt is None:
+            from .pointclouds import detect_pointcloud_format
+
+            fmt = detect_pointcloud_format(p)
+    except (ImportError, OSError, UnicodeDecodeError, ValueError):
+        return None
+    return fmt
 
 
 def _is_pointcloud_name(p: Path) -> bool:

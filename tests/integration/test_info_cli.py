@@ -151,3 +151,11 @@ def test_info_store_dataset_by_name(store_dir):
     assert d["format"] == "refpath-dataset" and d["name"] == "named" and d["n_points"] == 5
     r = runner.invoke(app, ["info", "no-such-name", "--json"])
     assert r.exit_code == 2
+
+
+def test_describe_plain_folder_lists_known_files(tmp_path):
+    (tmp_path / "walls.txt").write_text("0 0 1 0\n")
+    (tmp_path / "log.clf").write_text("ODOM 0 0 0 0 0 0 1.0 host 1.0\n")
+    (tmp_path / "notes.md").write_text("# hello\n")
+    d = describe(tmp_path)
+    assert d["format"] == "folder" and d["files"] == {"log.clf": "carmen", "walls.txt": "segments"}
