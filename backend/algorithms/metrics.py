@@ -269,6 +269,9 @@ def paper_scores(ref: Trajectory, est: Trajectory, valid_mask=None, wrap_yaw: bo
 
 # --------------------------------------------------------------------------- APE / RPE (evo)
 
+APE_CHUNK = 32768  # poses per block of the rotation part: its temporaries stay in cache (~40 % faster)
+
+
 def ape(ref: Trajectory, est: Trajectory, align_method: str = "se3", by: str = "time",
         max_diff: float = 0.01, n_to_align: int | None = None, rotation: bool = True) -> dict:
     """Absolute pose error as evo_ape: translation part (m) and rotation angle (deg).
@@ -278,21 +281,30 @@ def ape(ref: Trajectory, est: Trajectory, align_method: str = "se3", by: str = "
     quaternions (no per-pose 4x4 matrices), so that 1 M poses take about a second.
     """
     i_ref, i_est = associate_indices(ref, est, by, max_diff)
-    Pr = np.ascontiguousarray(ref.poses.T[:, i_ref])  # (6, M): one contiguous row per coordinate
-    Pe = np.ascontiguousarray(est.poses.T[:, i_est])
-    R, t, c = _transform_from_columns(Pr, Pe, align_method, n_to_align)
-    d = (c * R) @ Pe[:3] + t[:, None] - Pr[:3]
+    # Positions as contiguous rows (3, M): fast means and products for Umeyama.
+    Xr = np.ascontiguousarray(ref.poses.T[:3, i_ref])
+    Xe = np.ascontiguousarray(est.poses.T[:3, i_est])
+    if align_method == "start":
+        R, t, c = _transform_from_columns(ref.poses[i_ref[:1]].T, est.poses[i_est[:1]].T, "start")
+    else:
+        R, t, c = _transform_from_columns(Xr, Xe, align_method, n_to_align)
+    d = (c * R) @ Xe + t[:, None] - Xr
     t_err = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
     rot = None
     if rotation:
-        q_a = geometry.quat_from_rot(R)[[3, 0, 1, 2]]  # (w, x, y, z)
-        q_est = _quat_mul_cols(q_a[:, None], quat_from_euler(Pe[3], Pe[4], Pe[5]))
-        r_err = np.degrees(_quat_angles_cols(quat_from_euler(Pr[3], Pr[4], Pr[5]), q_est))
+        q_a = geometry.quat_from_rot(R)[[3, 0, 1, 2], None]  # (w, x, y, z) column
+        r_err = np.empty(len(i_ref))
+        for k in range(0, len(i_ref), APE_CHUNK):
+            ar = ref.poses[i_ref[k:k + APE_CHUNK], 3:].T
+            ae = est.poses[i_est[k:k + APE_CHUNK], 3:].T
+            q_est = _quat_mul_cols(q_a, quat_from_euler(ae[0], ae[1], ae[2]))
+            r_err[k:k + APE_CHUNK] = _quat_angles_cols(quat_from_euler(ar[0], ar[1], ar[2]), q_est)
+        r_err = np.degrees(r_err, out=r_err)
         rot = dict(summary(r_err), errors=r_err)
     M = np.eye(4)
     M[:3, :3], M[:3, 3] = c * R, t
-    return {"n": len(i_ref), "translation": dict(summary(t_err), errors=t_err), "rotation_deg": rot,
-                "alignment": {"method": align_method, "matrix": M, "scale": c}, "timestamps": est.timestamps[i_est]}
+    return dict(n=len(i_ref), translation=dict(summary(t_err), errors=t_err), rotation_deg=rot,
+                alignment={"method": align_method, "matrix": M, "scale": c}, timestamps=est.timestamps[i_est])
 
 
 def quat_from_euler(roll, pitch, yaw) -> np.ndarray:

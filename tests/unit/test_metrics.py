@@ -330,3 +330,16 @@ def test_rigid_motion_of_both_leaves_scores_unchanged(seed, G):
         p, q = m.paper_scores(ref, est, align_method=method), m.paper_scores(ref3, est3, align_method=method)
         assert q["rms_pos"] == pytest.approx(p["rms_pos"], rel=1e-6, abs=1e-8)
         assert q["rms_yaw_deg"] == pytest.approx(p["rms_yaw_deg"], rel=1e-6, abs=1e-6)
+
+
+def test_ape_rotation_blocks_give_the_same_numbers(monkeypatch):
+    rng = np.random.default_rng(7)
+    ref, est = random_traj(rng, 101), random_traj(rng, 101)
+    whole = m.ape(ref, est, "se3")["rotation_deg"]["errors"]
+    monkeypatch.setattr(m, "APE_CHUNK", 7)
+    blocks = m.ape(ref, est, "se3")["rotation_deg"]["errors"]
+    np.testing.assert_array_equal(whole, blocks)
+    # and both equal the matrix definition: angle of R_est_aligned^T R_ref
+    a = m.align(ref, est, "se3")
+    direct = np.degrees(m.rotation_angles(np.swapaxes(a.matrices()[:, :3, :3], 1, 2) @ ref.matrices()[:, :3, :3]))
+    np.testing.assert_allclose(whole, direct, atol=1e-9)
