@@ -303,8 +303,8 @@ def ape(ref: Trajectory, est: Trajectory, align_method: str = "se3", by: str = "
         rot = dict(summary(r_err), errors=r_err)
     M = np.eye(4)
     M[:3, :3], M[:3, 3] = c * R, t
-    return dict(n=len(i_ref), translation=dict(summary(t_err), errors=t_err), rotation_deg=rot,
-                alignment={"method": align_method, "matrix": M, "scale": c}, timestamps=est.timestamps[i_est])
+    return {"n": len(i_ref), "translation": dict(summary(t_err), errors=t_err), "rotation_deg": rot,
+                "alignment": {"method": align_method, "matrix": M, "scale": c}, "timestamps": est.timestamps[i_est]}
 
 
 def quat_from_euler(roll, pitch, yaw) -> np.ndarray:
