@@ -140,3 +140,20 @@ def test_report_reads_mcl_estimates_and_valid_ranges(tmp_path):
     assert not any("automatic suggestion" in note for note in d["notes"])
     r = runner.invoke(app, ["report", str(st.path("loop")), "--out", str(tmp_path / "c"), "--valid", "1-x"])
     assert r.exit_code == 2 and "1-x" in r.output
+
+
+def test_report_files_are_written_whole(tmp_path):
+    from backend.formats import report_files
+    from backend.reports import figures
+
+    p = report_files.write_text(tmp_path / "a" / "t.md", "hello\n")
+    assert p.read_text() == "hello\n" and [q.name for q in p.parent.iterdir()] == ["t.md"]
+    fig = figures.error_figure({"x": (np.arange(1, 4), np.ones(3))}, [(2, 2)])
+    paths = report_files.write_figure(fig, tmp_path / "f")
+    assert [q.suffix for q in paths] == [".png", ".svg"] and all(q.stat().st_size > 1000 for q in paths)
+    with pytest.raises(ValueError, match="figure format"):
+        report_files.write_figure(fig, tmp_path / "g", formats=("bmp",))
+    assert not list(tmp_path.glob("g*")) and not list(tmp_path.glob(".*tmp"))
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(ValueError, match="not a folder"):
+        report_files.write_report(None, tmp_path / "file")
