@@ -25,7 +25,7 @@ from ..errors import FormatError
 LASER_KINDS = ("FLASER", "RLASER", "ROBOTLASER1")
 # SICK scanners report "no echo" as their maximum reading (81.83 m, 81.91 m in the
 # Radish logs); FLASER records carry no maximum range, so readings at or beyond this
-# are dropped when records are turned into points.
+# are dropped when records are turned into points (CARMEN itself assumes 80 m).
 DEFAULT_MAX_RANGE = 80.0
 
 
@@ -155,11 +155,15 @@ def _count(path, lineno, tok, k, what):
 
 
 def _default_angles(n: int) -> np.ndarray:
-    # FLASER carries no angles: a 180° field of view from right to left, n beams spread over
-    # it end to end (as the ROS conversion of the same logs does: increment pi/(n-1)).
+    """FLASER/RLASER carry no angles: CARMEN's own guess (logtools, carmen_laser_guess_fov /
+    _angle_increment) for a SICK LMS: start at -90 degrees; 180/181 beams at 1 degree,
+    360/361 at 0.5, 400/401 at 0.25 (the 180-, 360- and 400-beam logs drop the last beam);
+    any other count spread over 180 degrees end to end."""
     if n <= 1:
-        return np.zeros(n, np.float32)
-    return (-math.pi / 2 + np.arange(n) * (math.pi / (n - 1))).astype(np.float32)
+        return np.full(n, -math.pi / 2, np.float32)
+    inc = {180: 1.0, 181: 1.0, 360: 0.5, 361: 0.5, 400: 0.25, 401: 0.25}.get(n)
+    step = math.radians(inc) if inc is not None else math.pi / (n - 1)
+    return (-math.pi / 2 + np.arange(n) * step).astype(np.float32)
 
 
 def read_carmen(path) -> CarmenLog:

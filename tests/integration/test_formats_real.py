@@ -63,7 +63,15 @@ def test_aces_log_and_bag_agree(aces_log):
     ds_bag = bag_to_dataset(c, "aces-bag")
     ds_log = carmen_to_dataset(log, "aces-log")
     assert ds_bag.manifest.n_scans == ds_log.manifest.n_scans == 7374
-    assert np.allclose(ds_bag.scans[100], ds_log.scans[100], atol=1e-3)
+    # Beam angles: the bag spreads 180 beams over 180 degrees (increment pi/179); CARMEN's
+    # own reader uses 1 degree steps from -90 (the last beam of 181 dropped). Same ranges;
+    # directions agree at the right end and drift apart to 1 degree at the left end.
+    s = c.laser["/scan"]
+    assert s.angles[0][0] == pytest.approx(log.angles[0][0], abs=1e-6)
+    assert np.abs(s.angles[0] - log.angles[0]).max() == pytest.approx(np.radians(1.0), abs=1e-3)
+    a, b = ds_bag.scans[100], ds_log.scans[100]
+    assert a.shape == b.shape
+    assert np.allclose(np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1), atol=1e-4)
 
 
 def test_aces_bag_counts_from_index():

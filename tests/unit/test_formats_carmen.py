@@ -47,13 +47,21 @@ def test_reads_all_record_kinds(tmp_path, compress):
     assert log.odom_timestamps.tolist() == [1.0, 1.1]
     assert np.allclose(log.odom_poses[1], [0.1, 0, 0.01])
     assert np.allclose(log.ranges[0], [1, 2, 3])
-    # FLASER: 180 degrees from right to left, end to end
+    # FLASER with an unusual beam count: 180 degrees from right to left, end to end
     assert log.angles[0][0] == pytest.approx(-math.pi / 2) and log.angles[0][-1] == pytest.approx(math.pi / 2)
     assert np.allclose(log.angles[2], [-1.0, -0.5, 0.0])  # ROBOTLASER1 start + i * res
     assert log.max_ranges[2] == 30.0 and np.isnan(log.max_ranges[0])
     assert np.allclose(log.laser_poses[0], [1, 2, 0.5])
     assert log.params == {"robot_frontlaser_offset": "0.0"}
     assert log.lines.tolist() == [5, 8, 9]
+
+
+@pytest.mark.parametrize("n,last_deg", [(180, 89.0), (181, 90.0), (360, 89.5), (361, 90.0), (401, 10.0)])
+def test_flaser_angles_follow_carmen(tmp_path, n, last_deg):
+    p = tmp_path / "log.clf"
+    p.write_text(_flaser([1.0] * n))
+    a = read_carmen(p).angles[0]
+    assert np.degrees(a[0]) == pytest.approx(-90.0) and np.degrees(a[-1]) == pytest.approx(last_deg, abs=1e-4)
 
 
 def test_points_drop_invalid_and_move_to_robot_frame(tmp_path):
