@@ -70,9 +70,11 @@ class MclConfig:
     global_sigma: float = 1.0
     global_roughening: tuple[float, float, float] = (0.3, 0.3, np.deg2rad(3.0))  # per scan at global_sigma
     global_min_particles: int = 2000  # never fewer while the global phase lasts
+    global_boost: int = 10  # candidate poses per particle tried against the first scan
     global_inject: float = 0.05  # share of particles replaced by free-space guesses per scan
     global_settle: int = 6  # scans of one concentrated mode that end the global phase
     global_settle_spread: float = 0.5  # m
+    global_settle_fit: float = 0.5  # share of virtual-scan points on mapped walls at the estimate
     # Diagnostics.
     landmark_tolerance: float = 0.5  # m: a point at most this far from a wall is a landmark
     mode_cell: float = 1.0  # m: particles in touching cells of this size are one mode
@@ -281,6 +283,21 @@ def _initial_particles(cfg: MclConfig, field_: DistanceField, rng: np.random.Gen
     return np.column_stack([xy, rng.uniform(-np.pi, np.pi, len(xy))])
 
 
+def _boost(particles, pts, sensor: _SensorModel, cfg: MclConfig, rng) -> np.ndarray:
+    """Prior boosting for global localisation: try global_boost times more poses (jittered
+    copies of the free-space sample with fresh yaws) against a subsample of the first
+    scan and keep the particle count, drawn by their tempered likelihood."""
+    k = int(cfg.global_boost)
+    cand = np.repeat(particles, k, axis=0)
+    cand[:, :2] += rng.normal(0.0, 0.5, (len(cand), 2))
+    cand[:, 2] = rng.uniform(-np.pi, np.pi, len(cand))
+    sub = pts[rng.choice(len(pts), min(len(pts), 40), replace=False)]
+    ll = np.concatenate([sensor.log_likelihood(cand[j:j + 100_000], sub) for j in range(0, len(cand), 100_000)])
+    zero = np.zeros(len(cand))
+    beta = _temper(zero, ll, cfg.global_min_ess * len(particles))
+    return cand[_systematic(_normalise(beta * ll), len(particles), rng)]
+
+
 def _motion(particles: np.ndarray, u: np.ndarray, cfg: MclConfig, rng: np.random.Generator) -> np.ndarray:
     """Apply increment u = (dx, dy, dyaw) in each particle's frame, with noise."""
     n = len(particles)
@@ -340,6 +357,8 @@ def run_mcl(virtual_scans: Sequence[np.ndarray], odometry_increments: np.ndarray
     sensor = _SensorModel(map_field, cfg.global_sigma if global_phase else cfg.sigma, cfg.outlier_weight,
                           cfg.likelihood_exponent)
     settled = 0
+    if global_phase and cfg.global_boost > 1 and n and len(virtual_scans[0]):
+        particles = _boost(particles, np.asarray(virtual_scans[0], np.float64).reshape(-1, 2), sensor, cfg, rng)
 
     est = np.zeros((n, 3))
     cov = np.zeros((n, 3, 3))
@@ -395,7 +414,9 @@ def run_mcl(virtual_scans: Sequence[np.ndarray], odometry_increments: np.ndarray
             new_sigma = float(np.clip(0.5 * spread, cfg.sigma, cfg.global_sigma))
             if abs(new_sigma - sensor.sigma) > 0.05 * sensor.sigma or (new_sigma == cfg.sigma != sensor.sigma):
                 sensor.set_sigma(new_sigma, cfg.outlier_weight, cfg.likelihood_exponent)
-            concentrated = modes[i] == 1 and spread < cfg.global_settle_spread
+            # settled: one concentrated mode whose scan fits the map (a wrong mode fits worse)
+            fits = npts[i] > 0 and lms[i] >= cfg.global_settle_fit * npts[i]
+            concentrated = modes[i] == 1 and spread < cfg.global_settle_spread and fits
             settled = settled + 1 if concentrated else 0
             cand = particles[_systematic(w, len(particles), rng)]
             if settled >= cfg.global_settle:
@@ -404,7 +425,8 @@ def run_mcl(virtual_scans: Sequence[np.ndarray], odometry_increments: np.ndarray
                 m = cfg.n_particles
             else:
                 need = kld_bound(_n_bins(cand, cfg.kld_bin), cfg.kld_epsilon, cfg.kld_z)
-                m = int(np.clip(need, cfg.global_min_particles, len(particles)))
+                # shrink at most by half per scan: alternatives survive a few more scans
+                m = int(np.clip(need, max(cfg.global_min_particles, len(particles) // 2), len(particles)))
             particles = cand[rng.choice(len(cand), m, replace=False)] if m < len(cand) else cand
             logw = np.zeros(len(particles))
             resampled[i] = True

@@ -122,7 +122,9 @@ class ClassifyConfig:
     wall_min_elongation: float = 0.08  # l2 / l1: rejects lines (poles, trunk edges)
     wall_cell: float = 0.5  # m, 2D column size for the continuity test
     min_wall_run: float = 3.0  # m of vertically continuous candidates in a column
-    min_cover: float = 0.6  # share of a tall column's height covered by runs
+    min_wall_length: float = 1.5  # m, horizontal extent of a group of tall columns near the sensor
+    length_check_range: float = 20.0  # m, where columns are dense enough for that test
+    max_wall_base: float = 2.5  # m above ground: lowest point of a wall's run near the sensor
     run_gap: float = 0.6  # m, largest gap inside a run near the sensor
     run_gap_per_m: float = 0.035  # m of gap allowed per metre of range (1 deg beams, x2)
     min_range: float = 0.0  # m, points closer (horizontally) are OTHER (the robot itself)
@@ -131,8 +133,8 @@ class ClassifyConfig:
         return asdict(self)
 
 
-def ground_mask(points, normals, cfg: ClassifyConfig) -> np.ndarray:
-    """Points near the local lowest surface on near-horizontal patches."""
+def ground_height(points, cfg: ClassifyConfig) -> np.ndarray:
+    """Per point: its height above the local ground (the lowest points around it)."""
     p = np.asarray(points)
     ij = np.floor(p[:, :2] / cfg.ground_cell).astype(np.int64)
     ij -= ij.min(axis=0)
@@ -141,40 +143,65 @@ def ground_mask(points, normals, cfg: ClassifyConfig) -> np.ndarray:
     np.minimum.at(zmin, (ij[:, 0], ij[:, 1]), p[:, 2])
     # The ground under a car or a hedge is hidden; its height comes from the neighbours.
     ref = ndimage.minimum_filter(zmin, size=cfg.ground_window, mode="nearest")
-    h = p[:, 2] - ref[ij[:, 0], ij[:, 1]]
+    return p[:, 2] - ref[ij[:, 0], ij[:, 1]]
+
+
+def ground_mask(points, normals, cfg: ClassifyConfig, height=None) -> np.ndarray:
+    """Points near the local lowest surface on near-horizontal patches."""
+    h = ground_height(points, cfg) if height is None else height
     near = h <= cfg.ground_tol
     flat = np.abs(normals[:, 2]) >= cfg.ground_min_nz
     return near & (flat | (h <= 0.5 * cfg.ground_tol))
 
 
-def _column_runs(cols, z, gap):
+def _continuous_runs(cols, z, gap, base):
     """Per point: the height of its run (a sequence of one column's points sorted by z
-    with no step above the allowed gap), and its column's coverage: summed run heights
-    over the column's height."""
+    with no step larger than the allowed gap) and the lowest `base` value of the run."""
     order = np.lexsort((z, cols))
     c, zz, g = cols[order], z[order], gap[order]
-    new_col = np.ones(len(c), dtype=bool)
-    new_col[1:] = c[1:] != c[:-1]
-    new = new_col.copy()
-    new[1:] |= np.diff(zz) > np.maximum(g[1:], g[:-1])
+    new = np.ones(len(c), dtype=bool)
+    new[1:] = (c[1:] != c[:-1]) | (np.diff(zz) > np.maximum(g[1:], g[:-1]))
     run = np.cumsum(new) - 1
-    col = np.cumsum(new_col) - 1
-    nr, nc = run[-1] + 1, col[-1] + 1
-    rlo, rhi = np.full(nr, np.inf), np.full(nr, -np.inf)
-    np.minimum.at(rlo, run, zz)
-    np.maximum.at(rhi, run, zz)
-    clo, chi = np.full(nc, np.inf), np.full(nc, -np.inf)
-    np.minimum.at(clo, col, zz)
-    np.maximum.at(chi, col, zz)
-    run_h = rhi - rlo
-    col_of_run = col[new]
-    covered = np.bincount(col_of_run, weights=run_h, minlength=nc)
-    cover = covered / np.maximum(chi - clo, 1e-9)
-    h_out, c_out, e_out = np.empty(len(c)), np.empty(len(c)), np.empty(len(c))
-    h_out[order] = run_h[run]
-    c_out[order] = cover[col]
-    e_out[order] = (chi - clo)[col]
-    return h_out, c_out, e_out
+    zlo = np.full(run[-1] + 1, np.inf)
+    zhi = np.full(run[-1] + 1, -np.inf)
+    blo = np.full(run[-1] + 1, np.inf)
+    np.minimum.at(zlo, run, zz)
+    np.maximum.at(zhi, run, zz)
+    np.minimum.at(blo, run, base[order])
+    h, b = np.empty(len(c)), np.empty(len(c))
+    h[order] = (zhi - zlo)[run]
+    b[order] = blo[run]
+    return h, b
+
+
+def _long_enough(xy, tall, rng_xy, cfg: ClassifyConfig) -> np.ndarray:
+    """False for tall columns near the sensor that belong to a narrow object (a tree
+    trunk running into its crown, a pole): a wall continues sideways. Far away the
+    columns are too sparse to tell, so the test applies within cfg.length_check_range."""
+    keep = np.ones(len(xy), dtype=bool)
+    near = tall & (rng_xy <= cfg.length_check_range)
+    if not near.any():
+        return keep
+    cell = cfg.wall_cell
+    ij = np.floor(xy[near] / cell).astype(np.int64)
+    lo = ij.min(axis=0)
+    ij -= lo
+    occ = np.zeros(tuple(ij.max(axis=0) + 1), dtype=bool)
+    occ[ij[:, 0], ij[:, 1]] = True
+    # columns up to one empty cell apart belong together
+    labels, k = ndimage.label(ndimage.binary_dilation(occ, np.ones((3, 3), bool)), np.ones((3, 3), bool))
+    lab = labels[ij[:, 0], ij[:, 1]]
+    ext = np.zeros(k + 1)
+    for axis in (0, 1):
+        mn = np.full(k + 1, np.inf)
+        mx = np.full(k + 1, -np.inf)
+        np.minimum.at(mn, lab, ij[:, axis])
+        np.maximum.at(mx, lab, ij[:, axis])
+        ext += ((mx - mn + 1) * cell) ** 2
+    ok = np.sqrt(ext) >= cfg.min_wall_length
+    idx = np.flatnonzero(near)
+    keep[idx] = ok[lab]
+    return keep
 
 
 def classify_reduced(points, cfg: ClassifyConfig | None = None):
@@ -185,13 +212,16 @@ def classify_reduced(points, cfg: ClassifyConfig | None = None):
     if len(p) < 3:
         return cls, np.zeros((len(p), 3))
     normals, ev = local_pca(p, cfg.k)
-    ground = ground_mask(p, normals, cfg)
+    hgt = ground_height(p, cfg)
+    ground = ground_mask(p, normals, cfg, hgt)
     cls[ground] = CLASS_GROUND
     l1 = np.maximum(ev[:, 0], 1e-12)
     rng_xy = np.hypot(p[:, 0], p[:, 1])
     cand = (~ground & (np.abs(normals[:, 2]) <= cfg.wall_max_nz)
             & (np.sqrt(np.maximum(ev[:, 2], 0.0)) <= cfg.wall_max_thickness + cfg.wall_thickness_per_m * rng_xy)
-            & (ev[:, 1] / l1 >= cfg.wall_min_elongation))
+            # Far away the k neighbours come from one vertical scan line, so a wall looks
+            # linear there too: the test against poles applies near the sensor only.
+            & ((ev[:, 1] / l1 >= cfg.wall_min_elongation) | (rng_xy > cfg.length_check_range)))
     if cfg.min_range > 0:
         cand &= rng_xy >= cfg.min_range
     idx = np.flatnonzero(cand)
@@ -204,11 +234,12 @@ def classify_reduced(points, cfg: ClassifyConfig | None = None):
             ij = np.floor((p[idx, :2] + shift) / cfg.wall_cell).astype(np.int64)
             ij -= ij.min(axis=0)
             col = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
-            run_h, cover, extent = _column_runs(col, p[idx, 2], gap)
-            # A tall continuous run, or a tall column mostly covered (a wall partly hidden
-            # behind balconies); stacked parapets cover about a third of their column.
-            tall |= (run_h >= cfg.min_wall_run) | ((extent >= 2 * cfg.min_wall_run) & (cover >= cfg.min_cover)
-                                                  & (run_h >= 0.5 * cfg.min_wall_run))
+            run_h, run_base = _continuous_runs(col, p[idx, 2], gap, hgt[idx])
+            # near the sensor a wall is seen down to (almost) the ground; a tree crown
+            # with near-vertical facets starts metres above it
+            tall |= (run_h >= cfg.min_wall_run) & ((run_base <= cfg.max_wall_base)
+                                                   | (rng_xy[idx] > cfg.length_check_range))
+        tall &= _long_enough(p[idx, :2], tall, rng_xy[idx], cfg)
         cls[idx[tall]] = CLASS_WALL
     return cls, normals
 
