@@ -75,6 +75,13 @@ def _dataset_summary(d: dict, store, name) -> dict:
     out = {"format": "refpath-dataset", **d}
     out.setdefault("n_scans", d.get("n_scans"))
     arrays = d.get("arrays", {})
+    # Beams per scan as the sensor records them (simulated datasets put it in the manifest),
+    # else the mean number of stored points.
+    pps = (d.get("extra") or {}).get("points_per_scan")
+    if pps is None and d.get("n_scans") and d.get("n_points"):
+        pps = int(round(d["n_points"] / d["n_scans"]))
+    if pps is not None:
+        out.setdefault("points_per_scan", int(pps))
 
     def rows(key):
         a = arrays.get(key)
