@@ -152,3 +152,22 @@ def test_gps_csv_header_missing_lat(tmp_path):
     with pytest.raises(FormatError, match="lat") as e:
         read_gps_csv(p)
     assert e.value.line == 1
+
+
+def test_latlon_text_round_trip_property(tmp_path):
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from backend.formats.nmea import _fmt_latlon, _latlon
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.floats(-89.9999, 89.9999), st.floats(-179.9999, 179.9999))
+    def check(lat, lon):
+        a, h = _fmt_latlon(lat, True)
+        b, g = _fmt_latlon(lon, False)
+        assert abs(_latlon("x", 1, a, h, True) - lat) < 1e-8
+        assert abs(_latlon("x", 1, b, g, False) - lon) < 1e-8
+
+    check()
+    # minutes that round up to 60 carry into the degrees
+    assert _fmt_latlon(52.99999999999, True) == ("5300.0000000", "N")
