@@ -39,8 +39,9 @@ test: setup
 	@if [ -f frontend/package.json ]; then (cd frontend && npm test --silent); fi
 	$(PY) -m pytest $(PYTEST_ARGS)
 
+# `make bench` lists the benchmarks; `make bench B=metrics` runs one.
 bench: setup
-	$(PY) -m bench
+	$(PY) -m bench $(B)
 
 lint:
 	$(VENV)/bin/ruff check backend tests bench

@@ -1,0 +1,1 @@
+"""Side-by-side benchmarks against peers; results in docs/benchmarks.md."""
