@@ -66,15 +66,39 @@ def db_url(request, tmp_path) -> Iterator[str]:
         yield request.getfixturevalue("pg_database")
 
 
+# Each test module imports these fixtures, and pytest then keeps one copy per module even
+# for session scope; the expensive things are therefore shared through this module's
+# globals (it is imported once) and released when the last copy is torn down.
+_shared: dict[str, object] = {}
+_users: dict[str, int] = {}
+
+
+def _acquire(key: str, make):
+    if key not in _shared:
+        _shared[key] = make()
+    _users[key] = _users.get(key, 0) + 1
+    return _shared[key]
+
+
+def _release(key: str, close) -> None:
+    _users[key] -= 1
+    if _users[key] == 0:
+        close(_shared.pop(key))
+
+
 @pytest.fixture(scope="session")
-def sqlite_template(tmp_path_factory) -> str:
+def sqlite_template(tmp_path_factory) -> Iterator[str]:
     """A migrated SQLite file, copied for each test (much faster than migrating each time)."""
     from backend.db import dispose_engines, migrate
 
-    path = tmp_path_factory.mktemp("tmpl") / "template.db"
-    migrate.upgrade(f"sqlite:///{path}")
-    dispose_engines()
-    return str(path)
+    def make():
+        path = tmp_path_factory.mktemp("tmpl") / "template.db"
+        migrate.upgrade(f"sqlite:///{path}")
+        dispose_engines()
+        return str(path)
+
+    yield _acquire("sqlite_template", make)
+    _release("sqlite_template", lambda _p: None)
 
 
 @pytest.fixture(scope="session")
@@ -82,12 +106,14 @@ def pg_template(postgres_url) -> Iterator[str]:
     """A migrated PostgreSQL database, used as the TEMPLATE of each test's database."""
     from backend.db import migrate
 
-    url = make_pg_database(postgres_url)
-    migrate.upgrade(url)
-    try:
-        yield make_url(url).database
-    finally:
-        drop_pg_database(postgres_url, url)
+    def make():
+        url = make_pg_database(postgres_url)
+        migrate.upgrade(url)
+        return url
+
+    url = _acquire("pg_template", make)
+    yield make_url(url).database
+    _release("pg_template", lambda u: drop_pg_database(postgres_url, u))
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
@@ -204,18 +230,24 @@ def add_dataset_row(settings, name: str = "campus-mini", n_scans: int = 100, hid
 @pytest.fixture(scope="session")
 def dask_client():
     """One real LocalCluster with two worker processes for the whole test session."""
-    import logging
 
-    from distributed import Client, LocalCluster
+    def make():
+        import logging
 
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
-    client = Client(cluster)
-    try:
-        yield client
-    finally:
+        from distributed import Client, LocalCluster
+
+        cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                               silence_logs=logging.ERROR)
+        return Client(cluster), cluster
+
+    def close(pair):
+        client, cluster = pair
         client.close()
         cluster.close()
+
+    client, _cluster = _acquire("dask", make)
+    yield client
+    _release("dask", close)
 
 
 @pytest.fixture

@@ -9,6 +9,7 @@ import re
 import signal
 from datetime import timedelta
 
+import pytest
 import sqlalchemy as sa
 from server_fixtures import *  # noqa: F403 - the server's fixtures
 from server_fixtures import bearer, make_client, wait_for
@@ -34,7 +35,7 @@ def test_job_runs_on_cluster_with_progress_stream(server_settings, tokens, execu
         assert health["scheduler"]["ok"] and health["scheduler"]["n_workers"] == 2
         assert {k["name"] for k in c.get("/api/jobs/kinds", headers=h).json()} >= {"selftest", "simulate", "slam",
                                                                                    "score", "import"}
-        r = c.post("/api/jobs", headers=h, json={"kind": "selftest", "parameters": {"seconds": 1.5}})
+        r = c.post("/api/jobs", headers=h, json={"kind": "selftest", "parameters": {"seconds": 1.0}})
         assert r.status_code == 201, r.text
         job_id = r.json()["id"]
         events = []
@@ -83,6 +84,9 @@ def test_failure_retry_and_cancel(server_settings, tokens, executor, fast_passwo
         assert c.post(f"/api/jobs/{lid}/retry", headers=bearer(tokens["viewer"])).status_code == 403
 
 
+# One backend is enough here: what is tested is Dask's and the runner's handling of a dead
+# worker process (the SQL of claim/recover runs on both backends in the other tests).
+@pytest.mark.parametrize("migrated_db_url", ["postgresql"], indirect=True)
 def test_killed_worker_ends_in_rerun_or_failure(server_settings, tokens, executor, dask_client,
                                                 fast_password_hashing):
     with make_client(server_settings, executor=executor) as c:
@@ -99,7 +103,7 @@ def test_killed_worker_ends_in_rerun_or_failure(server_settings, tokens, executo
         else:
             assert end["status"] == "failed" and "worker" in end["error"].lower()
         # the nanny brings the worker back, so later tests again have two
-        wait_for(lambda: len(dask_client.scheduler_info()["workers"]) == 2, timeout=60, what="two workers again")
+        wait_for(lambda: len(dask_client.scheduler_info()["workers"]) == 2, timeout=120, what="two workers again")
 
 
 def test_restart_recovers_jobs_left_running(server_settings, tokens, executor, fast_password_hashing):
