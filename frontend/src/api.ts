@@ -1,0 +1,173 @@
+// The server's REST API as the UI uses it: JSON with the session cookie plus the CSRF
+// header on state-changing requests, and raw little-endian arrays (shape and dtype in
+// headers) for everything bulky.
+
+export interface User {
+  id: number;
+  username: string;
+  role: string;
+}
+
+export interface Dataset {
+  id: number;
+  name: string;
+  n_scans: number;
+  hidden: boolean;
+  manifest: Record<string, unknown>;
+}
+
+export interface TrajectoryInfo {
+  id: number;
+  kind: string;
+  method: string;
+  run_id: string;
+  n_poses: number;
+  meta: Record<string, unknown>;
+}
+
+export interface ServerRange {
+  first: number;
+  last: number;
+  label: "valid" | "invalid";
+  comment?: string;
+}
+
+export interface Annotation {
+  id: number;
+  trajectory_id: number;
+  user_id: number;
+  username: string;
+  state: string;
+  version: number;
+  ranges: ServerRange[];
+  review_comment: string;
+  updated_at: string;
+}
+
+export interface Consensus {
+  quorum: number;
+  n_scans: number;
+  n_valid: number;
+  ranges: [number, number][];
+  annotation_ids: number[];
+  agreement: Record<string, unknown>;
+  votes_valid?: number[];
+  votes_invalid?: number[];
+}
+
+export class ApiError extends Error {
+  constructor(
+    readonly status: number,
+    message: string,
+    readonly body: Record<string, unknown>,
+  ) {
+    super(message);
+  }
+}
+
+export interface NumArray {
+  data: Float32Array | Float64Array | Int32Array | Uint8Array;
+  shape: number[];
+}
+
+let csrf: string | null = null;
+
+export function setCsrf(token: string | null): void {
+  csrf = token;
+}
+
+async function errorOf(r: Response): Promise<ApiError> {
+  let body: Record<string, unknown> = {};
+  try {
+    body = (await r.json()) as Record<string, unknown>;
+  } catch {
+    /* not JSON */
+  }
+  const detail = typeof body.detail === "string" ? body.detail : `${r.status} ${r.statusText}`;
+  return new ApiError(r.status, detail, body);
+}
+
+export async function request<T>(method: string, url: string, body?: unknown): Promise<T> {
+  const headers: Record<string, string> = { Accept: "application/json" };
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  if (method !== "GET" && csrf) headers["X-CSRF-Token"] = csrf;
+  const r = await fetch(url, {
+    method,
+    headers,
+    body: body === undefined ? undefined : JSON.stringify(body),
+    credentials: "same-origin",
+  });
+  if (!r.ok) throw await errorOf(r);
+  if (r.status === 204) return undefined as T;
+  return (await r.json()) as T;
+}
+
+export const get = <T>(url: string) => request<T>("GET", url);
+export const post = <T>(url: string, body?: unknown) => request<T>("POST", url, body ?? {});
+export const put = <T>(url: string, body: unknown) => request<T>("PUT", url, body);
+
+const TYPED: Record<string, (b: ArrayBuffer) => NumArray["data"]> = {
+  float32: (b) => new Float32Array(b),
+  float64: (b) => new Float64Array(b),
+  int32: (b) => new Int32Array(b),
+  uint8: (b) => new Uint8Array(b),
+  bool: (b) => new Uint8Array(b),
+};
+
+export function parseArray(buf: ArrayBuffer, shapeHeader: string | null, dtype: string | null): NumArray {
+  const make = TYPED[dtype ?? "float32"];
+  if (!make) throw new Error(`array dtype ${dtype} not supported by the UI`);
+  const data = make(buf);
+  const shape = (shapeHeader ?? String(data.length))
+    .split(",")
+    .filter((s) => s.trim() !== "")
+    .map(Number);
+  return { data, shape };
+}
+
+export async function getArray(url: string): Promise<NumArray> {
+  const r = await fetch(url, { credentials: "same-origin" });
+  if (!r.ok) throw await errorOf(r);
+  return parseArray(await r.arrayBuffer(), r.headers.get("X-Array-Shape"), r.headers.get("X-Array-Dtype"));
+}
+
+/** The array, or null when the server answers 404 (not there, or no such endpoint yet). */
+export async function getArrayOrNull(url: string): Promise<NumArray | null> {
+  try {
+    return await getArray(url);
+  } catch (e) {
+    if (e instanceof ApiError && (e.status === 404 || e.status === 405)) return null;
+    throw e;
+  }
+}
+
+export async function getOrNull<T>(url: string): Promise<T | null> {
+  try {
+    return await get<T>(url);
+  } catch (e) {
+    if (e instanceof ApiError && (e.status === 404 || e.status === 405)) return null;
+    throw e;
+  }
+}
+
+export async function me(): Promise<User | null> {
+  try {
+    const r = await get<{ user: User; csrf_token: string | null }>("/api/auth/me");
+    setCsrf(r.csrf_token);
+    return r.user;
+  } catch (e) {
+    if (e instanceof ApiError && e.status === 401) return null;
+    throw e;
+  }
+}
+
+export async function login(username: string, password: string): Promise<User> {
+  const r = await post<{ user: User; csrf_token: string }>("/api/auth/login", { username, password });
+  setCsrf(r.csrf_token);
+  return r.user;
+}
+
+export async function logout(): Promise<void> {
+  await post("/api/auth/logout");
+  setCsrf(null);
+}

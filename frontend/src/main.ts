@@ -1,0 +1,59 @@
+// Entry: a page per `?page=` (datasets, workspace, results, submissions), the scan in the
+// hash (#scan=198) so deep links survive reloads; login first when there is no session.
+import "./style.css";
+import { type User, logout, me } from "./api";
+import { h } from "./dom";
+import { loginPage } from "./pages/login";
+import { datasetsPage } from "./pages/datasets";
+import { workspacePage } from "./pages/workspace";
+import { resultsPage } from "./pages/results";
+import { submissionsPage } from "./pages/submissions";
+
+export function pageUrl(page: string, ds?: string, hash = ""): string {
+  const q = new URLSearchParams({ page, ...(ds ? { ds } : {}) });
+  return `/?${q.toString()}${hash}`;
+}
+
+function header(user: User, ds: string | null): HTMLElement {
+  return h(
+    "header",
+    { class: "top" },
+    h("strong", {}, "refpath"),
+    h("a", { href: pageUrl("datasets") }, "Datasets"),
+    ds ? h("a", { href: pageUrl("workspace", ds) }, `Workspace: ${ds}`) : null,
+    ds ? h("a", { href: pageUrl("results", ds) }, "Results") : null,
+    ds ? h("a", { href: pageUrl("submissions", ds) }, "Submissions") : null,
+    h("span", { class: "grow" }),
+    h("span", { "data-testid": "whoami" }, `${user.username} (${user.role})`),
+    h("button", {
+      onclick: async () => {
+        await logout();
+        location.href = "/";
+      },
+    }, "Log out"),
+  );
+}
+
+async function start(): Promise<void> {
+  const root = document.getElementById("app")!;
+  const user = await me();
+  if (!user) {
+    loginPage(root, () => location.reload());
+    return;
+  }
+  const q = new URLSearchParams(location.search);
+  const page = q.get("page") ?? "datasets";
+  const ds = q.get("ds");
+  const body = h("main");
+  root.replaceChildren(header(user, ds), body);
+  if (page === "workspace" && ds) {
+    body.style.padding = "0";
+    await workspacePage(body, user, ds);
+  } else if (page === "results" && ds) await resultsPage(body, user, ds);
+  else if (page === "submissions" && ds) await submissionsPage(body, user, ds);
+  else await datasetsPage(body, user);
+}
+
+start().catch((e) => {
+  document.getElementById("app")!.replaceChildren(h("main", {}, h("p", { class: "error" }, `Error: ${e.message ?? e}`)));
+});

@@ -1,0 +1,170 @@
+// The workspace's map: deck.gl in an OrthographicView over the local metric map frame
+// (x east, y north, metres; flipY off so north is up). Static layers (map, paths) keep
+// their data objects between frames so deck.gl does not re-upload them when the scan
+// changes; only the small per-scan layers get new data.
+import { Deck, OrthographicView, type Layer } from "@deck.gl/core";
+import { LineLayer, PathLayer, ScatterplotLayer } from "@deck.gl/layers";
+
+export interface PathSpec {
+  id: string;
+  path: Float32Array; // x0 y0 x1 y1 ...
+  colour: [number, number, number];
+  width: number;
+  visible: boolean;
+}
+
+export interface ScanFrame {
+  points: Float32Array | null; // map frame, x y ...
+  colours: Uint8Array | null; // rgb per point
+  particles: Float32Array | null; // map frame x y ...
+  ellipse: [number, number][] | null;
+  pose: [number, number, number] | null;
+  selection: Float32Array | null; // path of the selected range on the reference path
+}
+
+export class MapView {
+  readonly deck: Deck<OrthographicView>;
+  private staticLayers: Layer[] = [];
+  private mapLayer: Layer | null = null;
+  private waiters: (() => void)[] = [];
+  frames = 0;
+
+  constructor(parent: HTMLDivElement, bounds: [number, number, number, number]) {
+    const [x0, y0, x1, y1] = bounds;
+    const w = parent.clientWidth || 800;
+    const h = parent.clientHeight || 600;
+    const zoom = Math.log2(Math.min(w / Math.max(1, x1 - x0), h / Math.max(1, y1 - y0)) * 0.9);
+    this.deck = new Deck({
+      parent,
+      views: new OrthographicView({ id: "map", flipY: false, controller: true }),
+      initialViewState: { target: [(x0 + x1) / 2, (y0 + y1) / 2, 0], zoom, minZoom: -4, maxZoom: 8 },
+      controller: true,
+      layers: [],
+      useDevicePixels: true,
+      onAfterRender: () => {
+        this.frames++;
+        const ws = this.waiters;
+        this.waiters = [];
+        for (const w of ws) w();
+      },
+      getTooltip: null as never,
+    });
+  }
+
+  setMap(segments: Float32Array): void {
+    this.mapLayer = new LineLayer({
+      id: "map",
+      data: {
+        length: segments.length / 4,
+        attributes: {
+          getSourcePosition: { value: segments, size: 2, stride: 16, offset: 0 },
+          getTargetPosition: { value: segments, size: 2, stride: 16, offset: 8 },
+        },
+      },
+      getColor: [70, 80, 100],
+      getWidth: 1.5,
+      widthUnits: "pixels",
+    });
+  }
+
+  setPaths(paths: PathSpec[]): void {
+    this.staticLayers = paths.map(
+      (p) =>
+        new PathLayer({
+          id: `path-${p.id}`,
+          data: [p],
+          getPath: (d: PathSpec) => d.path as unknown as number[],
+          positionFormat: "XY",
+          getColor: p.colour,
+          getWidth: p.width,
+          widthUnits: "pixels",
+          visible: p.visible,
+          jointRounded: true,
+        }),
+    );
+  }
+
+  /** Draw a frame with the given per-scan content; resolves once deck.gl has rendered it. */
+  render(f: ScanFrame): Promise<void> {
+    const dynamic: Layer[] = [];
+    if (f.selection && f.selection.length >= 4)
+      dynamic.push(
+        new PathLayer({
+          id: "selection",
+          data: [f.selection],
+          getPath: (d: Float32Array) => d as unknown as number[],
+          positionFormat: "XY",
+          getColor: [255, 170, 0, 200],
+          getWidth: 7,
+          widthUnits: "pixels",
+        }),
+      );
+    if (f.particles && f.particles.length)
+      dynamic.push(
+        new ScatterplotLayer({
+          id: "particles",
+          data: { length: f.particles.length / 2, attributes: { getPosition: { value: f.particles, size: 2 } } },
+          getFillColor: [150, 80, 220, 110],
+          getRadius: 1.6,
+          radiusUnits: "pixels",
+        }),
+      );
+    if (f.ellipse)
+      dynamic.push(
+        new PathLayer({
+          id: "ellipse",
+          data: [f.ellipse],
+          getPath: (d: [number, number][]) => d,
+          getColor: [150, 80, 220],
+          getWidth: 2,
+          widthUnits: "pixels",
+        }),
+      );
+    if (f.points && f.points.length && f.colours)
+      dynamic.push(
+        new ScatterplotLayer({
+          id: "scan",
+          data: {
+            length: f.points.length / 2,
+            attributes: {
+              getPosition: { value: f.points, size: 2 },
+              getFillColor: { value: f.colours, size: 3, normalized: true },
+            },
+          },
+          getRadius: 2.6,
+          radiusUnits: "pixels",
+        }),
+      );
+    if (f.pose) {
+      const [x, y, yaw] = f.pose;
+      dynamic.push(
+        new LineLayer({
+          id: "heading",
+          data: [0],
+          getSourcePosition: () => [x, y],
+          getTargetPosition: () => [x + 3 * Math.cos(yaw), y + 3 * Math.sin(yaw)],
+          getColor: [220, 30, 30],
+          getWidth: 3,
+          widthUnits: "pixels",
+        }),
+        new ScatterplotLayer({
+          id: "pose",
+          data: [0],
+          getPosition: () => [x, y],
+          getFillColor: [220, 30, 30],
+          getLineColor: [255, 255, 255],
+          stroked: true,
+          lineWidthUnits: "pixels",
+          getLineWidth: 1.5,
+          getRadius: 6,
+          radiusUnits: "pixels",
+        }),
+      );
+    }
+    return new Promise((resolve) => {
+      this.waiters.push(resolve);
+      this.deck.setProps({ layers: [...(this.mapLayer ? [this.mapLayer] : []), ...this.staticLayers, ...dynamic] });
+      this.deck.redraw("scan");
+    });
+  }
+}

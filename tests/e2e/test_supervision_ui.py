@@ -1,0 +1,150 @@
+"""The supervision workspace in a real browser against a real `refpath serve`: keyboard
+marking, submit, two supervisors reaching a consensus, a 409 resolved by merging."""
+
+from __future__ import annotations
+
+import json
+
+from .harness import login
+
+DS = "campus-mini"
+VIEW = {"width": 1200, "height": 760}
+
+
+def _open(browser, server, user, hash_="#scan=40"):
+    ctx = browser.new_context(viewport=VIEW)
+    page = ctx.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    login(page, server, user, DS, hash_)
+    page.wait_for_function("window.__refpath && window.__refpath.ready", timeout=30_000)
+    return ctx, page, errors
+
+
+def _scan(page) -> int:
+    return int(page.get_attribute("[data-testid=scan-status]", "data-scan"))
+
+
+def _wait_saved(page):
+    page.wait_for_function(
+        "document.querySelector('[data-testid=my-state]')?.textContent.includes('saved')"
+        " && !document.querySelector('[data-testid=my-state]').textContent.includes('saving')", timeout=10_000)
+
+
+def _my_annotation(page, traj: int) -> dict:
+    anns = page.evaluate(f"""async () => {{
+        const me = await (await fetch('/api/auth/me')).json();
+        const all = await (await fetch('/api/datasets/{DS}/annotations?trajectory_id={traj}')).json();
+        return all.filter(a => a.user_id === me.user.id);
+    }}""")
+    assert len(anns) == 1, anns
+    return anns[0]
+
+
+def _invalid(a: dict) -> list[list[int]]:
+    return [[r["first"], r["last"]] for r in a["ranges"] if r["label"] == "invalid"]
+
+
+def _mark(page, first: int, last: int):
+    """Go to `first` and `last` with the keyboard (Shift+arrows for tens) and label invalid."""
+    def go(target: int):
+        while _scan(page) != target:
+            d = target - _scan(page)
+            page.keyboard.press(("Shift+" if abs(d) >= 10 else "") + ("ArrowRight" if d > 0 else "ArrowLeft"))
+    go(first)
+    page.keyboard.press("[")
+    go(last)
+    page.keyboard.press("]")
+    page.wait_for_selector(f"[data-testid=selection]:has-text('selection {first}–{last}')")
+    page.keyboard.press("i")
+    _wait_saved(page)
+
+
+def test_supervisors_mark_submit_and_agree(server, browser, artifacts):
+    ctx_a, ann, errors_a = _open(browser, server, "ann")
+    assert _scan(ann) == 40  # the deep link
+    ann.keyboard.press("ArrowRight")
+    assert _scan(ann) == 41
+    ann.keyboard.press("Shift+ArrowLeft")
+    assert _scan(ann) == 31
+    assert "#scan=31" in ann.url
+    _mark(ann, 50, 60)
+    a = _my_annotation(ann, server.trajectory_id)
+    assert _invalid(a) == [[50, 60]]
+    assert a["ranges"][0] == {"first": 1, "last": 49, "label": "valid", "comment": ""}
+    ann.fill("[data-testid=comment]", "MCL off the walls by a metre")
+    ann.click("[data-testid=save-comment]")
+    _wait_saved(ann)
+    ann.screenshot(path=str(artifacts / "workspace-marked.png"))
+    ann.click("[data-testid=submit]")
+    ann.wait_for_selector("[data-testid=my-state]:has-text('submitted')")
+    a = _my_annotation(ann, server.trajectory_id)
+    assert a["state"] == "submitted"
+    assert [r["comment"] for r in a["ranges"] if r["label"] == "invalid"] == ["MCL off the walls by a metre"]
+
+    # A second supervisor in a second browser context: marks, undoes, marks again, submits.
+    ctx_b, bob, errors_b = _open(browser, server, "bob", "#scan=20")
+    _mark(bob, 30, 33)
+    bob.keyboard.press("Control+z")
+    _wait_saved(bob)
+    assert _invalid(_my_annotation(bob, server.trajectory_id)) == []
+    bob.keyboard.press("Control+Shift+z")
+    _wait_saved(bob)
+    assert _invalid(_my_annotation(bob, server.trajectory_id)) == [[30, 33]]
+    bob.keyboard.press("Control+z")
+    _wait_saved(bob)
+    _mark(bob, 48, 60)
+    bob.click("[data-testid=submit]")
+    bob.wait_for_selector("[data-testid=my-state]:has-text('submitted')")
+
+    # Both see the consensus (48-49 are contested 1:1, so not valid): 120 - 13 valid.
+    for page in (ann, bob):
+        page.wait_for_selector("[data-testid=consensus]:has-text('107 of 120 scans valid, from 2 annotation')",
+                               timeout=10_000)
+    ann.wait_for_selector("[data-testid=consensus]:has-text('contested: 48–49')")
+    ann.keyboard.press("?")
+    ann.wait_for_selector("[data-testid=help]:has-text('undo / redo')")
+    ann.screenshot(path=str(artifacts / "workspace-help.png"))
+    ann.keyboard.press("Escape")
+    ann.click("[data-testid=help]")
+    ann.screenshot(path=str(artifacts / "workspace-consensus.png"))
+    assert errors_a == [] and errors_b == []
+    ctx_a.close()
+    ctx_b.close()
+
+
+def test_conflicting_edit_shows_409_and_merges(server, browser, artifacts):
+    ctx_1, tab1, _ = _open(browser, server, "ann", "#scan=90")
+    if tab1.locator("button:has-text('Reopen')").count():
+        tab1.click("button:has-text('Reopen')")
+        tab1.wait_for_selector("[data-testid=my-state]:has-text('draft')")
+    # The same supervisor in another window marks 100-105 meanwhile.
+    ctx_2, tab2, _ = _open(browser, server, "ann", "#scan=95")
+    _mark(tab2, 100, 105)
+    # Back in the first window (still at the old version): the edit gets a 409.
+    tab1.keyboard.press("ArrowRight")
+    tab1.keyboard.press("i")
+    try:
+        tab1.wait_for_selector("[data-testid=conflict]", timeout=10_000)
+    except Exception:
+        tab1.screenshot(path=str(artifacts / "conflict-fail.png"))
+        raise
+    text = tab1.inner_text("[data-testid=conflict]")
+    assert "changed meanwhile" in text and "Merge" in text
+    tab1.screenshot(path=str(artifacts / "workspace-conflict.png"))
+    tab1.click("[data-testid=merge]")
+    tab1.wait_for_selector("[data-testid=conflict]", state="detached")
+    _wait_saved(tab1)
+    a = _my_annotation(tab1, server.trajectory_id)
+    assert _invalid(a) == [[50, 60], [91, 91], [100, 105]], json.dumps(a["ranges"])
+    ctx_1.close()
+    ctx_2.close()
+
+
+def test_viewer_sees_but_cannot_mark(server, browser):
+    ctx, page, errors = _open(browser, server, "vic")
+    page.keyboard.press("i")
+    page.wait_for_selector(".toast:has-text('your role cannot mark ranges')")
+    assert page.is_disabled("[data-testid=submit]")
+    assert errors == []
+    ctx.close()
