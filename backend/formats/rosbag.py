@@ -110,6 +110,17 @@ def _errors():
     return (AnyReaderError, R1, R2, SerdeError, KeyError, ValueError, EOFError, AssertionError)
 
 
+def _index(r) -> dict:
+    counts, types = {}, {}
+    for c in r.connections:
+        counts[c.topic] = counts.get(c.topic, 0) + int(c.msgcount)
+        types[c.topic] = c.msgtype
+    start = r.start_time / 1e9 if r.connections else None
+    end = r.end_time / 1e9 if r.connections else None
+    return {"ros_version": 2 if r.is2 else 1, "counts": counts, "msgtypes": types, "start_time": start,
+            "end_time": end}
+
+
 def describe_bag(path) -> dict:
     """Topics, types and counts from the bag index, without decoding messages."""
     path = Path(path)
@@ -117,16 +128,9 @@ def describe_bag(path) -> dict:
         raise FileNotFoundError(f"{path}: no such file")
     try:
         with _reader(path) as r:
-            counts, types = {}, {}
-            for c in r.connections:
-                counts[c.topic] = counts.get(c.topic, 0) + int(c.msgcount)
-                types[c.topic] = c.msgtype
-            start = r.start_time / 1e9 if r.connections else None
-            end = r.end_time / 1e9 if r.connections else None
-            ros = 2 if r.is2 else 1
+            return _index(r)
     except _errors() as e:
         raise FormatError(path, f"not a readable ROS bag: {type(e).__name__}: {e}") from None
-    return {"ros_version": ros, "counts": counts, "msgtypes": types, "start_time": start, "end_time": end}
 
 
 def _stamp(msg, t_ns: int) -> float:
@@ -167,17 +171,19 @@ def read_bag(path, topics=None, progress=None) -> BagContents:
     progress: optional callable(n) called with the number of messages decoded since the last call.
     """
     path = Path(path)
-    info = describe_bag(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
     want = set(topics) if topics is not None else None
-    if want is not None and (missing := want - set(info["counts"])):
-        raise FormatError(path, f"no topic(s) {', '.join(sorted(missing))} in the bag "
-                                f"(has {', '.join(sorted(info['counts']))})")
-    out = BagContents(str(path), info["ros_version"], info["counts"], info["msgtypes"],
-                      info["start_time"], info["end_time"])
     acc: dict[str, dict] = {}
     topic, k = "", 0
     try:
-        with _reader(path) as r:
+        with _reader(path) as r:  # opened once: rosbags builds its decoders per open
+            info = _index(r)
+            if want is not None and (missing := want - set(info["counts"])):
+                raise FormatError(path, f"no topic(s) {', '.join(sorted(missing))} in the bag "
+                                        f"(has {', '.join(sorted(info['counts']))})")
+            out = BagContents(str(path), info["ros_version"], info["counts"], info["msgtypes"],
+                              info["start_time"], info["end_time"])
             conns = [c for c in r.connections
                      if (c.msgtype in SUPPORTED and (want is None or c.topic in want))
                      or (c.msgtype == TFMESSAGE and "static" in c.topic)]
@@ -222,8 +228,10 @@ def read_bag(path, topics=None, progress=None) -> BagContents:
                 if progress is not None:
                     progress(1)
     except _errors() as e:
+        if not topic:
+            raise FormatError(path, f"not a readable ROS bag: {type(e).__name__}: {e}") from None
         raise FormatError(path, f"cannot decode message: {type(e).__name__}: {e}",
-                          field=f"{topic} message {k}" if topic else None) from None
+                          field=f"{topic} message {k}") from None
 
     for topic, a in acc.items():
         typ = out.msgtypes[topic]

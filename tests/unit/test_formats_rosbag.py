@@ -88,7 +88,7 @@ class _Msgs:
         return G[rosbag.TFMESSAGE](transforms=[tr])
 
 
-def _write_bag(path, ros: int, with_cloud=True):
+def _write_bag(path, ros: int, with_cloud=True, mcap=False):
     m = _Msgs(ros)
     msgs = []
     for k in range(3):
@@ -106,8 +106,8 @@ def _write_bag(path, ros: int, with_cloud=True):
         from rosbags.rosbag1 import Writer
         w = Writer(path)
     else:
-        from rosbags.rosbag2 import Writer
-        w = Writer(path, version=8)
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        w = Writer(path, version=8, storage_plugin=StoragePlugin.MCAP if mcap else StoragePlugin.SQLITE3)
     with w:
         conns = {}
         for topic, typ, t, msg in msgs:
@@ -117,10 +117,18 @@ def _write_bag(path, ros: int, with_cloud=True):
     return path
 
 
-@pytest.fixture(params=[1, 2], ids=["ros1", "ros2"])
-def bag(request, tmp_path):
-    p = tmp_path / ("test.bag" if request.param == 1 else "test_ros2")
-    return _write_bag(p, request.param), request.param
+# Module scope: rosbags generates its decoders on every open (~0.5 s), so bags are
+# written and decoded once per variant.
+@pytest.fixture(scope="module", params=["ros1", "ros2", "ros2-mcap"])
+def bag(request, tmp_path_factory):
+    ros = 1 if request.param == "ros1" else 2
+    p = tmp_path_factory.mktemp(request.param) / ("test.bag" if ros == 1 else "test_ros2")
+    return _write_bag(p, ros, mcap=request.param.endswith("mcap")), ros
+
+
+@pytest.fixture(scope="module")
+def contents(bag):
+    return read_bag(bag[0])
 
 
 def test_describe_counts_without_decoding(bag):
@@ -131,9 +139,8 @@ def test_describe_counts_without_decoding(bag):
     assert d["msgtypes"]["/scan"] == rosbag.LASERSCAN
 
 
-def test_read_bag_decodes_every_kind(bag):
-    path, _ = bag
-    c = read_bag(path)
+def test_read_bag_decodes_every_kind(contents):
+    c = contents
     s = c.laser["/scan"]
     assert len(s) == 3 and s.timestamps[1] == pytest.approx(100.1)
     pts = s.points(0)  # inf, 20 m > range_max and 0.05 < range_min are dropped
@@ -157,9 +164,8 @@ def test_read_bag_topic_selection(bag):
         read_bag(path, topics=["/nope"])
 
 
-def test_bag_to_dataset_3d_and_2d(bag):
-    path, _ = bag
-    c = read_bag(path)
+def test_bag_to_dataset_3d_and_2d(contents):
+    c = contents
     ds = bag_to_dataset(c, "b3")  # PointCloud2 first
     assert ds.manifest.scan_kind == "3d" and ds.manifest.n_scans == 3
     assert ds.manifest.crs == "EPSG:31467"  # GPS in Hannover -> the paper's frame
@@ -200,10 +206,17 @@ def test_empty_bag_file(tmp_path):
 
 
 def test_import_bag_decodes_only_what_it_uses(bag):
-    path, _ = bag
-    ds = rosbag.import_bag(path, "imp")
-    assert ds.manifest.scan_kind == "3d" and ds.manifest.extra["topics"]["scans"] == "/points"
+    path, ros = bag
+    if ros == 1:  # the default choice: PointCloud2 before LaserScan
+        ds = rosbag.import_bag(path, "imp")
+        assert ds.manifest.scan_kind == "3d" and ds.manifest.extra["topics"]["scans"] == "/points"
     ds2 = rosbag.import_bag(path, "imp2", scan_topic="/scan", gps_topic="/fix")
     assert ds2.manifest.scan_kind == "2d" and ds2.gps is not None and len(ds2.odometry) == 3
     with pytest.raises(FormatError, match="/nope"):
         rosbag.import_bag(path, "x", scan_topic="/nope")
+
+
+def test_mcap_file_on_its_own(tmp_path):
+    folder = _write_bag(tmp_path / "m", 2, mcap=True)
+    (f,) = folder.glob("*.mcap")
+    assert rosbag.is_bag(f) and describe_bag(f)["counts"]["/scan"] == 3
