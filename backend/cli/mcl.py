@@ -190,7 +190,8 @@ def register(app: typer.Typer) -> None:
                         summary["yaw_rms_deg_outside_designed"] = sc2.get("yaw_rms_deg")
             if not no_store:
                 rid = run_id or f"mcl-s{seed}-{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}"
-                meta = {**summary, "mcl_config": out["result"].config, "virtual_scan_config": vcfg.to_json(),
+                meta = {**summary, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                        "mcl_config": out["result"].config, "virtual_scan_config": vcfg.to_json(),
                         "supervision_config": scfg.to_json(), "signal_names": list(out["signals"])}
                 summary["run_id"] = rid
                 summary["artifact"] = str(store.write_artifact(name, "mcl", rid, artifact_arrays(out), meta))
@@ -203,3 +204,76 @@ def register(app: typer.Typer) -> None:
             if "run_id" in summary:
                 msg += f"; stored as {summary['run_id']}"
             err_console.print(msg)
+
+    @run_app.command("map-icp")
+    def run_map_icp_cmd(
+        dataset: str = typer.Argument(..., help="Dataset: a store name or a dataset folder."),
+        mcl_run: str = typer.Option(None, "--mcl-run", help="MCL artifact to start from (default: the latest)."),
+        every: int = typer.Option(1, "--every", help="Only every k-th scan (the metascan then holds those)."),
+        variants: str = typer.Option("map,metascan,metascan-noground", "--variants",
+                                     help="Comma list of map, metascan, metascan-noground."),
+        max_dist: float = typer.Option(1.0, "--max-dist", help="ICP distance limit, m."),
+        run_id: str = typer.Option(None, "--run-id", help="Artifact name (default: map-icp and UTC time)."),
+        no_store: bool = typer.Option(False, "--no-store", help="Do not store the run as an artifact."),
+        json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
+        quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    ) -> None:
+        """Validate an MCL reference with 3D map ICP (the journal's Tables III/IV): scans against the
+        extruded map, metascan map ICP, and metascan map ICP without ground points."""
+        from ..algorithms import map_icp as mi
+        from ..store import resolve_dataset
+
+        chosen = [v.strip() for v in variants.split(",") if v.strip()]
+        bad = [v for v in chosen if v not in ("map", "metascan", "metascan-noground")]
+        if bad or not chosen:
+            fail(f"--variants: unknown {bad or variants!r}; choose from map, metascan, metascan-noground")
+        if every < 1:
+            fail("--every must be at least 1")
+        with user_errors():
+            store, name = resolve_dataset(dataset)
+            runs = store.list_artifacts(name, "mcl") if store.exists(name) else []
+            if mcl_run is None:
+                if not runs:
+                    raise ValueError(f"dataset {name!r} has no MCL run: run `refpath run mcl {dataset}` first")
+                mcl_run = sorted(runs, key=lambda r: ((r.get("meta") or {}).get("created", ""), r["run_id"]))[-1]["run_id"]
+            arrays, _ = store.read_artifact(name, "mcl", mcl_run, keys=["estimates"])
+            est = np.asarray(arrays["estimates"])
+            ds = store.read_dataset(name, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
+            if ds.scans is None or ds.map is None:
+                raise ValueError(f"dataset {name!r}: map ICP needs scans and a map")
+            n = len(est)
+            sel = np.arange(0, n, every)
+            stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
+            init = _scan_poses(stream, ds.scan_timestamps[sel]) if stream is not None else np.zeros((len(sel), 6))
+            init[:, [0, 1, 5]] = est[sel]
+            scans = [ds.scans[int(i)] for i in sel]
+            summary = {"dataset": name, "mcl_run": mcl_run, "n_scans": int(len(sel)), "every": every, "variants": {}}
+            out_arrays = {"scan_index": sel}
+            m = ds.map
+            for v in chosen:
+                cfg = mi.MapIcpConfig(max_dist=max_dist, remove_ground=(v == "metascan-noground"))
+                fn = mi.map_icp if v == "map" else mi.metascan_map_icp
+                with progress_bar(f"{v} map ICP on {name}", len(sel), enabled=not quiet) as advance:
+                    r = fn(scans, init, m.segments, m.building_ids, m.building_heights, cfg, progress=advance)
+                entry = {"covered": int(r.covered.sum()), "seconds": round(r.seconds, 2),
+                         "vs_mcl": mi.compare(est[sel], r.poses)}
+                if ds.truth is not None:
+                    entry["vs_truth"] = mi.compare(ds.truth.poses[sel][:, [0, 1, 5]], r.poses)
+                summary["variants"][v] = entry
+                key = v.replace("-", "_")
+                out_arrays.update({f"{key}_poses": r.poses, f"{key}_covered": r.covered, f"{key}_rmse": r.rmse})
+            if ds.truth is not None:
+                six = np.zeros((len(sel), 6))
+                six[:, [0, 1, 5]] = est[sel]
+                summary["mcl_vs_truth"] = mi.compare(ds.truth.poses[sel][:, [0, 1, 5]], six)
+            if not no_store:
+                rid = run_id or f"map-icp-{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}"
+                summary["run_id"] = rid
+                summary["artifact"] = str(store.write_artifact(name, "map-icp", rid, out_arrays, dict(summary)))
+        if json_out:
+            print_json(summary)
+        else:
+            for v, e in summary["variants"].items():
+                s = e["vs_mcl"]
+                err_console.print(f"{v}: {e['covered']} scans, vs MCL sigma {s['sigma_m']:.3f} m, "
+                                  f"max {s['max_m']:.3f} m, yaw {s['sigma_yaw_deg']:.2f} deg")
