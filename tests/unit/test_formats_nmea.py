@@ -154,20 +154,16 @@ def test_gps_csv_header_missing_lat(tmp_path):
     assert e.value.line == 1
 
 
-def test_latlon_text_round_trip_property(tmp_path):
-    from hypothesis import given, settings
-    from hypothesis import strategies as st
-
+def test_latlon_text_round_trip_property():
     from backend.formats.nmea import _fmt_latlon, _latlon
 
-    @settings(max_examples=300, deadline=None)
-    @given(st.floats(-89.9999, 89.9999), st.floats(-179.9999, 179.9999))
-    def check(lat, lon):
+    rng = np.random.default_rng(7)
+    lats = np.r_[rng.uniform(-89.9999, 89.9999, 1000), 0.0, -0.0, 1e-9, 52.3888, 89.99999999]
+    lons = np.r_[rng.uniform(-179.9999, 179.9999, 1000), 0.0, -0.0, -1e-9, 9.7113, 179.99999999]
+    for lat, lon in zip(lats, lons):
         a, h = _fmt_latlon(lat, True)
         b, g = _fmt_latlon(lon, False)
         assert abs(_latlon("x", 1, a, h, True) - lat) < 1e-8
         assert abs(_latlon("x", 1, b, g, False) - lon) < 1e-8
-
-    check()
     # minutes that round up to 60 carry into the degrees
     assert _fmt_latlon(52.99999999999, True) == ("5300.0000000", "N")
