@@ -36,23 +36,53 @@ def load(log: str):
 
 
 def odometry_at_scans(ds) -> np.ndarray:
-    return ds.odometry.at_times(ds.scan_timestamps)
+    from backend.algorithms.baselines import stream_at_scans
+
+    return stream_at_scans(ds.odometry, ds.scan_timestamps, "odometry").poses
 
 
-def run(log: str, strategies, n_scans=None, **overrides):
+def select_scans(odo: np.ndarray, min_move: float, min_turn: float) -> np.ndarray:
+    """Indices of the scans after which the odometry moved min_move (m) or turned min_turn (rad):
+    a robot standing or creeping adds nothing but time. The relation metric interpolates
+    the poses at the skipped scans' timestamps."""
+    keep = [0]
+    for i in range(1, len(odo)):
+        a, b = odo[keep[-1]], odo[i]
+        if np.hypot(*(b[:2] - a[:2])) >= min_move or abs(np.angle(np.exp(1j * (b[5] - a[5])))) >= min_turn:
+            keep.append(i)
+    return np.array(keep)
+
+
+def attach_skipped(poses_sel: np.ndarray, sel: np.ndarray, odo: np.ndarray) -> np.ndarray:
+    """Poses of all scans: a skipped scan is its last selected scan moved by the odometry since."""
+    from backend.algorithms import geometry as g
+
+    O = g.pose_to_matrix(odo)
+    P = g.pose_to_matrix(poses_sel)
+    last = np.searchsorted(sel, np.arange(len(odo)), side="right") - 1
+    out = P[last] @ np.linalg.solve(O[sel[last]], O)
+    return g.matrix_to_pose(out)
+
+
+def run(log: str, strategies, n_scans=None, min_move=0.1, min_turn=np.radians(5.0), **overrides):
     ds, rel = load(log)
     n = ds.manifest.n_scans if n_scans is None else min(n_scans, ds.manifest.n_scans)
-    scans = [np.asarray(ds.scans[i], dtype=np.float64) for i in range(n)]
-    init = odometry_at_scans(ds)[:n]
+    init_all = odometry_at_scans(ds)[:n]
+    sel = select_scans(init_all, min_move, min_turn) if min_move > 0 else np.arange(n)
+    print(f"{log}: {len(sel)} of {n} scans (odometry moved >= {min_move} m or turned >= "
+          f"{np.degrees(min_turn):.0f} deg)", file=sys.stderr, flush=True)
+    scans = [np.asarray(ds.scans[i], dtype=np.float64) for i in sel]
+    init = init_all[sel]
+    stamps = ds.scan_timestamps[sel]
     rows = []
-    odo = Trajectory(ds.scan_timestamps[:n], init, name="odometry")
+    odo = Trajectory(ds.scan_timestamps[:n], init_all, name="odometry")
     rows.append(("odometry", metrics.relation_errors(odo, rel), 0.0, None))
     for s in strategies:
         cfg = slam.SlamConfig.for_scan_kind("2d", **overrides)
         t0 = time.perf_counter()
         res = slam.run_strategy(scans, init, s, cfg)
         dt = time.perf_counter() - t0
-        tr = Trajectory(ds.scan_timestamps[:n], res.poses, name=s)
+        tr = Trajectory(ds.scan_timestamps[:n], attach_skipped(res.poses, sel, init_all), name=s)
         rows.append((s, metrics.relation_errors(tr, rel), dt, res))
     return ds, rows
 
@@ -62,6 +92,8 @@ def main(argv=None):
     ap.add_argument("--logs", nargs="+", default=["intel", "aces"])
     ap.add_argument("--strategies", nargs="+", default=["pairwise-icp", "metascan-icp", "pairwise-lum"])
     ap.add_argument("--scans", type=int, default=None)
+    ap.add_argument("--min-move", type=float, default=0.1, help="scan selection by odometry motion, m (0 = all scans)")
+    ap.add_argument("--min-turn-deg", type=float, default=5.0)
     ap.add_argument("--set", nargs="*", default=[], help="config overrides key=value (python literal)")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
@@ -70,7 +102,7 @@ def main(argv=None):
     print("| log | method | n relations | trans. mean [m] | trans. std | rot. mean [deg] | seconds | published |")
     print("|---|---|---|---|---|---|---|---|")
     for log in a.logs:
-        ds, rows = run(log, a.strategies, a.scans, **overrides)
+        ds, rows = run(log, a.strategies, a.scans, a.min_move, np.radians(a.min_turn_deg), **overrides)
         pub = ", ".join(f"{k} {v:.3f}" for k, v in PUBLISHED[log].items())
         for name, e, dt, res in rows:
             extra = ""

@@ -22,6 +22,9 @@ def stream_at_scans(stream: Trajectory, scan_times: np.ndarray, name: str) -> Tr
     if stream is None or len(stream) == 0:
         raise ValueError(f"{name}: the dataset has no such stream")
     t = np.asarray(scan_times, dtype=np.float64)
+    st, first = np.unique(stream.timestamps, return_index=True)  # logs repeat stamps (ACES)
+    if len(st) < len(stream.timestamps) or np.any(np.diff(stream.timestamps) < 0):
+        stream = Trajectory(st, stream.poses[first])
     return Trajectory(t, stream.at_times(t), indices=np.arange(len(t)), name=name,
                       meta={"frame": "odometry", "source": name})
 

@@ -80,6 +80,10 @@ def estimate_normals(points: np.ndarray, k: int = 10, tree: cKDTree | None = Non
     nb = pts[idx]  # (N, k, 3)
     nb = nb - nb.mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", nb, nb)
+    if np.ptp(pts[:, 2]) < 1e-9:
+        # A 2D scan (z = 0): normals lie in the plane, from the xy covariance only.
+        _, vec = np.linalg.eigh(cov[:, :2, :2])
+        return np.concatenate([vec[:, :, 0], np.zeros((len(pts), 1))], axis=1)
     _, vec = np.linalg.eigh(cov)
     return vec[:, :, 0]
 
@@ -94,8 +98,9 @@ def horn(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     """
     src = np.asarray(source, dtype=np.float64)
     dst = np.asarray(target, dtype=np.float64)
-    cs, cd = src.mean(axis=0), dst.mean(axis=0)
-    S = (src - cs).T @ (dst - cd)  # S[a, b] = sum src_a * dst_b
+    n = len(src)
+    cs, cd = src.sum(axis=0) / n, dst.sum(axis=0) / n
+    S = src.T @ dst - n * np.outer(cs, cd)  # centred cross-covariance, S[a, b] = sum src_a * dst_b
     sxx, sxy, sxz = S[0]
     syx, syy, syz = S[1]
     szx, szy, szz = S[2]
@@ -143,14 +148,77 @@ def transform_change(T: np.ndarray) -> float:
 
 PARALLEL_MIN_POINTS = 4000
 
+
+class ClosestPoints:
+    """Exact closest model point within max_dist, reusing candidates between iterations.
+
+    The first call asks the k-d tree for the k nearest model points of every data point
+    (within a bound B) and remembers them with the radius r they cover (the k-th distance,
+    or B). A later call at positions moved by delta per point keeps the best cached
+    candidate when the triangle inequality proves no other model point can be closer:
+    best <= r - delta (or, with no candidate within max_dist, r - delta >= max_dist).
+    Only the points where that fails go back to the tree; when too many fail the cache is
+    rebuilt. ICP moves the points by ever smaller steps, so late iterations cost a small
+    vectorised distance test instead of a full search, with identical correspondences.
+    """
+
+    def __init__(self, tree: cKDTree, max_dist: float, workers: int, k: int = 6, refresh: float = 0.25):
+        self.tree, self.max_dist, self.workers, self.k, self.refresh = tree, max_dist, workers, k, refresh
+        self.model = tree.data
+        self.bound = 2.0 * max_dist
+        self.cache = None
+
+    def _full(self, q):
+        return self.tree.query(q, k=1, distance_upper_bound=self.max_dist, workers=self.workers)
+
+    def _build(self, q):
+        d, idx = self.tree.query(q, k=self.k, distance_upper_bound=self.bound, workers=self.workers)
+        r = np.where(np.isfinite(d[:, -1]), d[:, -1], self.bound)
+        idx = np.where(idx >= self.tree.n, 0, idx)  # padding: harmless, its distance is recomputed
+        self.cache = (q.copy(), idx, r, self.model[idx])
+        best = d[:, 0]
+        j = idx[:, 0]
+        far = best > self.max_dist
+        best = np.where(far, np.inf, best)
+        return best, np.where(far, self.tree.n, j)
+
+    def __call__(self, q):
+        if self.k <= 1:
+            return self._full(q)
+        if self.cache is None:
+            return self._build(q)
+        q0, idx, r, cand = self.cache
+        delta = np.sqrt(np.einsum("ij,ij->i", q - q0, q - q0))
+        diff = cand - q[:, None, :]
+        dd = np.einsum("nkj,nkj->nk", diff, diff)
+        a = np.argmin(dd, axis=1)
+        rows = np.arange(len(q))
+        best = np.sqrt(dd[rows, a])
+        j = idx[rows, a]
+        slack = r - delta
+        sure = (best <= slack) | ((best > self.max_dist) & (slack >= self.max_dist))
+        unsure = np.flatnonzero(~sure)
+        if len(unsure) > self.refresh * len(q):
+            return self._build(q)
+        far = best > self.max_dist
+        best = np.where(far, np.inf, best)
+        j = np.where(far, self.tree.n, j)
+        if len(unsure):
+            d2, j2 = self.tree.query(q[unsure], k=1, distance_upper_bound=self.max_dist,
+                                     workers=self.workers if len(unsure) >= PARALLEL_MIN_POINTS else 1)
+            best[unsure], j[unsure] = d2, j2
+        return best, j
+
 def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray | None = None,
         max_dist: float = 0.5, max_iter: int = 50, tol: float = 1e-6, min_pairs: int = 6,
         method: str = "point", tree: cKDTree | None = None, target_normals: np.ndarray | None = None,
-        workers: int | None = None) -> IcpResult:
+        workers: int | None = None, cache_k: int = 6) -> IcpResult:
     """Register `source` (N, 3) to `target` (M, 3); returns the transform source -> target.
 
     `tree`: a prebuilt cKDTree over `target` (then `target` may be None), so that a
-    model is indexed once for many data scans. `method`: "point" (point-to-point with
+    model is indexed once for many data scans. `cache_k`: candidates kept per point
+    between iterations (see ClosestPoints; 0 = a full k-d tree search every iteration,
+    same result either way). `method`: "point" (point-to-point with
     Horn's closed form, the paper's) or "plane" (needs `target_normals` or computes them).
     """
     if method not in ("point", "plane"):
@@ -171,13 +239,14 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         workers = -1 if len(src) >= PARALLEL_MIN_POINTS else 1
     converged = False
     it = 0
-    pairs, d = 0, np.zeros(0)
+    d_ok = np.zeros(0)
+    search = ClosestPoints(tree, max_dist, workers, cache_k)
     for it in range(1, max_iter + 1):
         moved = src @ T[:3, :3].T + T[:3, 3]
-        d, idx = tree.query(moved, k=1, distance_upper_bound=max_dist, workers=workers)
-        ok = np.isfinite(d)
-        pairs = int(ok.sum())
-        if pairs < min_pairs:
+        d, idx = search(moved)
+        ok = d < np.inf
+        d_ok = d[ok]
+        if len(d_ok) < min_pairs:
             break
         if method == "point":
             dT = horn(moved[ok], model[idx[ok]])
@@ -187,13 +256,11 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         if transform_change(dT) < tol:
             converged = True
             break
-    # Diagnostics at the final transform (pairs and residuals of that pose).
-    moved = src @ T[:3, :3].T + T[:3, 3]
-    d, idx = tree.query(moved, k=1, distance_upper_bound=max_dist, workers=workers)
-    d = d[np.isfinite(d)]
-    pairs = len(d)
-    rmse = float(np.sqrt(np.mean(d ** 2))) if pairs else float("inf")
-    mean = float(np.mean(d)) if pairs else float("inf")
+    # Diagnostics of the last correspondences (the final increment is below tol, so they
+    # are those of the returned transform up to that tolerance; no extra search).
+    pairs = len(d_ok)
+    rmse = float(np.sqrt(np.mean(d_ok ** 2))) if pairs else float("inf")
+    mean = float(np.mean(d_ok)) if pairs else float("inf")
     return IcpResult(T, it, pairs, rmse, mean, converged, pairs / len(src))
 
 

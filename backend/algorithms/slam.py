@@ -69,7 +69,7 @@ class SlamConfig:
     def for_scan_kind(cls, kind: str, **kw) -> "SlamConfig":
         """Defaults for 3D scans or 2D laser lines (z = 0, 180 beams, cm accuracy)."""
         if kind == "2d":
-            base = dict(voxel=0.05, model_voxel=0.0, stages=((0.5, 30), (0.2, 50)), map_voxel=0.05,
+            base = dict(voxel=0.05, model_voxel=0.0, stages=((0.3, 50), (0.1, 50)), map_voxel=0.05,
                         max_per_voxel=5, tile=5.0, margin=1.0, loop_dist=3.0, lum_max_dist=0.2,
                         lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30, loop_2d=True,
                         min_move=0.5, min_turn=np.radians(25.0), relax_every=20)
