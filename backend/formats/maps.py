@@ -176,6 +176,9 @@ def read_map(path, fmt: str | None = None, crs: str | None = None, offset=None) 
         raise FormatError(path, f"not a map file this reader knows (formats: {', '.join(MAP_FORMATS)})")
     if crs is not None:
         crs = _normalise_crs(crs, path)
+        if _is_geographic(crs):
+            raise ValueError(f"{crs} is geographic (degrees): the map frame needs a projected CRS in metres, "
+                             f"e.g. {PAPER_CRS} or a UTM zone")
     if offset is not None:
         offset = (float(offset[0]), float(offset[1]))
     reader = {"osm": _read_osm, "geojson": _read_geojson, "dxf": _read_dxf,

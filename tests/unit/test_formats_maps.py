@@ -346,6 +346,15 @@ def test_dxf_truncated_and_empty(tmp_path):
         read_map(p)
 
 
+def test_geographic_target_crs_is_refused(tmp_path):
+    p = tmp_path / "m.txt"
+    p.write_text(_seg_text(SQUARE))
+    with pytest.raises(ValueError, match="projected"):
+        read_map(p, crs="EPSG:4326")
+    with pytest.raises(FormatError, match="unknown CRS"):
+        read_map(p, crs="EPSG:999999")
+
+
 def test_unknown_extension(tmp_path):
     p = tmp_path / "m.xyz"
     p.write_text("1 2 3\n")
