@@ -55,9 +55,24 @@ def calibration(seeds=(0,)) -> dict:
             rows[name] = (sc["rms_pos"], sc["max_pos"], sc["rms_yaw_deg"], sc["max_yaw_deg"])
         g = ds.gps
         rows["_gps_fix_rate"] = float(np.mean(g.quality > 0))
+        # GPS error by the distance to the nearest mapped wall: worst near buildings.
+        sc = metrics.paper_scores(ds.truth, baselines.baseline(ds, "gps"), align_method="none")
+        d_wall = _wall_distance(ds.map.segments, ds.truth.poses[:, :2])
+        for label, sel in (("near", d_wall < 12.0), ("far", d_wall > 20.0)):
+            e = sc["e_pos"][sel]
+            rows[f"_gps_{label}"] = (float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
+                                     float(e.max()) if e.size else float("nan"), int(sel.sum()))
         rows["_length"] = ds.manifest.extra["path_length_m"]
         out[seed] = rows
     return out
+
+
+def _wall_distance(seg, xy):
+    a, b = seg[:, :2], seg[:, 2:]
+    ab = b - a
+    t = np.clip(np.einsum("pij,ij->pi", xy[:, None] - a[None], ab) / np.maximum((ab ** 2).sum(1), 1e-12), 0, 1)
+    closest = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(xy[:, None] - closest, axis=2).min(axis=1)
 
 
 def format_calibration(res: dict) -> str:
@@ -75,8 +90,11 @@ def format_calibration(res: dict) -> str:
             med = [statistics.median(res[s][name][k] for s in seeds) for k in range(4)]
             lines.append(f"| {name} (median of {len(seeds)}) | {med[0]:.1f} | {med[1]:.1f} | {med[2]:.1f} | {med[3]:.1f} | |")
     fr = statistics.median(res[s]["_gps_fix_rate"] for s in seeds)
-    lines += ["", f"GPS fixes available: {100 * fr:.1f} % of the 1 Hz epochs (outages near buildings). "
-              "Yaw errors are wrapped to [-180, 180) deg (the paper's maxima above 180 deg are unwrapped).",
+    near, far = res[seeds[0]]["_gps_near"], res[seeds[0]]["_gps_far"]
+    lines += ["", (f"GPS by the distance to the nearest mapped wall (seed {seeds[0]}): within 12 m RMS {near[0]:.1f} m, "
+                   f"max {near[1]:.1f} m ({near[2]} scans); beyond 20 m RMS {far[0]:.1f} m, max {far[1]:.1f} m ({far[2]} scans).")]
+    lines += ["", (f"GPS fixes available: {100 * fr:.1f} % of the 1 Hz epochs (outages near buildings). "
+                   "Yaw errors are wrapped to [-180, 180) deg (the paper's maxima above 180 deg are unwrapped)."),
               "GPS yaw is the direction of travel between fixes (backend.algorithms.baselines.gps)."]
     return "\n".join(lines)
 
@@ -130,14 +148,14 @@ def format_speed(res: dict) -> str:
                          f"{r['cpu_s_median']:.1f} s | {target} |")
     a, o = res["rays_per_s_all_threads"], res["rays_per_s_one_thread"]
     lines += ["", f"Campus world build (meshes + Embree BVH; cached per process): {res['world_build_s']:.1f} s.",
-              f"Open3D RaycastingScene on the campus world, one scan's 32,580 rays: {a / 1e6:.2f} M rays/s with all threads, "
-              f"{o / 1e6:.2f} M rays/s with one thread (ratio {a / o:.2f})."]
+              (f"Open3D RaycastingScene on the campus world, one scan's 32,580 rays: {a / 1e6:.2f} M rays/s with all threads, "
+               f"{o / 1e6:.2f} M rays/s with one thread (ratio {a / o:.2f}).")]
     return "\n".join(lines)
 
 
 def machine() -> str:
     try:
-        cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        cpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
         model = next((ln.split(":", 1)[1].strip() for ln in cpu.splitlines() if ln.startswith("Model name")), "?")
     except OSError:
         model = "?"

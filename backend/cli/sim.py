@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Annotated
 
 import typer
 
@@ -12,20 +13,22 @@ from ._common import err_console, fail, print_json, progress_bar, user_errors
 def register(app: typer.Typer) -> None:
     @app.command()
     def simulate(
-        world: str = typer.Argument(None, help="Built-in world: campus or campus-mini (or use --map)."),
-        out: Path = typer.Option(..., "--out", help="Dataset folder to write (its name becomes the dataset name)."),
-        map_file: Path = typer.Option(None, "--map", help="Build the world on this reference map (osm, geojson, dxf, segments)."),
-        path_file: Path = typer.Option(None, "--path", help="With --map: drive along this trajectory's x, y (tum, kitti, csv, ...)."),
-        seed: int = typer.Option(0, "--seed", help="Seed of all sensor noise (and of a --map world's clutter)."),
-        scans: int = typer.Option(None, "--scans", help="Number of scans (default: the world's full run)."),
-        overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset folder."),
-        json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
-        quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+        world: Annotated[str | None, typer.Argument(help="Built-in world: campus or campus-mini (or use --map).")] = None,
+        out: Annotated[Path | None, typer.Option("--out", help="Dataset folder to write (its name becomes the dataset name).")] = None,
+        map_file: Annotated[Path | None, typer.Option("--map", help="Build the world on this reference map (osm, geojson, dxf, segments).")] = None,
+        path_file: Annotated[Path | None, typer.Option("--path", help="With --map: drive along this trajectory's x, y (tum, kitti, csv, ...).")] = None,
+        seed: Annotated[int, typer.Option("--seed", help="Seed of all sensor noise (and of a --map world's clutter).")] = 0,
+        scans: Annotated[int | None, typer.Option("--scans", help="Number of scans (default: the world's full run).")] = None,
+        overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing dataset folder.")] = False,
+        json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary on stdout.")] = False,
+        quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
     ) -> None:
         """Simulate the robot driving through a world; write the dataset (with truth) to --out."""
         from ..hardware import simulate as sim
         from ..store import Store
 
+        if out is None:
+            fail("--out DIR is required (the dataset folder to write)")
         if (world is None) == (map_file is None):
             fail("give exactly one of a built-in world (campus, campus-mini) or --map FILE")
         if path_file is not None and map_file is None:
@@ -59,7 +62,7 @@ def register(app: typer.Typer) -> None:
                    "points_per_scan": ds.manifest.extra["points_per_scan"],
                    "valid_points_mean": float(counts.mean()), "seed": seed,
                    "path_length_m": ds.manifest.extra["path_length_m"],
-                   "n_buildings": ds.map.n_buildings, "n_segments": int(len(ds.map.segments))}
+                   "n_buildings": ds.map.n_buildings, "n_segments": len(ds.map.segments)}
         if json_out:
             print_json(summary)
         else:

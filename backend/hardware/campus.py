@@ -188,6 +188,10 @@ def _dense_walls(W, step):
 
 
 def _poly_distance(a, b):
+    # Boxes further apart than any threshold used here: skip the exact (costly) distance.
+    gap = np.maximum(a.min(0) - b.max(0), b.min(0) - a.max(0)).max()
+    if gap > 10.0:
+        return float(gap)
     return cKDTree(b).query(a)[0].min()
 
 
@@ -261,7 +265,7 @@ def street_clutter(paths: list[SmoothPath], buildings: list[Building], terrain: 
 
         s = 5.0
         while s < path.length - 5:
-            p, u, n, yaw = frame(s)
+            p, _u, n, yaw = frame(s)
             if in_corr(s) or (earlier is not None and earlier.query(p)[0] < 4.0):
                 s += 3.0
                 continue
@@ -274,7 +278,7 @@ def street_clutter(paths: list[SmoothPath], buildings: list[Building], terrain: 
                 s += rng.uniform(4, 10)
             elif r < 0.45:  # a row of parked cars
                 for _ in range(int(rng.integers(1, 5))):
-                    p, u, n, yaw = frame(s)
+                    p, _u, n, yaw = frame(s)
                     q = p + n * side * rng.uniform(3.3, 3.8)
                     if free(q[0], q[1], 1.2):
                         _car(mb, q, z(*q), yaw + rng.normal(0, 0.03), rng)
@@ -289,7 +293,7 @@ def street_clutter(paths: list[SmoothPath], buildings: list[Building], terrain: 
                 off = side * rng.uniform(3.5, 6.0)
                 h = rng.uniform(0.9, 1.8)
                 for k in np.arange(0, length, 1.5):
-                    p, u, n, yaw = frame(s + k)
+                    p, _u, n, yaw = frame(s + k)
                     q = p + n * off
                     if free(q[0], q[1], 0.5):
                         mb.box([q[0], q[1], z(*q) + h / 2 - 0.3], [1.6, 0.8, h + 0.6], yaw)
@@ -298,7 +302,7 @@ def street_clutter(paths: list[SmoothPath], buildings: list[Building], terrain: 
                 length = rng.uniform(8, 25)
                 off = side * rng.uniform(3.5, 7.0)
                 for k in np.arange(0, length, 2.5):
-                    p, u, n, yaw = frame(s + k)
+                    p, _u, n, yaw = frame(s + k)
                     q = p + n * off
                     if free(q[0], q[1], 0.3):
                         mb.box([q[0], q[1], z(*q) + 0.45], [2.5, 0.04, 1.5], yaw)

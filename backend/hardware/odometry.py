@@ -36,7 +36,7 @@ class OdometryConfig:
 @dataclass(frozen=True)
 class GyroConfig:
     rate: float = 100.0  # Hz
-    bias_deg_s: tuple[float, float, float] = (0.02, -0.02, 0.022)  # initial bias per axis, deg/s
+    bias_deg_s: tuple[float, float, float] = (0.02, -0.02, 0.028)  # initial bias per axis, deg/s
     bias_walk_deg_s_sqrt_s: float = 0.0006  # bias random walk, deg/s per sqrt(s)
     noise_deg_s: float = 0.05  # white noise, deg/s per sample
     level_time_constant: float = 20.0  # s, accelerometer levelling of roll and pitch

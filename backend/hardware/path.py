@@ -22,7 +22,7 @@ class SmoothPath:
 
     @classmethod
     def through(cls, waypoints, corner_radius: float = 5.0, speed: float = 1.12, max_speed: float = 1.6,
-                turn_slowdown: float = 3.0, accel_time: float = 3.0, step: float = 0.05) -> "SmoothPath":
+                turn_slowdown: float = 3.0, accel_time: float = 3.0, step: float = 0.05) -> SmoothPath:
         """Polyline with rounded corners, smoothed again so the curvature is continuous.
 
         speed is the straight-line speed (m/s, 4 km/h = 1.11); in curves the robot slows

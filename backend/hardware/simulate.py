@@ -116,7 +116,7 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
     manifest = Manifest(
         name=name or sc.name, n_scans=n, crs=sc.crs, offset=tuple(sc.offset), simulated=True,
         provenance={"source": sc.source or sc.name, "seed": int(seed), "generator": "refpath simulator",
-                    "created": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")},
+                    "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds")},
         extra={**sc.extra, "points_per_scan": s_cfg.n_beams_per_scan, "lines_per_scan": s_cfg.n_lines,
                "beams_per_line": s_cfg.n_beams, "scan_period": s_cfg.scan_period,
                "scan_reference": "start of the scan (first line)", "start_pose": truth.poses[0].tolist(),

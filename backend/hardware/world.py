@@ -14,7 +14,6 @@ import numpy as np
 
 from ..dataset import CLASS_GROUND, CLASS_OTHER, CLASS_WALL, ReferenceMap
 
-
 # ---------------------------------------------------------------- terrain
 
 @dataclass
@@ -104,7 +103,7 @@ def _icosphere(subdiv=1):
     for _ in range(subdiv):
         cache, nf = {}, []
 
-        def mid(a, b):
+        def mid(a, b, cache=cache):
             k = (min(a, b), max(a, b))
             if k not in cache:
                 m = verts[a] + verts[b]

@@ -3,8 +3,13 @@
 import numpy as np
 
 from backend.hardware.gps import GpsConfig, gps_fixes, simulate_gps_errors
-from backend.hardware.odometry import (GyroConfig, OdometryConfig, fuse_odometry_gyro, simulate_gyro,
-                                       simulate_wheel_odometry)
+from backend.hardware.odometry import (
+    GyroConfig,
+    OdometryConfig,
+    fuse_odometry_gyro,
+    simulate_gyro,
+    simulate_wheel_odometry,
+)
 
 
 def _circle_run(duration=300.0, v=1.1, radius=20.0):
@@ -54,7 +59,7 @@ def test_gps_errors_grow_near_buildings():
     t = np.arange(2000.0)
     open_sky = simulate_gps_errors(t, np.zeros(len(t)), np.random.default_rng(0))
     street = simulate_gps_errors(t, np.full(len(t), 0.6), np.random.default_rng(0))
-    rms = lambda e: float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))  # noqa: E731
+    rms = lambda e: float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))
     assert rms(open_sky[0]) < 5.0
     assert rms(street[0]) > 3 * rms(open_sky[0])
     assert open_sky[2].all() and not street[2].all()  # outages only where the sky is blocked

@@ -1,0 +1,59 @@
+"""`refpath simulate` end to end: built-in world, a world on a real OSM map, errors."""
+
+import json
+
+import numpy as np
+from typer.testing import CliRunner
+
+from backend.cli import app
+from backend.store import Store
+from tests.conftest import real_file
+
+runner = CliRunner()
+
+
+def _json(result):
+    assert result.exit_code == 0, result.output
+    return json.loads(result.stdout)
+
+
+def test_simulate_campus_mini_writes_a_dataset(tmp_path):
+    out = tmp_path / "mini"
+    d = _json(runner.invoke(app, ["simulate", "campus-mini", "--out", str(out), "--scans", "3", "--seed", "2",
+                                  "--quiet", "--json"]))
+    assert d["n_scans"] == 3 and d["points_per_scan"] == 32580 and d["n_buildings"] == 28
+    ds = Store(tmp_path).read_dataset("mini")
+    assert ds.manifest.provenance["seed"] == 2 and ds.truth is not None and len(ds.scans) == 3
+    info = _json(runner.invoke(app, ["info", str(out), "--json"]))
+    assert info["n_scans"] == 3 and info["points_per_scan"] == 32580
+    # Exists already: refuse without --overwrite, nothing changed.
+    r = runner.invoke(app, ["simulate", "campus-mini", "--out", str(out), "--scans", "2", "--quiet"])
+    assert r.exit_code == 2 and "already exists" in r.output
+    assert Store(tmp_path).read_manifest("mini").n_scans == 3
+
+
+def test_simulate_on_the_hannover_osm_map(tmp_path):
+    osm = real_file("osm/hannover0.osm")
+    d = _json(runner.invoke(app, ["simulate", "--map", str(osm), "--out", str(tmp_path / "hann"), "--scans", "2",
+                                  "--quiet", "--json"]))
+    assert d["n_scans"] == 2 and d["n_buildings"] > 30
+    ds = Store(tmp_path).read_dataset("hann")
+    assert ds.manifest.crs == "EPSG:31467"
+    assert set(np.unique(ds.scans.classes)) >= {1, 2}
+    # The robot drives in free space: no wall closer than 2 m to the true path at the scans.
+    seg = ds.map.segments
+    p = ds.truth.poses[:, :2]
+    a, b = seg[:, :2], seg[:, 2:]
+    t = np.clip(np.einsum("pij,ij->pi", p[:, None] - a[None], b - a) / ((b - a) ** 2).sum(1), 0, 1)
+    dist = np.linalg.norm(p[:, None] - (a[None] + t[..., None] * (b - a)[None]), axis=2)
+    assert dist.min() > 2.0
+
+
+def test_simulate_rejects_bad_arguments(tmp_path):
+    r = runner.invoke(app, ["simulate", "atlantis", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "unknown world" in r.output
+    r = runner.invoke(app, ["simulate", "--out", str(tmp_path / "x")])
+    assert r.exit_code == 2 and "exactly one" in r.output
+    r = runner.invoke(app, ["simulate", "campus-mini", "--out", str(tmp_path / "x"), "--scans", "5000", "--quiet"])
+    assert r.exit_code == 2 and "n_scans" in r.output
+    assert not (tmp_path / "x").exists()
