@@ -146,3 +146,58 @@ def score(ctx, p: ScoreParams) -> dict:
 
 
 __all__ = ["METRIC_VERSION", "load_trajectory"]
+
+
+class MclParams(BaseModel):
+    dataset: str
+    particles: int = Field(200, ge=1, description="the paper: 200")
+    sigma: float = Field(0.30, gt=0, description="sensor model sigma, m (the paper: 0.30)")
+    seed: int = 0
+    points: int = Field(100, ge=1, description="points per virtual 2D scan")
+    global_start: bool = Field(False, description="global localisation from an unknown start")
+    n_scans: int | None = Field(None, ge=1)
+    keep_particles: bool = True
+    run_id: str | None = None
+
+
+@job_kind("mcl", MclParams)
+def mcl(ctx, p: MclParams) -> dict:
+    """The reference path: MCL of virtual 2D scans against the map, with supervision signals."""
+    import numpy as np
+
+    from ..algorithms import mcl as mcl_alg
+    from ..algorithms import supervision, virtual_scan
+    from ..algorithms.trajectory import Trajectory
+    from ..cli.mcl import artifact_arrays, run_mcl_on_dataset, start_pose
+
+    ds = ctx.store.read_dataset(p.dataset, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
+    init, init_src = start_pose(ds, None, p.global_start)
+    mcfg = mcl_alg.MclConfig(n_particles=p.particles, sigma=p.sigma, seed=p.seed, init_pose=init,
+                             keep_particles=p.keep_particles)
+    vcfg = virtual_scan.VirtualScanConfig(n_points=p.points, seed=p.seed)
+    scfg = supervision.SupervisionConfig()
+    n = ds.manifest.n_scans if p.n_scans is None else min(p.n_scans, ds.manifest.n_scans)
+    done = [0]
+
+    def advance(k=1):  # the pipeline counts virtual scans, then filter steps: 2n in all
+        done[0] += k
+        ctx.progress(0.02 + 0.93 * done[0] / (2 * n), f"virtual scans + MCL {done[0]}/{2 * n}")
+
+    out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=advance, n_scans=n)
+    est = np.asarray(out["result"].estimates)  # (n, 3) x, y, yaw
+    stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
+    poses = stream.at_times(ds.scan_timestamps[:n]) if stream is not None else np.zeros((n, 6))
+    poses[:, [0, 1, 5]] = est  # 2D reference; z, roll, pitch from the robot's own estimate
+    traj = Trajectory(ds.scan_timestamps[:n], poses, indices=np.arange(n), name="mcl")
+    run_id = p.run_id or f"mcl-job{ctx.job_id}"
+    suggested = [list(r) for r in out["suggested"]]
+    meta = {"method": "mcl", "start": init_src, "suggested_invalid": suggested, "mcl_config": out["result"].config,
+            "virtual_scan_config": vcfg.to_json(), "signal_names": list(out["signals"]),
+            "timings": out["timings"]}
+    with ctx.sessions() as db:
+        row = dataset_row(db, ctx.store, p.dataset)
+        t = save_trajectory(db, ctx.store, row, "mcl", "mcl", run_id, traj, artifact_arrays(out), meta,
+                            job_id=ctx.job_id)
+        t.kind = "reference"  # what supervisors annotate; the artifact stays under mcl/<run_id>
+        db.commit()
+        return {"trajectory_id": t.id, "run_id": run_id, "n_poses": n, "suggested_invalid": suggested}

@@ -109,3 +109,70 @@ def trajectory_poses(traj_id: int, request: Request, user: CurrentUser, db: Db):
     poses = np.asarray(arrays["poses"], dtype=np.float64)
     ts = np.asarray(arrays["timestamps"], dtype=np.float64) if "timestamps" in arrays else np.full(len(poses), np.nan)
     return array_response(request, np.column_stack([ts, poses]), "float64")
+
+
+# --- run artifacts (MCL particles, virtual scans, signals, SLAM histories, ...) ------------
+
+# On a hidden dataset these kinds reveal the reference; only admins and supervisors see them.
+SECRET_ARTIFACT_KINDS = {"mcl", "map-icp", "reference", "supervision", "scores", "truth"}
+
+
+def _artifact_allowed(user, ds, kind: str, meta: dict | None) -> bool:
+    from ..deps import sees_hidden
+
+    if sees_hidden(user):
+        return True
+    if kind == "submission":
+        return (meta or {}).get("user_id") == user.id
+    return not (ds.hidden and kind in SECRET_ARTIFACT_KINDS)
+
+
+@router.get("/datasets/{name}/artifacts")
+def list_artifacts(name: str, request: Request, user: CurrentUser, db: Db, kind: str | None = None):
+    """Stored runs of the dataset: [{kind, run_id, arrays}] (those the caller may see)."""
+    ds = service.get_dataset(db, name)
+    try:
+        arts = request.app.state.store.list_artifacts(name, kind)
+    except (DatasetError, FileNotFoundError):
+        arts = []
+    return [{"kind": a["kind"], "run_id": a["run_id"], "arrays": sorted(a["arrays"])}
+            for a in arts if _artifact_allowed(user, ds, a["kind"], a.get("meta"))]
+
+
+@router.get("/datasets/{name}/artifacts/{kind}/{run_id}/{array}.bin", responses=BINARY_RESPONSE)
+def artifact_array(name: str, kind: str, run_id: str, array: str, request: Request, user: CurrentUser, db: Db,
+                   scan: int | None = None, dtype: str | None = None):
+    """One array of a run, raw. `scan` (1-based) cuts the rows of that scan out of a
+    concatenated array that has an `<name>_offsets` / `<singular>_offsets` partner
+    (virtual_scans, particles); `dtype=float32` halves float64 arrays for the UI."""
+    ds = service.get_dataset(db, name)
+    store = request.app.state.store
+    try:
+        arrays, meta = store.read_artifact(name, kind, run_id)
+    except DatasetError as e:
+        raise not_found(f"artifact {kind}/{run_id} ({e})") from None
+    if not _artifact_allowed(user, ds, kind, meta):
+        raise not_found(f"artifact {kind}/{run_id}")
+    if array not in arrays:
+        raise not_found(f"array {array!r} of {kind}/{run_id} (has {', '.join(sorted(arrays))})")
+    a = np.asarray(arrays[array])
+    if scan is not None:
+        offsets = next((arrays[k] for k in (f"{array}_offsets", f"{array.rstrip('s')}_offsets",
+                                            f"{array[:-1] if array.endswith('s') else array}_offsets") if k in arrays),
+                       None)
+        if offsets is None:
+            if not 1 <= scan <= len(a):
+                raise bad_request(f"scan {scan} outside 1..{len(a)}", "scan")
+            a = a[scan_index(scan)]
+        else:
+            offsets = np.asarray(offsets)
+            if not 1 <= scan <= len(offsets) - 1:
+                raise bad_request(f"scan {scan} outside 1..{len(offsets) - 1}", "scan")
+            i = scan_index(scan)
+            a = a[int(offsets[i]):int(offsets[i + 1])]
+    if dtype not in (None, "float32"):
+        raise bad_request("dtype: only float32", "dtype")
+    out_dtype = np.float32 if dtype == "float32" and a.dtype.kind == "f" else a.dtype
+    if a.dtype == np.bool_:
+        out_dtype = np.uint8
+    return array_response(request, a, out_dtype)

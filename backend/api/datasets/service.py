@@ -8,6 +8,7 @@ import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from ...db.models import DatasetRow, TrajectoryRow, User
+from ...jobs.results import register_dataset_parts
 from ..deps import sees_hidden
 from ..errors import forbidden, not_found
 
@@ -25,11 +26,16 @@ def sync_datasets(db: Session, store) -> dict[str, list[str]]:
         manifest = entry.to_json()
         row = rows.get(name)
         if row is None:
-            db.add(DatasetRow(name=name, store_path=str(store.path(name)), n_scans=entry.n_scans, manifest=manifest))
+            row = DatasetRow(name=name, store_path=str(store.path(name)), n_scans=entry.n_scans, manifest=manifest)
+            db.add(row)
+            db.flush()
             added.append(name)
         elif row.manifest != manifest or row.n_scans != entry.n_scans:
             row.manifest, row.n_scans, row.store_path = manifest, entry.n_scans, str(store.path(name))
             updated.append(name)
+        else:
+            continue
+        register_dataset_parts(db, store, row)  # its truth, when simulated, as a trajectory row
     present = {n for n, _ in store.list_entries()}
     db.commit()
     return {"added": added, "updated": updated, "missing": sorted(set(rows) - present)}

@@ -1,0 +1,100 @@
+"""Pipeline job kinds run in-process (the cluster machinery is tested in test_jobs):
+MCL gives a reference run with its artifacts, a baseline is scored against truth,
+and the UI's binary endpoints serve what they made, minding hidden datasets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from server_fixtures import *  # noqa: F403 - the server's fixtures
+from server_fixtures import bearer, write_small_dataset
+
+from backend.db import create_engine, session_scope
+from backend.jobs import service
+from backend.jobs.runner import run_job
+
+N = 30
+
+
+def _run(settings, kind, params):
+    eng = create_engine(settings.effective_database_url)
+    try:
+        with session_scope(eng) as db:
+            jid = service.create_job(db, kind, params).id
+        status = run_job(jid, settings.effective_database_url, str(settings.data_dir))
+        with session_scope(eng) as db:
+            job = db.get(service.Job, jid)
+            assert status == "succeeded", job.error
+            return job.result
+    finally:
+        eng.dispose()
+
+
+@pytest.fixture
+def loop(client, server_settings, tokens):
+    ds = write_small_dataset(server_settings, "loop", N)
+    h = {role: bearer(t) for role, t in tokens.items()}
+    assert client.post("/api/datasets/sync", headers=h["admin"]).json()["added"] == ["loop"]
+    return client, h, ds
+
+
+def test_mcl_reference_and_artifacts(loop, server_settings):
+    c, h, ds = loop
+    res = _run(server_settings, "mcl", {"dataset": "loop", "n_scans": 20, "particles": 40})
+    ref_id = res["trajectory_id"]
+    trajs = {t["id"]: t for t in c.get("/api/datasets/loop/trajectories", headers=h["supervisor"]).json()}
+    assert trajs[ref_id]["kind"] == "reference" and trajs[ref_id]["n_poses"] == 20
+
+    arts = c.get("/api/datasets/loop/artifacts", headers=h["supervisor"]).json()
+    mcl = next(a for a in arts if a["kind"] == "mcl")
+    assert {"estimates", "virtual_scans", "virtual_scan_offsets", "particles", "poses"} <= set(mcl["arrays"])
+    base = f"/api/datasets/loop/artifacts/mcl/{mcl['run_id']}"
+    est = c.get(f"{base}/estimates.bin", headers=h["viewer"])
+    assert est.headers["x-array-shape"] == "20,3" and est.headers["x-array-dtype"] == "float64"
+    est32 = c.get(f"{base}/estimates.bin", headers=h["viewer"], params={"dtype": "float32"})
+    assert np.allclose(np.frombuffer(est32.content, "<f4"), np.frombuffer(est.content, "<f8"), atol=1e-4)
+    offs = np.frombuffer(c.get(f"{base}/virtual_scan_offsets.bin", headers=h["viewer"]).content, "<i8")
+    v3 = c.get(f"{base}/virtual_scans.bin", headers=h["viewer"], params={"scan": 3})
+    assert int(v3.headers["x-array-shape"].split(",")[0]) == offs[3] - offs[2]
+    assert c.get(f"{base}/virtual_scans.bin", headers=h["viewer"], params={"scan": 21}).status_code == 422
+    p1 = c.get(f"{base}/particles.bin", headers=h["viewer"], params={"scan": 1})
+    assert p1.status_code == 200 and int(p1.headers["x-array-shape"].split(",")[0]) == 40
+    assert c.get(f"{base}/nope.bin", headers=h["viewer"]).status_code == 404
+    pts = c.get("/api/datasets/loop/scans/2.bin", headers=h["viewer"])
+    assert np.array_equal(np.frombuffer(pts.content, "<f4").reshape(-1, 3), np.asarray(ds.scans[1]))
+
+    # hidden: the MCL run and the reference disappear for submitters and viewers
+    c.patch("/api/datasets/loop", headers=h["admin"], json={"hidden": True})
+    assert not [a for a in c.get("/api/datasets/loop/artifacts", headers=h["submitter"]).json() if a["kind"] == "mcl"]
+    assert c.get(f"{base}/estimates.bin", headers=h["submitter"]).status_code == 404
+    assert c.get(f"{base}/estimates.bin", headers=h["supervisor"]).status_code == 200
+
+
+def test_baseline_scored_against_truth(loop, server_settings):
+    from backend.algorithms.metrics import paper_scores
+    from backend.cli.slam import run_slam_on_dataset
+    from backend.store import Store
+
+    c, h, ds = loop
+    res = _run(server_settings, "slam", {"dataset": "loop", "strategy": "odometry"})
+    assert res["kind"] == "baseline" and res["n_poses"] == N
+    sc = _run(server_settings, "score", {"trajectory_id": res["trajectory_id"], "against": "truth"})
+    full = Store(server_settings.datasets_dir).read_dataset("loop")
+    tr, _ = run_slam_on_dataset(full, "odometry")
+    want = paper_scores(full.truth, tr)
+    assert sc["scores"]["rms_pos"] == pytest.approx(want["rms_pos"], rel=1e-12)
+    assert sc["scores"]["mask_version"] is None and sc["scores"]["n"] == N
+    board = c.get("/api/datasets/loop/leaderboard", headers=h["viewer"], params={"include_runs": True}).json()
+    assert [r["method"] for r in board["rows"]] == ["odometry"] and board["rows"][0]["user"] == "(server)"
+    poses = c.get(f"/api/trajectories/{res['trajectory_id']}/poses.bin", headers=h["viewer"])
+    assert np.allclose(np.frombuffer(poses.content, "<f8").reshape(N, 7)[:, 1:], tr.poses)
+    # scoring against a reference needs a released mask
+    eng = create_engine(server_settings.effective_database_url)
+    try:
+        with session_scope(eng) as db:
+            jid = service.create_job(db, "score", {"trajectory_id": res["trajectory_id"]}).id
+        assert run_job(jid, server_settings.effective_database_url, str(server_settings.data_dir)) == "failed"
+        with session_scope(eng) as db:
+            assert "no released mask" in db.get(service.Job, jid).error
+    finally:
+        eng.dispose()
