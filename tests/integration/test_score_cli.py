@@ -57,3 +57,26 @@ def test_ape_bad_alignment_and_missing_file_are_clear_errors(tmp_path):
     bad.write_text("1.0 0 0 0 0 0 0 1\n2.0 0 0 x 0 0 0 1\n")
     r = runner.invoke(app, ["ape", str(gt), str(bad), "--est-format", "tum", "--json"])
     assert r.exit_code == 2 and "bad.txt" in r.output
+
+
+def test_ape_by_scan_index_on_3dtk_frames(tmp_path):
+    """A SLAM result as 3DTK .frames (scan indices, no times) against a CSV reference by index."""
+    import numpy as np
+
+    fmt = pytest.importorskip("backend.formats.trajectories")
+    from backend.algorithms import geometry as g
+    from backend.algorithms.trajectory import Trajectory
+
+    n = 12
+    p = np.zeros((n, 6))
+    p[:, 0], p[:, 1], p[:, 5] = np.arange(n) * 2.0, np.sin(np.arange(n)), np.linspace(0, 1, n)
+    ref = Trajectory(np.arange(n) * 1.2, p, indices=np.arange(n))
+    # the estimate in its own frame (starts at the origin) with 0.5 m of error at the last scan
+    est_p = g.matrix_to_pose(np.linalg.inv(g.pose_to_matrix(p[0])) @ g.pose_to_matrix(p))
+    est_p[-1, 0] += 0.5
+    fmt.write_trajectory(ref, tmp_path / "ref.csv")
+    fmt.write_trajectory(Trajectory(np.zeros(n), est_p, indices=np.arange(n)), tmp_path / "slam", fmt="frames")
+    d = run_json("ape", tmp_path / "ref.csv", tmp_path / "slam", "--est-format", "frames", "--by", "index",
+                 "--align", "start")
+    assert d["n"] == n
+    assert d["max"] == pytest.approx(0.5, abs=1e-4) and d["median"] == pytest.approx(0, abs=1e-4)
