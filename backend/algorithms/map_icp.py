@@ -69,12 +69,13 @@ def _prepare(points, cfg: MapIcpConfig) -> np.ndarray:
     return cent
 
 
-def map_points(segments, building_ids, building_heights, cfg: MapIcpConfig) -> np.ndarray:
-    """Points on the extruded walls, from cfg.wall_bottom up to each building's height."""
+def map_points(segments, building_ids, building_heights, cfg: MapIcpConfig, return_normals: bool = False):
+    """Points on the extruded walls, from cfg.wall_bottom up to each building's height
+    (and their wall normals)."""
     lift = -cfg.wall_bottom
     bh = None if building_heights is None else np.asarray(building_heights, dtype=float) + lift
     return extrude_points(segments, building_ids, bh, cfg.default_height + lift, cfg.map_spacing,
-                          ground_z=cfg.wall_bottom)
+                          ground_z=cfg.wall_bottom, return_normals=return_normals)
 
 
 def _coverage(world_xy: np.ndarray, segments, max_dist: float) -> float:
@@ -90,31 +91,33 @@ def _run(scans: Sequence[np.ndarray], init_poses: np.ndarray, segments, building
     t0 = time.perf_counter()
     n = len(scans)
     init = np.asarray(init_poses, dtype=np.float64).reshape(n, 6)
-    mp = map_points(segments, building_ids, building_heights, cfg)
+    mp, mn = map_points(segments, building_ids, building_heights, cfg, return_normals=True)
     map_tree = icp_mod.build_tree(mp)
-    normals = icp_mod.estimate_normals(mp, tree=map_tree) if cfg.method == "plane" else None
+    plane = cfg.method == "plane"
     poses = np.full((n, 6), np.nan)
     covered = np.zeros(n, dtype=bool)
     coverage = np.zeros(n)
     rmse = np.full(n, np.nan)
     iters = np.zeros(n, dtype=np.int64)
     registered: list[np.ndarray] = []  # world points of registered scans (metascan)
+    registered_n: list[np.ndarray] = []  # and their normals (point-to-plane)
     for i in range(n):
         src = _prepare(scans[i], cfg)
         T0 = pose_to_matrix(init[i])
         world = src @ T0[:3, :3].T + T0[:3, 3]
         coverage[i] = _coverage(world[:, :2], segments, cfg.max_dist)
         if len(src) >= 10 and coverage[i] >= cfg.min_coverage:
+            tree, tn = map_tree, mn
             if metascan and registered:
                 c = T0[:3, 3]
-                acc = np.concatenate(registered)
-                acc = acc[np.hypot(acc[:, 0] - c[0], acc[:, 1] - c[1]) <= cfg.metascan_radius]
-                mloc = mp[np.hypot(mp[:, 0] - c[0], mp[:, 1] - c[1]) <= cfg.metascan_radius]
-                tree = icp_mod.build_tree(np.concatenate([mloc, acc])) if len(acc) else map_tree
-            else:
-                tree = map_tree
+                acc, accn = np.concatenate(registered), np.concatenate(registered_n)
+                near = np.hypot(acc[:, 0] - c[0], acc[:, 1] - c[1]) <= cfg.metascan_radius
+                mnear = np.hypot(mp[:, 0] - c[0], mp[:, 1] - c[1]) <= cfg.metascan_radius
+                if near.any():
+                    tree = icp_mod.build_tree(np.concatenate([mp[mnear], acc[near]]))
+                    tn = np.concatenate([mn[mnear], accn[near]])
             r = icp_mod.icp(src, None, init=T0, max_dist=cfg.max_dist, max_iter=cfg.max_iter, tree=tree,
-                            method=cfg.method, target_normals=normals if tree is map_tree else None)
+                            method=cfg.method, target_normals=tn if plane else None)
             poses[i] = matrix_to_pose(r.transform)
             covered[i] = True
             rmse[i] = r.rmse
@@ -122,7 +125,9 @@ def _run(scans: Sequence[np.ndarray], init_poses: np.ndarray, segments, building
             if metascan:
                 T = r.transform
                 w = src @ T[:3, :3].T + T[:3, 3]
-                registered.append(voxel_reduce(w, cfg.metascan_voxel)[0])
+                w = voxel_reduce(w, cfg.metascan_voxel)[0]
+                registered.append(w)
+                registered_n.append(icp_mod.estimate_normals(w) if plane else np.zeros_like(w))
         if progress is not None:
             progress(1)
     return MapIcpResult(poses, covered, coverage, rmse, iters, time.perf_counter() - t0)

@@ -319,18 +319,19 @@ def _heights(building_ids, building_heights, default_height: float) -> np.ndarra
 
 
 def extrude_points(segments, building_ids=None, building_heights=None, default_height: float = 10.0,
-                   spacing: float = 0.2, ground_z: float = 0.0) -> np.ndarray:
+                   spacing: float = 0.2, ground_z: float = 0.0, return_normals: bool = False):
     """Points sampled on the vertical faces of the map extruded into cuboids.
 
     Each segment becomes a wall from ground_z up to its building's height (from
     building_heights indexed by building id, else default_height), sampled on a grid
-    of `spacing`. Returns (M, 3) float64 in the map frame.
+    of `spacing`. Returns (M, 3) float64 in the map frame, and with return_normals the
+    (M, 3) unit wall normals (horizontal, perpendicular to each segment).
     """
     s = _as_segments(segments)
     if building_ids is None:
         building_ids = np.zeros(len(s), dtype=np.int64)
     h = _heights(building_ids, building_heights, default_height)
-    out = []
+    out, nrm = [], []
     for (xa, ya, xb, yb), hk in zip(s, h):
         length = np.hypot(xb - xa, yb - ya)
         nu = max(2, int(np.ceil(length / spacing)) + 1)
@@ -339,7 +340,13 @@ def extrude_points(segments, building_ids=None, building_heights=None, default_h
         z = np.linspace(ground_z, ground_z + hk, nv)
         T, Z = np.meshgrid(t, z, indexing="ij")
         out.append(np.column_stack([xa + (xb - xa) * T.ravel(), ya + (yb - ya) * T.ravel(), Z.ravel()]))
-    return np.concatenate(out) if out else np.zeros((0, 3))
+        if return_normals:
+            nv = np.array([yb - ya, xa - xb, 0.0]) / max(length, 1e-12)
+            nrm.append(np.broadcast_to(nv, (T.size, 3)))
+    pts = np.concatenate(out) if out else np.zeros((0, 3))
+    if return_normals:
+        return pts, (np.concatenate(nrm) if nrm else np.zeros((0, 3)))
+    return pts
 
 
 def extrude_mesh(segments, building_ids=None, building_heights=None, default_height: float = 10.0,

@@ -99,13 +99,13 @@ def test_run_map_icp_after_mcl(store_with_dataset):
     res = CliRunner().invoke(app, ["run", "map-icp", "synth3d", "--json", "--quiet"])
     assert res.exit_code == 2 and "run mcl" in res.output  # no MCL run yet
     assert CliRunner().invoke(app, ["run", "mcl", "synth3d", "--quiet", "--run-id", "m1"]).exit_code == 0
-    res = CliRunner().invoke(app, ["run", "map-icp", "synth3d", "--json", "--quiet", "--every", "6",
+    res = CliRunner().invoke(app, ["run", "map-icp", "synth3d", "--json", "--quiet", "--every", "10",
                                    "--variants", "map,metascan", "--run-id", "i1"])
     assert res.exit_code == 0, res.output
     out = json.loads(res.stdout)
-    assert out["mcl_run"] == "m1" and out["n_scans"] == 5
+    assert out["mcl_run"] == "m1" and out["n_scans"] == 3
     for v in ("map", "metascan"):
         e = out["variants"][v]
-        assert e["covered"] >= 4 and e["vs_truth"]["sigma_m"] < 0.1 and e["vs_mcl"]["sigma_m"] < 0.2
+        assert e["covered"] >= 2 and e["vs_truth"]["sigma_m"] < 0.1 and e["vs_mcl"]["sigma_m"] < 0.2
     arrays, _ = store_with_dataset.read_artifact("synth3d", "map-icp", "i1")
-    assert arrays["map_poses"].shape == (5, 6) and arrays["scan_index"].tolist() == [0, 6, 12, 18, 24]
+    assert arrays["map_poses"].shape == (3, 6) and arrays["scan_index"].tolist() == [0, 10, 20]

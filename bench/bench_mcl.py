@@ -1,0 +1,140 @@
+"""Benchmark of the reference path (virtual scans, distance field, MCL) on a simulated campus.
+
+    .venv/bin/python -m bench.bench_mcl [--dataset /work/sim-data/campus] [--repeats 3]
+
+Measures, on all scans of the dataset:
+- virtual-scan extraction (classification + projection + downsampling), once;
+- the MCL filter with 200 and with 5,000 particles (median of --repeats runs);
+and side by side with peers in the same run:
+- distance field: ours (tiled, exact point-to-segment distances) vs scipy's
+  distance_transform_edt on the rasterised map (dense grid) at the same 5 cm;
+- local PCA (normals + eigenvalues) of one scan: ours (cKDTree + closed-form 3x3
+  eigen) vs Open3D's estimate_normals (normals only) with the same k.
+Times are wall clock and process CPU time: this 2-core machine is shared, so CPU time
+is the steadier figure. Prints one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+
+def _timed(fn, repeats=1):
+    walls, cpus, out = [], [], None
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        out = fn()
+        walls.append(time.perf_counter() - t)
+        cpus.append(time.process_time() - c)
+    return {"wall_s": statistics.median(walls), "cpu_s": statistics.median(cpus), "runs": repeats}, out
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", default="/work/sim-data/campus")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--skip-vs", action="store_true", help="take the stored classes' virtual scans (no extraction)")
+    a = ap.parse_args(argv)
+
+    from scipy import ndimage
+
+    from backend.algorithms import mcl, pointcloud, refmap, virtual_scan
+    from backend.algorithms.geometry import wrap_angle
+    from backend.algorithms.ranges import mask_from_ranges
+    from backend.store import resolve_dataset
+
+    store, name = resolve_dataset(a.dataset)
+    ds = store.read_dataset(name, parts=["scans", "odometry_gyro", "map", "truth"])
+    n = ds.manifest.n_scans
+    poses = ds.odometry_gyro.at_times(ds.scan_timestamps)
+    out = {"dataset": name, "n_scans": n, "machine": {"nproc": os.cpu_count(), "cpu": platform.processor() or
+                                                      platform.machine(), "loadavg_start": os.getloadavg()}}
+
+    vcfg = virtual_scan.VirtualScanConfig(use_true_classes=a.skip_vs)
+    t_vs, vs = _timed(lambda: virtual_scan.extract_virtual_scans(ds.scans, poses[:, 3:5], vcfg))
+    out["virtual_scans"] = {**t_vs, "per_scan_cpu_ms": 1000 * t_vs["cpu_s"] / n, "true_classes": a.skip_vs}
+
+    seg = ds.map.segments
+    t_f, field = _timed(lambda: refmap.distance_field(seg, building_ids=ds.map.building_ids))
+    # peer: rasterise the segments at 5 cm and run the exact Euclidean distance transform
+    def edt():
+        res = 0.05
+        lo = seg.reshape(-1, 2).min(axis=0) - 2.0
+        hi = seg.reshape(-1, 2).max(axis=0) + 2.0
+        shape = tuple(np.ceil((hi - lo)[::-1] / res).astype(int))
+        occ = np.ones(shape, dtype=bool)
+        for x1, y1, x2, y2 in seg:
+            k = int(np.ceil(np.hypot(x2 - x1, y2 - y1) / (res / 2))) + 1
+            t = np.linspace(0, 1, k)
+            c = ((x1 + (x2 - x1) * t - lo[0]) / res).astype(int)
+            r = ((y1 + (y2 - y1) * t - lo[1]) / res).astype(int)
+            occ[r, c] = False
+        return lo, res, (ndimage.distance_transform_edt(occ) * res).astype(np.float32)
+
+    t_e, (lo, res, dense) = _timed(edt)
+    rng = np.random.default_rng(0)
+    q = rng.uniform(lo + 1, lo + np.array(dense.shape[::-1]) * res - 1, (200_000, 2))
+    exact = np.minimum(refmap.point_segment_distance(q, seg)[0], field.max_distance)
+    ours = field.lookup(q, "nearest")
+    cells = ((q - lo) / res).astype(int)
+    theirs = np.minimum(dense[cells[:, 1], cells[:, 0]], field.max_distance)
+    out["distance_field"] = {
+        "ours": {**t_f, "bytes": field.nbytes, "max_err_m": float(np.abs(ours - exact).max()),
+                 "mean_err_m": float(np.abs(ours - exact).mean())},
+        "scipy_edt_raster": {**t_e, "bytes": int(dense.nbytes), "max_err_m": float(np.abs(theirs - exact).max()),
+                             "mean_err_m": float(np.abs(theirs - exact).mean())},
+    }
+    del dense
+
+    # peer: local PCA on one scan
+    import open3d as o3d
+
+    cent, _, _ = pointcloud.voxel_reduce(ds.scans[100], 0.15)
+    t_ours, _ = _timed(lambda: pointcloud.local_pca(cent, 8), a.repeats * 3)
+
+    def o3d_normals():
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cent))
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(8))
+        return np.asarray(pcd.normals)
+
+    t_o3d, _ = _timed(o3d_normals, a.repeats * 3)
+    out["local_pca_one_scan"] = {"points": int(len(cent)), "ours": t_ours, "open3d_estimate_normals": t_o3d}
+
+    inc = mcl.odometry_increments(poses[:, [0, 1, 5]])
+    tr = ds.truth.poses if ds.truth is not None else None
+    designed = ds.manifest.extra.get("landmark_poor")
+    out["mcl"] = {}
+    for n_p in (200, 5000):
+        cfg = mcl.MclConfig(n_particles=n_p, init_pose=tuple(tr[0, [0, 1, 5]]) if tr is not None else None,
+                            keep_particles=False)
+        walls, cpus, res_ = [], [], None
+        for rep in range(a.repeats):
+            t, c = time.perf_counter(), time.process_time()
+            res_ = mcl.run_mcl(vs.scans, inc, field, cfg)
+            walls.append(res_.filter_seconds)
+            cpus.append(time.process_time() - c)
+        entry = {"wall_s": statistics.median(walls), "cpu_s": statistics.median(cpus), "runs": a.repeats}
+        if tr is not None and designed:
+            m = ~mask_from_ranges([tuple(designed)], n)
+            e = np.hypot(*(res_.estimates[:, :2] - tr[:, :2]).T)
+            ey = np.degrees(np.abs(wrap_angle(res_.estimates[:, 2] - tr[:, 5])))
+            entry.update(position_rms_m=float(np.sqrt(np.mean(e[m] ** 2))),
+                         yaw_rms_deg=float(np.sqrt(np.mean(ey[m] ** 2))))
+        out["mcl"][str(n_p)] = entry
+    out["mcl"]["ratio_5000_vs_200_cpu"] = out["mcl"]["5000"]["cpu_s"] / out["mcl"]["200"]["cpu_s"]
+    out["distance_field"]["ratio_edt_vs_ours_cpu"] = t_e["cpu_s"] / t_f["cpu_s"]
+    out["local_pca_one_scan"]["ratio_open3d_vs_ours_wall"] = t_o3d["wall_s"] / t_ours["wall_s"]
+    out["machine"]["loadavg_end"] = os.getloadavg()
+    print(json.dumps(out, indent=2))
+    return out
+
+
+if __name__ == "__main__":
+    main()
