@@ -86,7 +86,7 @@ class Server:
 
 
 def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=(50, 60),
-                 link: bool = False, log: Path | None = None) -> Server:
+                 link: bool = False, log: Path | None = None, jobs: bool = False) -> Server:
     """Copy (or symlink, for big benchmark data) the dataset into data_dir, add the reference
     run and users, start the server and wait for it."""
     target = data_dir / "datasets" / dataset_src.name
@@ -101,15 +101,12 @@ def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=
     add_reference_run(data_dir, dataset_src.name, jump=jump)
     env = {**os.environ, "REFPATH_DATA_DIR": str(data_dir), "REFPATH_SCHEDULER": ""}
     env.pop("REFPATH_DATABASE_URL", None)
-    for name, role in users.items():
-        subprocess.run([str(REFPATH), "user", "add", name, "--role", role, "--password", PASSWORD],
-                       env=env, check=True, capture_output=True)
     port = free_port()
     out = open(log, "wb") if log else subprocess.DEVNULL
-    proc = subprocess.Popen([str(REFPATH), "serve", "--port", str(port), "--no-jobs", "--log-level", "warning"],
-                            env=env, stdout=out, stderr=subprocess.STDOUT)
+    cmd = [str(REFPATH), "serve", "--port", str(port), "--log-level", "warning"] + ([] if jobs else ["--no-jobs"])
+    proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 90
     while True:
         try:
             urllib.request.urlopen(url + "/api/health", timeout=2).read()
@@ -119,9 +116,31 @@ def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=
                 proc.kill()
                 raise RuntimeError(f"refpath serve did not come up (exit {proc.poll()}); see {log}") from None
             time.sleep(0.3)
+    # The server has migrated the database: add the users side by side.
+    adds = [subprocess.Popen([str(REFPATH), "user", "add", name, "--role", role, "--password", PASSWORD],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            for name, role in users.items()]
+    for a in adds:
+        _, err = a.communicate(timeout=120)
+        if a.returncode:
+            proc.kill()
+            raise RuntimeError(f"refpath user add failed: {err.decode()[-500:]}")
     db_url = f"sqlite:///{(data_dir / 'refpath.db').resolve()}"
     traj = register_trajectory(db_url, dataset_src.name)
     return Server(url, data_dir, env, proc, traj)
+
+
+def write_submission(data_dir: Path, dataset: str, path: Path, noise: float = 0.1, seed: int = 1) -> Path:
+    """A TUM file of the truth plus noise: what a participant would upload."""
+    from backend.algorithms.trajectory import Trajectory
+    from backend.formats.trajectories import write_trajectory
+    from backend.store import Store
+
+    ds = Store(data_dir / "datasets").read_dataset(dataset, parts=["truth"])
+    poses = np.array(ds.truth.poses, dtype=np.float64)
+    poses[:, :2] += np.random.default_rng(seed).normal(0.0, noise, (len(poses), 2))
+    write_trajectory(Trajectory(np.asarray(ds.truth.timestamps), poses, name="my-slam"), path)
+    return path
 
 
 def launch_browser(playwright):

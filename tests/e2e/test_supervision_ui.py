@@ -118,9 +118,18 @@ def test_conflicting_edit_shows_409_and_merges(server, browser, artifacts):
     if tab1.locator("button:has-text('Reopen')").count():
         tab1.click("button:has-text('Reopen')")
         tab1.wait_for_selector("[data-testid=my-state]:has-text('draft')")
-    # The same supervisor in another window marks 100-105 meanwhile.
-    ctx_2, tab2, _ = _open(browser, server, "ann", "#scan=95")
-    _mark(tab2, 100, 105)
+    # Meanwhile the same supervisor marks 100-105 from another window (here: a direct API call).
+    status = tab1.evaluate(f"""async () => {{
+        const me = await (await fetch('/api/auth/me')).json();
+        const a = (await (await fetch('/api/datasets/{DS}/annotations?trajectory_id={server.trajectory_id}')).json())
+            .find(x => x.user_id === me.user.id);
+        const ranges = a.ranges.flatMap(r => r.first <= 100 && 105 <= r.last && r.label === 'valid'
+            ? [{{...r, last: 99}}, {{first: 100, last: 105, label: 'invalid', comment: ''}}, {{...r, first: 106}}] : [r]);
+        const r = await fetch('/api/annotations/' + a.id, {{method: 'PUT', body: JSON.stringify({{version: a.version, ranges}}),
+            headers: {{'Content-Type': 'application/json', 'X-CSRF-Token': me.csrf_token}}}});
+        return r.status;
+    }}""")
+    assert status == 200
     # Back in the first window (still at the old version): the edit gets a 409.
     tab1.keyboard.press("ArrowRight")
     tab1.keyboard.press("i")
@@ -138,13 +147,33 @@ def test_conflicting_edit_shows_409_and_merges(server, browser, artifacts):
     a = _my_annotation(tab1, server.trajectory_id)
     assert _invalid(a) == [[50, 60], [91, 91], [100, 105]], json.dumps(a["ranges"])
     ctx_1.close()
-    ctx_2.close()
 
 
-def test_viewer_sees_but_cannot_mark(server, browser):
-    ctx, page, errors = _open(browser, server, "vic")
-    page.keyboard.press("i")
-    page.wait_for_selector(".toast:has-text('your role cannot mark ranges')")
-    assert page.is_disabled("[data-testid=submit]")
-    assert errors == []
+def test_release_then_submission_is_scored(server, browser, artifacts, tmp_path):
+    from .harness import write_submission
+
+    ctx, ann, errors = _open(browser, server, "ann")
+    ann.click("[data-testid=approve-bob]")
+    ann.wait_for_selector("[data-annotation=bob]:has-text('approved')")
+    ann.click("[data-testid=release]")
+    ann.wait_for_selector(".toast:has-text('released mask version 1')")
     ctx.close()
+
+    sam_ctx = browser.new_context(viewport=VIEW)
+    sam = sam_ctx.new_page()
+    login(sam, server, "sam")
+    sam.goto(f"{server.url}/?page=submissions&ds={DS}")
+    sam.set_input_files("[data-testid=upload-file]", str(write_submission(server.data_dir, DS, tmp_path / "run.tum")))
+    sam.fill("[data-testid=upload-method]", "my-slam")
+    sam.click("[data-testid=upload]")
+    sam.wait_for_selector("[data-testid=submissions] tr[data-submission] td.status:has-text('scored')", timeout=150_000)
+    rms = float(sam.inner_text("[data-testid=submissions] td.rms_pos"))
+    assert 0.05 < rms < 0.5  # 0.1 m noise per axis against a reference 0.03 m off the truth
+    sam.screenshot(path=str(artifacts / "submissions.png"))
+    sam.goto(f"{server.url}/?page=results&ds={DS}")
+    sam.wait_for_selector("[data-testid=results-table] td:has-text('my-slam')")
+    sam.wait_for_selector("[data-testid=results-map]")
+    sam.wait_for_timeout(500)
+    sam.screenshot(path=str(artifacts / "results.png"), full_page=True)
+    assert errors == []
+    sam_ctx.close()

@@ -109,7 +109,7 @@ class SliceCache {
     this.inflight.set(scan, p);
   }
 
-  prefetch(scan: number, ahead = 12): void {
+  prefetch(scan: number, ahead = 6): void {
     this.ensure(scan);
     for (let k = 1; k <= ahead; k++) {
       this.ensure(scan + k);
@@ -584,13 +584,42 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
             Array.isArray(ag.contested_ranges) && ag.contested_ranges.length ? h("div", {}, `contested: ${(ag.contested_ranges as number[][]).map((r) => r.join("–")).join(", ")}`) : null)
         : h("div", { class: "muted" }, "—"),
       h("h3", {}, "Supervisors"),
-      ...annotations.map((a) => h("div", {}, `${a.username}: `, h("span", { class: `pill ${a.state}` }, a.state), ` v${a.version}, ${a.ranges.filter((r) => r.label === "invalid").length} invalid range(s)`)),
+      ...annotations.map((a) => h("div", { "data-annotation": a.username }, `${a.username}: `, h("span", { class: `pill ${a.state}` }, a.state), ` v${a.version}, ${a.ranges.filter((r) => r.label === "invalid").length} invalid range(s) `,
+        a.state === "submitted" && a.user_id !== user.id && canEdit
+          ? h("span", {},
+              h("button", { onclick: () => review(a, "approve"), "data-testid": `approve-${a.username}` }, "Approve"), " ",
+              h("button", { onclick: () => review(a, "reject") }, "Reject"))
+          : "")),
+      canEdit && ref
+        ? h("div", { class: "toolbar", style: "padding:6px 0" },
+            h("button", { onclick: () => void release(), "data-testid": "release" }, "Release mask from approved"))
+        : "",
     );
     legend.replaceChildren(
       h("div", {}, h("span", { style: "color:#28c83c" }, "●"), " on a wall ", h("span", { style: "color:#ffc828" }, "●"), " 0.5 m ", h("span", { style: "color:#ff1e28" }, "●"), " ≥ 1 m from a wall"),
       h("div", {}, hasVirtual ? "virtual 2D scan of the MCL run" : "wall slice (0.8–3 m) of the raw scan"),
       mcl?.particles ? h("div", {}, h("span", { style: "color:#9650dc" }, "●"), " particles, 2σ ellipse") : h("div", { class: "muted" }, "no particles (MCL arrays not on the server)"),
     );
+  }
+
+  async function review(a: Annotation, action: "approve" | "reject"): Promise<void> {
+    const comment = action === "reject" ? (window.prompt(`Why send ${a.username}'s ranges back?`) ?? "") : "";
+    try {
+      await post(`/api/annotations/${a.id}/${action}`, { version: a.version, comment });
+      toast(`${action === "approve" ? "approved" : "rejected"} ${a.username}'s annotation`);
+    } catch (e) {
+      toast(e instanceof ApiError && e.status === 409 ? `${a.username} changed it meanwhile; look again` : String(e), 6000);
+    }
+    await poll();
+  }
+
+  async function release(): Promise<void> {
+    try {
+      const m = await post<{ version: number; ranges: number[][] }>(`/api/datasets/${enc}/masks`, { trajectory_id: ref!.id });
+      toast(`released mask version ${m.version} (${m.ranges.length} valid range(s))`, 5000);
+    } catch (e) {
+      toast(e instanceof Error ? e.message : String(e), 6000);
+    }
   }
 
   function openViewer(): void {
@@ -600,7 +629,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   }
 
   // ---------- polling ----------
-  const poll = async () => {
+  async function poll(): Promise<void> {
     if (!ref) return;
     try {
       const [anns, cons] = await Promise.all([
@@ -621,7 +650,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     } catch (e) {
       if (e instanceof ApiError && e.status === 401) location.reload();
     }
-  };
+  }
   await poll();
   window.setInterval(() => void poll(), 2000);
 

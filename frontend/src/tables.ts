@@ -1,0 +1,72 @@
+// Score tables as the paper prints them (Tables I and II: position and yaw error per
+// method), and their CSV / LaTeX text for download.
+
+export interface ScoreRow {
+  rank: number | string;
+  method: string;
+  user: string;
+  scores: Record<string, unknown>;
+}
+
+export const COLUMNS: { key: string; head: string; latex: string; digits: number }[] = [
+  { key: "rms_pos", head: "σ pos (m)", latex: "$\\sigma_{pos}$ [m]", digits: 3 },
+  { key: "max_pos", head: "max pos (m)", latex: "max [m]", digits: 3 },
+  { key: "rms_yaw_deg", head: "σ yaw (°)", latex: "$\\sigma_{yaw}$ [deg]", digits: 2 },
+  { key: "max_yaw_deg", head: "max yaw (°)", latex: "max [deg]", digits: 2 },
+  { key: "coverage", head: "coverage", latex: "coverage", digits: 3 },
+  { key: "n", head: "scans", latex: "scans", digits: 0 },
+];
+
+export function fmt(v: unknown, digits: number): string {
+  if (typeof v !== "number" || !Number.isFinite(v)) return "–";
+  return v.toFixed(digits);
+}
+
+function csvCell(s: string): string {
+  return /[",\n]/.test(s) ? `"${s.replace(/"/g, '""')}"` : s;
+}
+
+export function toCsv(rows: ScoreRow[]): string {
+  const head = ["rank", "method", "user", ...COLUMNS.map((c) => c.key)];
+  const lines = rows.map((r) =>
+    [String(r.rank), r.method, r.user, ...COLUMNS.map((c) => {
+      const v = r.scores[c.key];
+      return typeof v === "number" ? String(v) : "";
+    })].map(csvCell).join(","),
+  );
+  return [head.join(","), ...lines].join("\n") + "\n";
+}
+
+function latexEscape(s: string): string {
+  return s.replace(/([\\&%$#_{}])/g, "\\$1").replace(/~/g, "\\textasciitilde{}");
+}
+
+export function toLatex(rows: ScoreRow[], caption: string): string {
+  const cols = "l" + "r".repeat(COLUMNS.length);
+  const body = rows
+    .map((r) => [latexEscape(r.method), ...COLUMNS.map((c) => fmt(r.scores[c.key], c.digits).replace("–", "--"))].join(" & ") + " \\\\")
+    .join("\n");
+  return [
+    "\\begin{table}[t]",
+    "\\centering",
+    `\\caption{${latexEscape(caption)}}`,
+    `\\begin{tabular}{${cols}}`,
+    "\\hline",
+    ["method", ...COLUMNS.map((c) => c.latex)].join(" & ") + " \\\\",
+    "\\hline",
+    body,
+    "\\hline",
+    "\\end{tabular}",
+    "\\end{table}",
+    "",
+  ].join("\n");
+}
+
+export function download(name: string, text: string | Blob, type = "text/plain"): void {
+  const blob = typeof text === "string" ? new Blob([text], { type }) : text;
+  const a = document.createElement("a");
+  a.href = URL.createObjectURL(blob);
+  a.download = name;
+  a.click();
+  setTimeout(() => URL.revokeObjectURL(a.href), 1000);
+}
