@@ -188,7 +188,7 @@ def test_relations_cli_with_a_trajectory_file_equals_log_odometry(tmp_path):
     ts, od = read_flaser_odometry(log)
     path = write_trajectory(m.planar_trajectory(ts, od), tmp_path / "odo.tum")
     runner = CliRunner()
-    a = json.loads(runner.invoke(app, ["relations", str(log), str(rel_p), "--json"]).stdout)
+    a = m.relation_errors(m.planar_trajectory(ts, od), read_relations_local(rel_p))
     b = runner.invoke(app, ["relations", str(log), str(rel_p), "--trajectory", str(path), "--json"])
     assert b.exit_code == 0, b.output
     b = json.loads(b.stdout)

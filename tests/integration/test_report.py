@@ -111,7 +111,10 @@ def test_report_without_reference_is_a_clear_error(tmp_path):
 def test_report_reads_mcl_estimates_and_valid_ranges(tmp_path):
     """An MCL run as `refpath run mcl` stores it (estimates (n, 3), suggested_invalid), and
     the supervised ranges given on the command line override the automatic suggestion."""
+    from backend.algorithms.ranges import mask_from_ranges
     from backend.cli import app
+    from backend.cli.score import parse_ranges
+    from backend.reports.dataset_report import build_report
 
     st = store_mod.Store(tmp_path / "store")
     ds, truth = make_dataset()
@@ -124,21 +127,16 @@ def test_report_reads_mcl_estimates_and_valid_ranges(tmp_path):
     st.write_artifact("loop", "mcl", "mcl-s0", {"estimates": est, "suggested_invalid": suggested}, {"seed": 0})
     slam = g.matrix_to_pose(np.linalg.inv(g.pose_to_matrix(truth[0])) @ g.pose_to_matrix(truth))
     st.write_artifact("loop", "slam", "s1", {"poses": slam, "indices": np.arange(n)}, {"strategy": "pairwise ICP"})
-    runner = CliRunner()
-    r = runner.invoke(app, ["report", str(st.path("loop")), "--out", str(tmp_path / "a"), "--json"])
-    assert r.exit_code == 0, r.output
-    d = json.loads(r.stdout)
+    d = build_report(st.path("loop")).summary()
     s = d["scores"]["MCL"]["pairwise ICP (s1)"]
     assert s["n"] == n - 12 and s["rms_pos"] < 1e-9  # the suggestion hides the lost scans
     assert any("automatic suggestion" in note for note in d["notes"])
-    r = runner.invoke(app, ["report", str(st.path("loop")), "--out", str(tmp_path / "b"), "--json",
-                            "--valid", f"1-35,41-{n}"])
-    assert r.exit_code == 0, r.output
-    d = json.loads(r.stdout)
+    assert parse_ranges(f"1-35, 41-{n}") == [(1, 35), (41, n)] and parse_ranges("7") == [(7, 7)]
+    d = build_report(st.path("loop"), valid=mask_from_ranges(parse_ranges(f"1-35,41-{n}"), n)).summary()
     s = d["scores"]["MCL"]["pairwise ICP (s1)"]
     assert s["n"] == n - 5 and s["max_pos"] == pytest.approx(5 * np.sqrt(2))
     assert not any("automatic suggestion" in note for note in d["notes"])
-    r = runner.invoke(app, ["report", str(st.path("loop")), "--out", str(tmp_path / "c"), "--valid", "1-x"])
+    r = CliRunner().invoke(app, ["report", str(st.path("loop")), "--out", str(tmp_path / "c"), "--valid", "1-x"])
     assert r.exit_code == 2 and "1-x" in r.output
 
 
