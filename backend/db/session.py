@@ -50,7 +50,11 @@ def create_engine(url: str, **kw) -> sa.Engine:
         engine = sa.create_engine(url, **kw)
         sa.event.listen(engine, "connect", _sqlite_pragmas)
         return engine
-    kw.setdefault("pool_pre_ping", True)
+    # No pre-ping: it costs a round trip per request; connections are recycled instead,
+    # and one that died with a database restart is dropped by the pool on its first error.
+    kw.setdefault("pool_recycle", 1800)
+    kw.setdefault("pool_size", 10)  # the API's thread pool runs up to 40 requests at once
+    kw.setdefault("max_overflow", 30)
     return sa.create_engine(url, **kw)
 
 

@@ -97,9 +97,11 @@ def create_token(db: Session, user: User, name: str = "token") -> tuple[ApiToken
 
 
 def user_for_token(db: Session, secret: str) -> User | None:
-    row = db.scalar(sa.select(ApiToken).where(ApiToken.token_hash == sha256(secret), ApiToken.revoked_at.is_(None)))
-    if row is None or not row.user.active:
+    found = db.execute(sa.select(ApiToken, User).join(User, User.id == ApiToken.user_id)
+                       .where(ApiToken.token_hash == sha256(secret), ApiToken.revoked_at.is_(None))).first()
+    if found is None or not found[1].active:
         return None
+    row = found[0]
     now = utcnow()
     # Write last-use at most once a minute: every API call must not become a DB write.
     if row.last_used_at is None or now - row.last_used_at > timedelta(minutes=1):
@@ -129,11 +131,11 @@ def create_session(db: Session, user: User) -> tuple[SessionRow, str]:
 
 
 def session_for_cookie(db: Session, secret: str) -> tuple[SessionRow, User] | None:
-    row = db.scalar(sa.select(SessionRow).where(SessionRow.token_hash == sha256(secret),
-                                                SessionRow.revoked_at.is_(None)))
-    if row is None or row.expires_at < utcnow() or not row.user.active:
+    found = db.execute(sa.select(SessionRow, User).join(User, User.id == SessionRow.user_id)
+                       .where(SessionRow.token_hash == sha256(secret), SessionRow.revoked_at.is_(None))).first()
+    if found is None or found[0].expires_at < utcnow() or not found[1].active:
         return None
-    return row, row.user
+    return found[0], found[1]
 
 
 def end_session(db: Session, row: SessionRow) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
+from sqlalchemy.orm.attributes import set_committed_value
 
 from ...db.base import utcnow
 from ...db.models import Annotation, AnnotationEvent, DatasetRow, MaskRelease, TrajectoryRow, User
@@ -37,7 +38,7 @@ def normalise_ranges(ranges: list[dict], n_scans: int) -> list[dict]:
 
 def to_out(db: Session, a: Annotation) -> dict:
     undo, redo = _stacks(db, a.id)
-    user = db.get(User, a.user_id)
+    user = db.get(User, a.user_id)  # usually in the session already (the caller)
     return {**{c: getattr(a, c) for c in ("id", "dataset_id", "trajectory_id", "user_id", "state", "version",
                                           "ranges", "reviewer_id", "review_comment", "created_at", "updated_at")},
             "username": user.username if user else "", "can_undo": bool(undo), "can_redo": bool(redo)}
@@ -82,9 +83,10 @@ def _apply(db: Session, a: Annotation, user: User, expected_version: int, event:
            **values) -> Annotation:
     """Write `values` if the row is still at `expected_version`, append the event; else 409."""
     new_version = expected_version + 1
+    now = utcnow()
     res = db.execute(sa.update(Annotation)
                      .where(Annotation.id == a.id, Annotation.version == expected_version)
-                     .values(version=new_version, updated_at=utcnow(), **values)
+                     .values(version=new_version, updated_at=now, **values)
                      .execution_options(synchronize_session=False))
     if res.rowcount != 1:
         db.rollback()
@@ -95,7 +97,9 @@ def _apply(db: Session, a: Annotation, user: User, expected_version: int, event:
                        current=to_out(db, current))
     db.add(AnnotationEvent(annotation_id=a.id, user_id=user.id, seq=new_version, type=event, payload=payload))
     db.commit()
-    db.refresh(a)
+    # The row now holds exactly what was written: mirror it instead of reading it back.
+    for k, v in {"version": new_version, "updated_at": now, **values}.items():
+        set_committed_value(a, k, v)
     return a
 
 
