@@ -31,7 +31,10 @@ from ..algorithms.trajectory import Trajectory
 from . import figures, tables
 
 REFERENCE_KINDS = ("mcl",)
-VALIDATION_KINDS = ("mcl", "map_icp", "map-icp", "metascan_map_icp")
+VALIDATION_KINDS = ("mcl",)
+MAP_ICP_KINDS = ("map-icp", "map_icp")
+MAP_ICP_VARIANTS = {"map": "map ICP", "metascan": "metascan map ICP",
+                    "metascan_noground": "metascan map ICP without ground points"}
 BASELINE_NAMES = {"odometry": "Odometry", "odometry-gyro": "OdometryGyro", "gps": "GPS"}
 
 
@@ -137,15 +140,17 @@ def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajecto
         rep.figures[f"fig-trajectories-{slug}"] = figures.trajectory_figure(
             segments, paths, reference=ref.name, title=f"Trajectories over the building map ({ref.name})",
             colour_of=col)
-    truth = next((r for r in refs if r.name == "truth"), None)
-    if truth is not None and validation:
-        sc = score_all(truth, validation, wrap_yaw)
-        sc = {k: v for k, v in sc.items() if "error" not in v}
+    # Tables III/IV (journal version): the reference methods (MCL, map ICP variants) scored
+    # against each other reference: map ICP against MCL, and everything against exact truth.
+    for ref in refs:
+        vs = {k: v for k, v in (validation or {}).items() if k != ref.name}
+        sc = {k: v for k, v in score_all(ref, vs, wrap_yaw).items() if "error" not in v}
         if sc:
-            rep.scores["truth (reference validation)"] = sc
-            t3, t4 = tables.validation_tables(sc, "truth")
-            rep.tables["table3-validation-position"] = t3
-            rep.tables["table4-validation-orientation"] = t4
+            slug = tables._slug(ref.name)
+            rep.scores[f"{ref.name} (reference validation)"] = sc
+            t3, t4 = tables.validation_tables(sc, ref.name)
+            rep.tables[f"table3-validation-position-{slug}"] = t3
+            rep.tables[f"table4-validation-orientation-{slug}"] = t4
     return rep
 
 
@@ -174,6 +179,23 @@ def _artifact_trajectory(arrays: dict, meta: dict, scan_times: np.ndarray, name:
     else:
         ts = idx.astype(float)
     return Trajectory(ts, poses, indices=idx, name=name, meta=dict(meta))
+
+
+def _map_icp_trajectories(st, dataset: str, art: dict, scan_times: np.ndarray) -> dict[str, Trajectory]:
+    """The variants of a `refpath run map-icp` artifact (`<variant>_poses` over `scan_index`),
+    each restricted to the scans the map covers (`<variant>_covered`)."""
+    arrays, meta = st.read_artifact(dataset, art["kind"], art["run_id"])
+    idx = np.asarray(arrays.get("scan_index", np.arange(0)), np.int64)
+    out = {}
+    for key in sorted(k[:-6] for k in arrays if k.endswith("_poses")):
+        poses = np.asarray(arrays[f"{key}_poses"], float)
+        if not len(idx):
+            idx = np.arange(len(poses))
+        ok = np.asarray(arrays.get(f"{key}_covered", np.ones(len(poses), bool)), bool) & np.all(np.isfinite(poses), 1)
+        label = f"{MAP_ICP_VARIANTS.get(key, key.replace('_', ' ') + ' map ICP')} ({art['run_id']})"
+        sub = {"poses": poses[ok], "indices": idx[ok]}
+        out[label] = _artifact_trajectory(sub, {**meta, "frame": "map"}, scan_times, label)
+    return out
 
 
 def _method_name(kind: str, run_id: str, meta: dict) -> str:
@@ -215,6 +237,11 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
             supervision = np.asarray(arrays["valid"], bool)
     mcl = None
     for a in arts:
+        if a["kind"] in MAP_ICP_KINDS:
+            for label, t in _map_icp_trajectories(st, name, a, ds.scan_timestamps).items():
+                say(f"run {a['kind']}/{a['run_id']}: {label}, {len(t)} registered scans")
+                validation[label] = t
+            continue
         pk = _pose_key(a["arrays"])
         if pk is None or (pk == "estimates" and a["kind"] not in REFERENCE_KINDS):
             continue

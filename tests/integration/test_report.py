@@ -57,13 +57,21 @@ def test_report_end_to_end(tmp_path):
     # a SLAM run: truth moved into its own frame (exact up to the start pose)
     slam = g.matrix_to_pose(np.linalg.inv(g.pose_to_matrix(truth[0])) @ g.pose_to_matrix(truth))
     st.write_artifact("loop", "slam", "run7", {"poses": slam}, {"strategy": "metascan ICP"})
+    # a map ICP run as `refpath run map-icp` stores it: every second scan of the first 100,
+    # 0.02 m off in x, scans 1-10 (0-based 0, 2, .., 8) not covered by the map
+    sel = np.arange(0, 100, 2)
+    icp = truth[sel].copy()
+    icp[:, 0] += 0.02
+    covered = sel >= 10
+    icp[~covered] = np.nan
+    st.write_artifact("loop", "map-icp", "icp1", {"scan_index": sel, "map_poses": icp, "map_covered": covered}, {})
 
     out = tmp_path / "report"
     r = CliRunner().invoke(app, ["report", str(st.path("loop")), "--out", str(out), "--json"])
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     sc = d["scores"]
-    assert set(sc) >= {"truth", "MCL", "truth (reference validation)"}
+    assert set(sc) >= {"truth", "MCL", "truth (reference validation)", "MCL (reference validation)"}
     # the SLAM path is exact once moved by the start pose
     slam_vs_truth = sc["truth"]["metascan ICP (run7)"]
     assert slam_vs_truth["rms_pos"] < 1e-9 and slam_vs_truth["alignment"] == "start"
@@ -79,8 +87,12 @@ def test_report_end_to_end(tmp_path):
     odo = sc["truth"]["Odometry"]
     assert odo["rms_pos"] > 0.5 and odo["max_yaw_deg"] > 10
     names = {p.split("/")[-1] for p in d["files"]}
-    for stem in ("table1-position-mcl", "table2-orientation-mcl", "table3-validation-position",
-                 "table4-validation-orientation"):
+    # map ICP validates MCL (Tables III/IV against MCL), and both are validated against truth
+    mv = sc["MCL (reference validation)"]["map ICP (icp1)"]
+    assert mv["n"] == 45 - 5 and mv["alignment"] == "none"  # 45 covered, of them 5 in the invalid 50-60
+    assert sc["truth (reference validation)"]["map ICP (icp1)"]["rms_pos"] == pytest.approx(0.02, rel=1e-6)
+    for stem in ("table1-position-mcl", "table2-orientation-mcl", "table3-validation-position-truth",
+                 "table4-validation-orientation-truth", "table3-validation-position-mcl"):
         for ext in ("md", "csv", "tex", "json"):
             assert f"{stem}.{ext}" in names
     for stem in ("fig-position-errors-mcl", "fig-orientation-errors-truth", "fig-trajectories-mcl"):
