@@ -3,8 +3,11 @@
 References: the exact truth of simulated data ("truth") and the supervised MCL reference
 path when an MCL run is stored ("MCL", the paper's reference). Trajectories: the baselines
 computed from the dataset's streams (Odometry, OdometryGyro, GPS; backend.algorithms.
-baselines) and every stored run artifact that holds a `poses` array (SLAM strategies, map
-ICP, MCL itself).
+baselines) and every stored run artifact that holds a `poses` array (SLAM strategies).
+Tables I/II score them against each reference; Tables III/IV (the journal version's
+reference validation) score the reference methods, MCL and the map ICP variants of
+`refpath run map-icp` artifacts (`<variant>_poses` over `scan_index`, covered scans only),
+against the other references.
 
 Artifact convention read here: arrays `poses` ((n, 6) x y z roll pitch yaw, or (n, 3)
 x y yaw; an MCL run's `estimates` (n, 3) serve too), optional `indices` (0-based scan
