@@ -11,6 +11,8 @@ def register(app: typer.Typer) -> None:
     def serve(host: str = typer.Option(None, help="address to listen on (default: settings, 127.0.0.1)"),
               port: int = typer.Option(None, help="port (default: settings, 8000)"),
               no_jobs: bool = typer.Option(False, "--no-jobs", help="do not start or connect a Dask cluster"),
+              secure_cookies: bool = typer.Option(False, "--secure-cookies",
+                                                  help="mark the session cookie Secure (behind an HTTPS proxy)"),
               log_level: str = typer.Option("info")) -> None:
         """Run the server: migrate the database, start (or connect to REFPATH_SCHEDULER) the Dask
         cluster, serve /api and, when built, frontend/dist at /."""
@@ -20,7 +22,7 @@ def register(app: typer.Typer) -> None:
         from ..settings import get_settings
 
         s = get_settings()
-        app_ = create_app(s, ApiConfig(start_executor=not no_jobs))
+        app_ = create_app(s, ApiConfig(start_executor=not no_jobs, cookie_secure=secure_cookies))
         uvicorn.run(app_, host=host or s.host, port=port or s.port, log_level=log_level)
 
     @app.command()
