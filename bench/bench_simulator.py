@@ -104,6 +104,7 @@ def speed(repeat: int = 3, with_campus: bool = True) -> dict:
     from backend.hardware.simulate import simulate
 
     res = {}
+    campus.campus_world.cache_clear()
     t0 = time.perf_counter()
     world, _ = campus.campus_world()
     world.scene()
@@ -127,6 +128,7 @@ def speed(repeat: int = 3, with_campus: bool = True) -> dict:
     for name, n_runs in (("campus-mini", repeat), ("campus", 1 if with_campus else 0)):
         walls, cpus = [], []
         for _ in range(n_runs):
+            campus.campus_world.cache_clear()  # every run builds its world, as a fresh process does
             c0, t = time.process_time(), time.perf_counter()
             ds = simulate(name, seed=0)
             walls.append(time.perf_counter() - t)
@@ -147,9 +149,35 @@ def format_speed(res: dict) -> str:
                          f"{r['wall_s_median']:.1f} s (runs: {', '.join(f'{w:.1f}' for w in r['wall_s'])}) | "
                          f"{r['cpu_s_median']:.1f} s | {target} |")
     a, o = res["rays_per_s_all_threads"], res["rays_per_s_one_thread"]
-    lines += ["", f"Campus world build (meshes + Embree BVH; cached per process): {res['world_build_s']:.1f} s.",
+    lines += ["", ("Each run includes building the world (procedural layout, meshes, Embree BVH); "
+                   f"that alone took {res['world_build_s']:.1f} s (wall)."),
               (f"Open3D RaycastingScene on the campus world, one scan's 32,580 rays: {a / 1e6:.2f} M rays/s with all threads, "
                f"{o / 1e6:.2f} M rays/s with one thread (ratio {a / o:.2f}).")]
+    return "\n".join(lines)
+
+
+def landmarks(folder: str, radius: float = 30.0) -> str:
+    """Per scan, the true wall points within `radius` in a simulated dataset: where MCL has landmarks."""
+    from backend.dataset import CLASS_WALL
+    from backend.store import resolve_dataset
+
+    store, name = resolve_dataset(folder)
+    ds = store.read_dataset(name, parts=["scans"])
+    n = len(ds.scans)
+    count = np.zeros(n, int)
+    for i in range(n):
+        p, c = ds.scans[i], ds.scans.classes_of(i)
+        count[i] = int(((c == CLASS_WALL) & (np.hypot(p[:, 0], p[:, 1]) < radius)).sum())
+    poor = np.flatnonzero(count < 20) + 1
+    runs = np.split(poor, np.flatnonzero(np.diff(poor) > 1) + 1) if len(poor) else []
+    runs = [(int(r[0]), int(r[-1])) for r in runs if len(r) >= 5]
+    lines = [f"Dataset `{name}` ({n} scans): true wall points (CLASS_WALL) within {radius:.0f} m per scan: "
+             f"median {int(np.median(count))}, and fewer than 20 in the 1-based scan ranges "
+             + (", ".join(f"{a}-{b}" for a, b in runs) or "none") + " (runs of at least 5 scans)."]
+    if n > 250:
+        sel = lambda a, b: count[a - 1: b]  # 1-based inclusive
+        lines.append(f"Scans 186-195: {sel(186, 195).tolist()}; 196-236 max {sel(196, 236).max()}; "
+                     f"237-245: {sel(237, 245).tolist()}.")
     return "\n".join(lines)
 
 
@@ -170,11 +198,15 @@ def main(argv=None) -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--no-campus", action="store_true", help="speed: skip the full campus run")
+    ap.add_argument("--landmarks", metavar="DIR", help="landmark counts per scan of a simulated dataset folder")
     ap.add_argument("--write", action="store_true", help="write docs/benchmarks-simulator.md (default when running both)")
     a = ap.parse_args(argv)
-    both = not a.calibration and not a.speed
+    both = not a.calibration and not a.speed and not a.landmarks
     mach = machine()
     parts = {}
+    if a.landmarks:
+        parts["landmarks"] = landmarks(a.landmarks)
+        print(parts["landmarks"], "\n")
     if a.calibration or both:
         parts["calibration"] = format_calibration(calibration(tuple(a.seeds)))
         print(parts["calibration"], "\n")
@@ -188,9 +220,10 @@ def main(argv=None) -> None:
 def write_doc(parts: dict, mach: str, args: str) -> None:
     old = DOC.read_text() if DOC.exists() else ""
     sections = {}
-    for key, title in (("calibration", "## Calibration"), ("speed", "## Speed")):
+    for key, title in (("calibration", "## Calibration"), ("speed", "## Speed"), ("landmarks", "## Landmarks")):
         if key in parts:
-            sections[key] = f"{title}\n\nCommand: `.venv/bin/python -m bench.bench_simulator --{key}`; machine: {mach}.\n\n{parts[key]}\n"
+            arg = f"--{key}" + (" /work/sim-data/campus" if key == "landmarks" else "")
+            sections[key] = f"{title}\n\nCommand: `.venv/bin/python -m bench.bench_simulator {arg}`; machine: {mach}.\n\n{parts[key]}\n"
         elif title in old:
             start = old.index(title)
             nxt = old.find("\n## ", start + 3)
@@ -198,7 +231,7 @@ def write_doc(parts: dict, mach: str, args: str) -> None:
     head = ("# Simulator benchmarks\n\nThe simulated robot (backend/hardware/): its sensor errors calibrated to the "
             "paper's regime, and its speed. Reproduce with the commands below (`python -m bench.bench_simulator` runs both).\n\n")
     DOC.parent.mkdir(exist_ok=True)
-    DOC.write_text(head + "\n".join(sections[k].rstrip() + "\n" for k in ("calibration", "speed") if k in sections))
+    DOC.write_text(head + "\n".join(sections[k].rstrip() + "\n" for k in ("calibration", "speed", "landmarks") if k in sections))
 
 
 if __name__ == "__main__":

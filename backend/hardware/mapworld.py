@@ -89,7 +89,13 @@ def generate_path(buildings: list[Building], rng, length: float, step: float = 2
         rows += [idx[a[:, 0], a[:, 1]]]
         cols += [idx[b[:, 0], b[:, 1]]]
         w += [c]
-    G = coo_matrix((np.concatenate(w), (np.concatenate(rows), np.concatenate(cols))), shape=(len(cells),) * 2).tocsr()
+    rows, cols, w = np.concatenate(rows), np.concatenate(cols), np.concatenate(w)
+    used = np.zeros(len(cells))
+
+    def graph():
+        # Streets already driven cost more, so the legs form loops instead of retracing.
+        return coo_matrix((w * (1.0 + 2.0 * (used[rows] + used[cols])), (rows, cols)), shape=(len(cells),) * 2).tocsr()
+
     street_ids = idx[street]
     street_ids = street_ids[street_ids >= 0]
     if len(street_ids) == 0:
@@ -107,11 +113,12 @@ def generate_path(buildings: list[Building], rng, length: float, step: float = 2
         if len(pool) == 0:
             pool = street_ids
         goal = int(rng.choice(pool))
-        seg, cost = _route(G, cur, goal, cxy)
+        seg, cost = _route(graph(), cur, goal, cxy)
         route += seg[1:]
+        used[np.asarray(seg)] = 1.0
         total += cost
         cur = goal
-    seg, cost = _route(G, cur, start, cxy)
+    seg, cost = _route(graph(), cur, start, cxy)
     route += seg[1:]
     way = cxy[np.asarray(route)]
     return way[:: max(1, int(6.0 / step))].tolist() + [way[-1].tolist()]

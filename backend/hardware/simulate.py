@@ -136,3 +136,16 @@ def _cfg_dict(c) -> dict:
     from dataclasses import asdict
 
     return {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(c).items()}
+
+
+def raw_scan(world_name: str, seed: int, index: int, config: SimulationConfig | None = None):
+    """Scan `index` (0-based) of a built-in run as the scanner saw it: (RawScan, true line poses (n_lines, 6)).
+
+    The same numbers the dataset's scan was made from (same seed stream), before motion
+    compensation; raw_to_points(raw, line_poses, line_poses_at_start) gives the exact points.
+    """
+    cfg = config or SimulationConfig()
+    sc = builtin_scenario(world_name)
+    t0 = index * cfg.scanner.scan_period
+    poses = sc.path.poses_at(t0 + cfg.scanner.line_time_offsets(), sc.world.terrain)
+    return simulate_raw_scan(sc.world, poses, t0, _rng(seed, 100 + index), cfg.scanner), poses

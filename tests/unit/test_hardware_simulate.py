@@ -79,3 +79,18 @@ def test_campus_path_has_the_papers_shape():
     # The last loop returns over the hill: its elevation change is on the path after scan 700.
     z = campus.campus_terrain().height(*p.planar_at(t)[:, :2].T)
     assert z[700:].max() - z[700:].min() > 3.5 and z[:650].max() - z[:650].min() < 2.5
+
+
+def test_raw_scan_reproduces_the_dataset_scan(mini3):
+    from backend.hardware.scandrive import raw_to_points
+    from backend.hardware.simulate import raw_scan
+
+    raw, line_poses = raw_scan("campus-mini", 7, 2)
+    assert raw.ranges.shape == (180, 181) and raw.start_time == 2.4
+    # Compensated with the true poses, the points agree with the dataset's (made with
+    # OdometryGyro's estimate of the same motion) to well under a centimetre or so.
+    exact, _ = raw_to_points(raw, line_poses, mini3.truth.poses[2])
+    stored = mini3.scans[2]
+    assert exact.shape == stored.shape
+    d = np.linalg.norm(exact - stored, axis=1)
+    assert np.median(d) < 0.01 and np.percentile(d, 99) < 0.1
