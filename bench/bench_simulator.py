@@ -229,7 +229,18 @@ def write_doc(parts: dict, mach: str, args: str) -> None:
             nxt = old.find("\n## ", start + 3)
             sections[key] = old[start: nxt + 1 if nxt >= 0 else len(old)]
     head = ("# Simulator benchmarks\n\nThe simulated robot (backend/hardware/): its sensor errors calibrated to the "
-            "paper's regime, and its speed. Reproduce with the commands below (`python -m bench.bench_simulator` runs both).\n\n")
+            "paper's regime, its speed, and where the campus has landmarks. Reproduce with the commands below "
+            "(`python -m bench.bench_simulator` runs calibration and speed).\n\n"
+            "What is simulated: the ScanDriveDuo (180 lines x 181 beams, 1.2 s, 2 deg between lines, 1 cm range "
+            "noise, 80 m range; points motion-compensated with OdometryGyro to the scan's first line), wheel "
+            "odometry at 10 Hz (wheel radius errors +0.20 / +0.17 %, track width +3 %, slip), a 100 Hz 3-axis gyro "
+            "(bias 0.02-0.028 deg/s plus a random walk, noise), OdometryGyro (wheel distance along the gyro "
+            "attitude, roll/pitch levelled by an accelerometer), 1 Hz GPS (Gauss-Markov bias, multipath, excursions "
+            "and outages growing with the sky blocked by walls; written as NMEA and read back). The campus: 28 "
+            "buildings / 408 wall segments (map with <= 4 cm survey noise), balconies, porches, trees, hedges, cars, "
+            "poles, fences, gentle slopes and a 4 m hill on the last loop's return leg; a 1.25 km path with 5 loops, "
+            "924 scans (the park corridor at scans 198-241 is the landmark-poor stretch). Datasets: "
+            "`refpath simulate campus --out /work/sim-data/campus` and `campus-mini` (120 scans).\n\n")
     DOC.parent.mkdir(exist_ok=True)
     DOC.write_text(head + "\n".join(sections[k].rstrip() + "\n" for k in ("calibration", "speed", "landmarks") if k in sections))
 

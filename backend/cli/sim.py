@@ -14,7 +14,7 @@ def register(app: typer.Typer) -> None:
     @app.command()
     def simulate(
         world: Annotated[str | None, typer.Argument(help="Built-in world: campus or campus-mini (or use --map).")] = None,
-        out: Annotated[Path | None, typer.Option("--out", help="Dataset folder to write (its name becomes the dataset name).")] = None,
+        out: Annotated[Path | None, typer.Option("--out", help="Dataset folder to write (its name becomes the dataset name); default: the store, named after the world.")] = None,
         map_file: Annotated[Path | None, typer.Option("--map", help="Build the world on this reference map (osm, geojson, dxf, segments).")] = None,
         path_file: Annotated[Path | None, typer.Option("--path", help="With --map: drive along this trajectory's x, y (tum, kitti, csv, ...).")] = None,
         seed: Annotated[int, typer.Option("--seed", help="Seed of all sensor noise (and of a --map world's clutter).")] = 0,
@@ -27,13 +27,17 @@ def register(app: typer.Typer) -> None:
         from ..hardware import simulate as sim
         from ..store import Store
 
-        if out is None:
-            fail("--out DIR is required (the dataset folder to write)")
         if (world is None) == (map_file is None):
             fail("give exactly one of a built-in world (campus, campus-mini) or --map FILE")
+        if out is None:  # into the default store (REFPATH_DATA_DIR), named after the world
+            from ..store import open_store
+
+            store, name = open_store(), world or Path(map_file).stem
+        else:
+            out = Path(out)
+            store, name = Store(out.parent if str(out.parent) else "."), out.name
         if path_file is not None and map_file is None:
             fail("--path needs --map (the built-in worlds have their own path)")
-        out = Path(out)
         with user_errors():
             if map_file is not None:
                 from ..formats.maps import read_map
@@ -45,17 +49,16 @@ def register(app: typer.Typer) -> None:
 
                     waypoints = read_trajectory(path_file).poses[:, :2]
                 scenario = map_scenario(read_map(map_file), seed=seed, n_scans=scans, path_waypoints=waypoints,
-                                        name=out.name, source=str(map_file))
+                                        name=name, source=str(map_file))
                 target, total = scenario, scans or min(DEFAULT_MAP_SCANS, scenario.n_scans)
             else:
                 if world not in sim.BUILTIN:
                     fail(f"unknown world {world!r}: choose one of {', '.join(sim.BUILTIN)} or use --map FILE")
                 target, total = world, scans or (sim.campus_mod.CAMPUS_SCANS if world == "campus" else sim.campus_mod.MINI_SCANS)
-            store = Store(out.parent if str(out.parent) else ".")
-            if store.exists(out.name) and not overwrite:
-                fail(f"{out}: dataset already exists (use --overwrite)")
-            with progress_bar(f"simulating {out.name}", total, enabled=not quiet) as advance:
-                ds = sim.simulate(target, seed=seed, n_scans=total, progress=lambda done, n: advance(), name=out.name)
+            if store.exists(name) and not overwrite:
+                fail(f"{store.path(name)}: dataset already exists (use --overwrite)")
+            with progress_bar(f"simulating {name}", total, enabled=not quiet) as advance:
+                ds = sim.simulate(target, seed=seed, n_scans=total, progress=lambda done, n: advance(), name=name)
             written = store.write_dataset(ds, overwrite=overwrite)
         counts = ds.scans.offsets[1:] - ds.scans.offsets[:-1]
         summary = {"path": str(written), "name": ds.manifest.name, "n_scans": ds.manifest.n_scans,

@@ -57,3 +57,11 @@ def test_simulate_rejects_bad_arguments(tmp_path):
     r = runner.invoke(app, ["simulate", "campus-mini", "--out", str(tmp_path / "x"), "--scans", "5000", "--quiet"])
     assert r.exit_code == 2 and "n_scans" in r.output
     assert not (tmp_path / "x").exists()
+
+
+def test_simulate_into_the_default_store(store_dir):
+    from backend.store import open_store
+
+    r = runner.invoke(app, ["simulate", "campus-mini", "--scans", "1", "--quiet"])
+    assert r.exit_code == 0, r.output
+    assert open_store().read_manifest("campus-mini").n_scans == 1
