@@ -201,3 +201,24 @@ def mcl(ctx, p: MclParams) -> dict:
         t.kind = "reference"  # what supervisors annotate; the artifact stays under mcl/<run_id>
         db.commit()
         return {"trajectory_id": t.id, "run_id": run_id, "n_poses": n, "suggested_invalid": suggested}
+
+
+class ReportParams(BaseModel):
+    dataset: str
+    wrap_yaw: bool = True
+
+
+@job_kind("report", ReportParams)
+def report(ctx, p: ReportParams) -> dict:
+    """The paper's tables and figures of a dataset's runs, written under the artifacts folder."""
+    from pathlib import Path
+
+    from ..formats.report_files import write_report
+    from ..reports.dataset_report import build_report
+
+    rep = build_report(p.dataset, wrap_yaw=p.wrap_yaw, store=ctx.store,
+                       progress=lambda msg: ctx.progress(0.3, str(msg)[:200]))
+    out = Path(ctx.settings.artifacts_dir) / "reports" / p.dataset / f"job{ctx.job_id}"
+    ctx.progress(0.8, "writing tables and figures", force=True)
+    files = write_report(rep, out)
+    return {"folder": str(out), "files": sorted(str(Path(f).relative_to(out)) for f in files)}

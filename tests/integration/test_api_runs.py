@@ -98,3 +98,20 @@ def test_baseline_scored_against_truth(loop, server_settings):
             assert "no released mask" in db.get(service.Job, jid).error
     finally:
         eng.dispose()
+
+
+def test_report_job_and_its_files(loop, server_settings):
+    c, h, ds = loop
+    _run(server_settings, "slam", {"dataset": "loop", "strategy": "odometry"})
+    eng = create_engine(server_settings.effective_database_url)
+    try:
+        with session_scope(eng) as db:
+            jid = service.create_job(db, "report", {"dataset": "loop"}).id
+        assert run_job(jid, server_settings.effective_database_url, str(server_settings.data_dir)) == "succeeded"
+    finally:
+        eng.dispose()
+    job = c.get(f"/api/jobs/{jid}", headers=h["supervisor"]).json()
+    assert "report.md" in job["result"]["files"]
+    r = c.get(f"/api/jobs/{jid}/files/report.md", headers=h["supervisor"])
+    assert r.status_code == 200 and "loop" in r.text
+    assert c.get(f"/api/jobs/{jid}/files/..%2Fsecret", headers=h["supervisor"]).status_code == 404

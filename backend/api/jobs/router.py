@@ -12,7 +12,7 @@ from fastapi.encoders import jsonable_encoder
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from ...db.models import JOB_FINAL_STATES, Job, User
+from ...db.models import JOB_FINAL_STATES, DatasetRow, Job, User
 from ...jobs import service
 from ...jobs.registry import all_kinds
 from ..deps import CurrentUser, Db, Supervisor
@@ -138,3 +138,21 @@ async def events(job_id: int, request: Request, user: CurrentUser, db: Db):
 
     return StreamingResponse(stream(), media_type="text/event-stream",
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
+
+
+@router.get("/{job_id}/files/{file_name}", responses={200: {"description": "a file the job wrote (report tables, "
+                                                                            "figures)"}})
+def job_file(job_id: int, file_name: str, user: CurrentUser, db: Db):
+    """A file listed in the result of a job that writes files (the report kind)."""
+    from pathlib import Path
+
+    from fastapi.responses import FileResponse
+
+    job = _get(db, user, job_id)
+    files = job.result.get("files") or []
+    if job.status != "succeeded" or file_name not in files:
+        raise not_found(f"file {file_name!r} of job {job_id}")
+    ds = db.get(DatasetRow, job.dataset_id) if job.dataset_id else None
+    if ds is not None and ds.hidden and user.role not in ("admin", "supervisor"):
+        raise forbidden(f"dataset {ds.name!r} is hidden: its report shows the reference")
+    return FileResponse(Path(job.result["folder"]) / file_name)
