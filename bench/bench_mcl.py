@@ -41,6 +41,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--dataset", default="/work/sim-data/campus")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--skip-vs", action="store_true", help="take the stored classes' virtual scans (no extraction)")
+    ap.add_argument("--global-only", action="store_true", help="only the global-localisation runs")
+    ap.add_argument("--global-starts", default="0,300,600", help="0-based scans to start global localisation at")
+    ap.add_argument("--global-seeds", type=int, default=3)
     a = ap.parse_args(argv)
 
     from scipy import ndimage
@@ -57,11 +60,38 @@ def main(argv=None) -> dict:
     out = {"dataset": name, "n_scans": n, "machine": {"nproc": os.cpu_count(), "cpu": platform.processor() or
                                                       platform.machine(), "loadavg_start": os.getloadavg()}}
 
+    inc = mcl.odometry_increments(poses[:, [0, 1, 5]])
+    tr = ds.truth.poses if ds.truth is not None else None
+    seg = ds.map.segments
+    if a.global_only:
+        starts = [int(v) for v in a.global_starts.split(",")]
+        field = refmap.distance_field(seg, building_ids=ds.map.building_ids)
+        vcfg = virtual_scan.VirtualScanConfig()
+        vs_of = {}
+        runs = []
+        for s0 in starts:
+            for i in range(s0, min(s0 + 40, n)):
+                if i not in vs_of:
+                    vs_of[i] = virtual_scan.virtual_scan(ds.scans[i], poses[i, 3], poses[i, 4], vcfg, index=i)[0]
+            idx = list(range(s0, min(s0 + 40, n)))
+            for seed in range(a.global_seeds):
+                cfg = mcl.MclConfig(init_pose=None, seed=seed, keep_particles=False)
+                t, c = time.perf_counter(), time.process_time()
+                r = mcl.run_mcl([vs_of[i] for i in idx], inc[idx], field, cfg)
+                e = np.hypot(*(r.estimates[:, :2] - tr[idx, :2]).T)
+                bad = np.flatnonzero(e > 0.3)
+                runs.append({"start_scan": s0 + 1, "seed": seed, "scans_to_converge": int(bad[-1] + 1) if len(bad) else 0,
+                             "final_error_m": float(e[-1]), "wall_s": time.perf_counter() - t,
+                             "cpu_s": time.process_time() - c})
+        out["global_localisation"] = {"particles": mcl.MclConfig().global_particles, "window_scans": 40,
+                                      "converged_below_m": 0.3, "runs": runs}
+        print(json.dumps(out, indent=2))
+        return out
+
     vcfg = virtual_scan.VirtualScanConfig(use_true_classes=a.skip_vs)
     t_vs, vs = _timed(lambda: virtual_scan.extract_virtual_scans(ds.scans, poses[:, 3:5], vcfg))
     out["virtual_scans"] = {**t_vs, "per_scan_cpu_ms": 1000 * t_vs["cpu_s"] / n, "true_classes": a.skip_vs}
 
-    seg = ds.map.segments
     t_f, field = _timed(lambda: refmap.distance_field(seg, building_ids=ds.map.building_ids))
     # peer: rasterise the segments at 5 cm and run the exact Euclidean distance transform
     def edt():
@@ -107,8 +137,6 @@ def main(argv=None) -> dict:
     t_o3d, _ = _timed(o3d_normals, a.repeats * 3)
     out["local_pca_one_scan"] = {"points": int(len(cent)), "ours": t_ours, "open3d_estimate_normals": t_o3d}
 
-    inc = mcl.odometry_increments(poses[:, [0, 1, 5]])
-    tr = ds.truth.poses if ds.truth is not None else None
     designed = ds.manifest.extra.get("landmark_poor")
     out["mcl"] = {}
     for n_p in (200, 5000):

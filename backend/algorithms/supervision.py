@@ -24,8 +24,9 @@ from .ranges import mask_from_ranges, ranges_from_mask
 
 @dataclass
 class SupervisionConfig:
-    min_landmarks: int = 25  # virtual-scan points within the landmark tolerance of a wall
-    min_landmark_fraction: float = 0.3  # ... and as a share of the virtual scan's points
+    # at least half of a (100-point) virtual scan on mapped walls at the estimate
+    min_landmarks: int = 50  # virtual-scan points within the landmark tolerance of a wall
+    min_landmark_fraction: float = 0.5  # ... and as a share of the virtual scan's points
     max_spread: float = 0.5  # m, sqrt of the largest eigenvalue of the position covariance
     max_yaw_std_deg: float = 3.0
     max_modes: int = 1
@@ -34,6 +35,9 @@ class SupervisionConfig:
     exit: int = 3  # consecutive good scans that close it
     merge_gap: int = 5  # good scans between two ranges up to this count are merged into one
     min_length: int = 2  # shorter ranges are dropped (single-scan glitches)
+    # After a range the filter needs a few scans with landmarks to converge again (the
+    # paper: new landmarks from scan 236, converged at 242): ranges grow by this many scans.
+    pad_after: int = 3
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -124,7 +128,12 @@ def suggest_invalid(signals: dict, cfg: SupervisionConfig | None = None) -> list
     """Suggested invalid scan ranges (inclusive, 1-based) from the per-scan signals."""
     cfg = cfg or SupervisionConfig()
     mask = hysteresis(bad_scans(signals, cfg)["any"], cfg.enter, cfg.exit)
-    return ranges_from_mask(_merge_and_filter(mask, cfg.merge_gap, cfg.min_length))
+    mask = _merge_and_filter(mask, cfg.merge_gap, cfg.min_length)
+    if cfg.pad_after > 0:
+        n = len(mask)
+        for a, b in ranges_from_mask(mask):
+            mask[b:min(n, b + cfg.pad_after)] = True  # 1-based b+1 .. b+pad
+    return ranges_from_mask(mask)
 
 
 # ---------------------------------------------------------------- several supervisors

@@ -21,7 +21,8 @@ def test_suggests_the_landmark_poor_stretch_until_reconvergence():
     s["n_modes"][58] = 2
     s["landmarks"][80] = 5  # a single bad scan: dropped by min_length
     s["landmark_fraction"][80] = 0.05
-    assert sv.suggest_invalid(s) == [(41, 60)]  # 0-based 40..59
+    assert sv.suggest_invalid(s, sv.SupervisionConfig(pad_after=0)) == [(41, 60)]  # 0-based 40..59
+    assert sv.suggest_invalid(s) == [(41, 63)]  # three scans to converge again
 
 
 def test_hysteresis_and_merging():
@@ -31,8 +32,9 @@ def test_hysteresis_and_merging():
     assert sv.hysteresis(bad, enter=2, exit=3).nonzero()[0].tolist() == [5, 6, 7, 8]
     s = _signals(30)
     s["n_modes"][[5, 6, 12, 13]] = 3
-    assert sv.suggest_invalid(s, sv.SupervisionConfig(merge_gap=5, exit=1)) == [(6, 14)]
-    assert sv.suggest_invalid(s, sv.SupervisionConfig(merge_gap=2, exit=1)) == [(6, 7), (13, 14)]
+    assert sv.suggest_invalid(s, sv.SupervisionConfig(merge_gap=5, exit=1, pad_after=0)) == [(6, 14)]
+    assert sv.suggest_invalid(s, sv.SupervisionConfig(merge_gap=2, exit=1, pad_after=0)) == [(6, 7), (13, 14)]
+    assert sv.suggest_invalid(s, sv.SupervisionConfig(merge_gap=2, exit=1, pad_after=2)) == [(6, 9), (13, 16)]
 
 
 def test_quality_signals_from_a_result():
