@@ -36,6 +36,9 @@ PG = os.environ.get("REFPATH_TEST_POSTGRES", "postgresql+psycopg://postgres@127.
 N_SCANS = 924  # the paper's recording
 
 
+RETRIES = [0]
+
+
 def pct(xs, q):
     xs = sorted(xs)
     return xs[min(len(xs) - 1, int(round(q / 100 * (len(xs) - 1))))]
@@ -105,6 +108,7 @@ async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int
 
     lat: list[float] = []
     limits = httpx.Limits(max_connections=len(tokens) + 5)
+    retries = RETRIES
     async with httpx.AsyncClient(base_url=base, timeout=30, limits=limits) as c:
         ids = []
         for tok in tokens:  # one annotation per supervisor (created outside the timing)
@@ -120,7 +124,11 @@ async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int
                 ranges = [{"first": 1, "last": 100 + k, "label": "valid", "comment": ""},
                           {"first": 200 + k, "last": 300, "label": "invalid", "comment": "bench"}]
                 t0 = time.perf_counter()
-                r = await c.put(f"/api/annotations/{aid}", headers=h, json={"version": version, "ranges": ranges})
+                try:
+                    r = await c.put(f"/api/annotations/{aid}", headers=h, json={"version": version, "ranges": ranges})
+                except (httpx.ReadError, httpx.RemoteProtocolError):  # a connection the server closed: once more
+                    retries[0] += 1
+                    r = await c.put(f"/api/annotations/{aid}", headers=h, json={"version": version, "ranges": ranges})
                 lat.append(time.perf_counter() - t0)
                 r.raise_for_status()
                 version = r.json()["version"]
@@ -254,7 +262,7 @@ def main() -> int:
         "ratio_p95_api_to_sql": round(api["p95_ms"] / sql["p95_ms"], 2),
         "submission_end_to_end": sub, "score_in_process_floor": fl,
         "ratio_median_submission_to_floor": round(sub["median_ms"] / fl["median_ms"], 2),
-        "clients": args.clients, "writes_per_client": args.writes, "n_scans": N_SCANS,
+        "annotation_write_retries": RETRIES[0], "clients": args.clients, "writes_per_client": args.writes, "n_scans": N_SCANS,
     }
     print(json.dumps(out, indent=2))
     return 0

@@ -23,7 +23,8 @@ def register(app: typer.Typer) -> None:
 
         s = get_settings()
         app_ = create_app(s, ApiConfig(start_executor=not no_jobs, cookie_secure=secure_cookies))
-        uvicorn.run(app_, host=host or s.host, port=port or s.port, log_level=log_level)
+        # Keep-alive above uvicorn's 5 s: busy clients (and proxies) reuse their connections.
+        uvicorn.run(app_, host=host or s.host, port=port or s.port, log_level=log_level, timeout_keep_alive=30)
 
     @app.command()
     def worker(scheduler: str = typer.Argument(None, help="scheduler address (default: REFPATH_SCHEDULER)"),

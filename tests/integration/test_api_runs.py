@@ -60,6 +60,13 @@ def test_mcl_reference_and_artifacts(loop, server_settings):
     p1 = c.get(f"{base}/particles.bin", headers=h["viewer"], params={"scan": 1})
     assert p1.status_code == 200 and int(p1.headers["x-array-shape"].split(",")[0]) == 40
     assert c.get(f"{base}/nope.bin", headers=h["viewer"]).status_code == 404
+    # the same arrays by the trajectory, under the names the UI uses
+    t = f"/api/trajectories/{ref_id}/arrays"
+    assert c.get(f"{t}/landmarks.bin", headers=h["viewer"]).headers["x-array-shape"] == "20"
+    vp = c.get(f"{t}/virtual_points.bin", headers=h["viewer"])
+    assert int(vp.headers["x-array-shape"].split(",")[0]) == offs[-1]
+    assert c.get(f"{t}/particle_offsets.bin", headers=h["viewer"]).status_code == 200
+    assert c.get(f"{t}/nope.bin", headers=h["viewer"]).status_code == 404
     pts = c.get("/api/datasets/loop/scans/2.bin", headers=h["viewer"])
     assert np.array_equal(np.frombuffer(pts.content, "<f4").reshape(-1, 3), np.asarray(ds.scans[1]))
 
@@ -68,6 +75,7 @@ def test_mcl_reference_and_artifacts(loop, server_settings):
     assert not [a for a in c.get("/api/datasets/loop/artifacts", headers=h["submitter"]).json() if a["kind"] == "mcl"]
     assert c.get(f"{base}/estimates.bin", headers=h["submitter"]).status_code == 404
     assert c.get(f"{base}/estimates.bin", headers=h["supervisor"]).status_code == 200
+    assert c.get(f"{t}/landmarks.bin", headers=h["submitter"]).status_code == 404
 
 
 def test_baseline_scored_against_truth(loop, server_settings):

@@ -176,3 +176,30 @@ def artifact_array(name: str, kind: str, run_id: str, array: str, request: Reque
     if a.dtype == np.bool_:
         out_dtype = np.uint8
     return array_response(request, a, out_dtype)
+
+
+# Names the UI asks for -> names in the MCL artifact (signals are stored as signal_<name>).
+ARRAY_ALIASES = {"virtual_points": "virtual_scans", "virtual_offsets": "virtual_scan_offsets"}
+
+
+@router.get("/trajectories/{traj_id}/arrays/{array}.bin", responses=BINARY_RESPONSE)
+def trajectory_array(traj_id: int, array: str, request: Request, user: CurrentUser, db: Db,
+                     dtype: str | None = None):
+    """Any array of the run behind a trajectory (MCL: landmarks, ess, n_modes, covariances,
+    particles, weights, particle_offsets, virtual_points, virtual_offsets, the signals ...)."""
+    t, ds = service.get_trajectory(db, user, traj_id)
+    if t.artifact_path.startswith("dataset:") or "/" not in t.artifact_path:
+        raise not_found(f"array {array!r} of trajectory {traj_id}")
+    kind, _, run_id = t.artifact_path.partition("/")
+    try:
+        arrays, _meta = request.app.state.store.read_artifact(ds.name, kind, run_id)
+    except DatasetError as e:
+        raise not_found(f"arrays of trajectory {traj_id} ({e})") from None
+    key = next((k for k in (array, ARRAY_ALIASES.get(array, ""), f"signal_{array}") if k in arrays), None)
+    if key is None:
+        raise not_found(f"array {array!r} of trajectory {traj_id} (has {', '.join(sorted(arrays))})")
+    if dtype not in (None, "float32"):
+        raise bad_request("dtype: only float32", "dtype")
+    a = np.asarray(arrays[key])
+    out = np.float32 if dtype == "float32" and a.dtype.kind == "f" else (np.uint8 if a.dtype == np.bool_ else a.dtype)
+    return array_response(request, a, out)
