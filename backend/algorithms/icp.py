@@ -212,7 +212,7 @@ class ClosestPoints:
 def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray | None = None,
         max_dist: float = 0.5, max_iter: int = 50, tol: float = 1e-6, min_pairs: int = 6,
         method: str = "point", tree: cKDTree | None = None, target_normals: np.ndarray | None = None,
-        workers: int | None = None, cache_k: int = 6) -> IcpResult:
+        workers: int | None = None, cache_k: int = 6, rel_tol: float = 1e-6) -> IcpResult:
     """Register `source` (N, 3) to `target` (M, 3); returns the transform source -> target.
 
     `tree`: a prebuilt cKDTree over `target` (then `target` may be None), so that a
@@ -241,6 +241,7 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
     it = 0
     d_ok = np.zeros(0)
     search = ClosestPoints(tree, max_dist, workers, cache_k)
+    prev = None
     for it in range(1, max_iter + 1):
         moved = src @ T[:3, :3].T + T[:3, 3]
         d, idx = search(moved)
@@ -248,6 +249,13 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         d_ok = d[ok]
         if len(d_ok) < min_pairs:
             break
+        # Also stop when the correspondences no longer improve (Open3D's criterion):
+        # fitness and rmse of this iteration's pairs equal the last iteration's.
+        fit, rms = len(d_ok) / len(src), float(np.sqrt(np.dot(d_ok, d_ok) / len(d_ok)))
+        if prev is not None and abs(fit - prev[0]) < rel_tol and abs(rms - prev[1]) < rel_tol:
+            converged = True
+            break
+        prev = (fit, rms)
         if method == "point":
             dT = horn(moved[ok], model[idx[ok]])
         else:

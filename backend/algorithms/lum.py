@@ -174,14 +174,16 @@ def correspondences(Tj: np.ndarray, Tk: np.ndarray, tree_j: cKDTree, pts_k: np.n
 def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[np.ndarray],
           trees: Sequence[cKDTree], max_dist: float = 0.5, max_iter: int = 20, tol: float = 1e-4,
           fixed: int = 0, min_pairs: int = 30, threads: int | None = None,
-          keep_edges: set | None = None, min_sigma: float = 1e-3) -> LumResult:
+          keep_edges: set | None = None, min_sigma: float = 1e-3, max_dist_start: float | None = None) -> LumResult:
     """Relax the poses (n, 4, 4) over the graph `edges` (pairs (j, k), j != k).
 
     `points[k]` are scan k's (reduced) points in its own frame, `trees[j]` a cKDTree
     over scan j's model points in its own frame. An edge with fewer than `min_pairs`
     pairs is dropped for that iteration unless it is in `keep_edges` (the sequential
     edges: then it keeps the current relative pose with a weak information, so the graph
-    stays connected).
+    stays connected). `max_dist_start` > max_dist: the pairing distance shrinks from it
+    to max_dist over the first half of the iterations, so a loop that closes with a gap
+    larger than max_dist still finds its pairs.
     """
     T = np.array(poses, dtype=np.float64)
     n = len(T)
@@ -192,10 +194,14 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
         for it in range(1, max_iter + 1):
             centre = T[:, :3, 3].mean(axis=0)
             t0 = time.perf_counter()
+            dl = max_dist
+            if max_dist_start is not None and max_dist_start > max_dist:
+                f = min(1.0, (it - 1) / max(1.0, max_iter / 2 - 1))
+                dl = max_dist_start * (max_dist / max_dist_start) ** f
 
-            def one(e, T=T, centre=centre):
+            def one(e, T=T, centre=centre, dl=dl):
                 j, k = e
-                a, b = correspondences(T[j], T[k], trees[j], points[k], max_dist)
+                a, b = correspondences(T[j], T[k], trees[j], points[k], dl)
                 if len(a) < min_pairs:
                     return None if e not in keep_edges else EdgeEstimate(j, k, np.zeros(6), np.eye(6) * 1e-2, len(a), np.inf)
                 dbar, info, rmse = edge_estimate(a, b, centre, min_sigma)
@@ -215,7 +221,7 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
             res.changes.append(change)
             res.iterations = it
             res.last_estimates = used
-            if change < tol:
+            if change < tol and dl <= max_dist:
                 res.converged = True
                 break
     res.poses = T

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import geometry, lum
-from .icp import build_tree, icp, voxel_keys, voxel_reduce
+from .icp import build_tree, estimate_normals, icp, voxel_keys, voxel_reduce
 
 STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
 
@@ -56,6 +56,7 @@ class SlamConfig:
     relax: str = "loop"  # "loop" (each detected loop, the paper) or "end" (once, at the end)
     relax_every: int = 10  # while a loop stays closed, relax again at most every N scans
     lum_max_dist: float = 0.5
+    lum_max_dist_start: float = 2.0  # pairing distance of the first LUM iteration (shrinks to lum_max_dist)
     lum_voxel: float = 0.5  # LUM data points per scan, m
     lum_max_points: int = 1500  # at most this many LUM data points per scan (evenly spread subsample)
     lum_max_iter: int = 10
@@ -71,7 +72,7 @@ class SlamConfig:
         if kind == "2d":
             base = dict(voxel=0.05, model_voxel=0.0, stages=((0.3, 50), (0.1, 50)), map_voxel=0.05,
                         max_per_voxel=5, tile=5.0, margin=1.0, loop_dist=3.0, lum_max_dist=0.2,
-                        lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30, loop_2d=True,
+                        lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30, loop_2d=True, lum_max_dist_start=1.0,
                         min_move=0.5, min_turn=np.radians(25.0), relax_every=20)
             base.update(kw)
             return cls(**base)
@@ -106,39 +107,46 @@ class VoxelMap:
 
     def __init__(self, voxel: float, max_per_voxel: int, tile: float):
         self.voxel, self.cap, self.tile = voxel, max_per_voxel, tile
-        self.tiles: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = {}  # -> (points, keys)
+        self.tiles: dict[tuple[int, int, int], tuple] = {}  # -> (points, keys, normals or None)
 
-    def add(self, points: np.ndarray) -> None:
+    def add(self, points: np.ndarray, normals: np.ndarray | None = None) -> None:
         pts = np.asarray(points, dtype=np.float64)
         tk = np.floor(pts / self.tile).astype(np.int64)
         order = np.lexsort((tk[:, 2], tk[:, 1], tk[:, 0]))
         pts, tk = pts[order], tk[order]
+        nrm = None if normals is None else np.asarray(normals, dtype=np.float64)[order]
         cut = np.flatnonzero(np.any(np.diff(tk, axis=0) != 0, axis=1)) + 1
         for lo, hi in zip(np.r_[0, cut], np.r_[cut, len(pts)]):
             key = tuple(int(v) for v in tk[lo])
             new = pts[lo:hi]
+            nn = None if nrm is None else nrm[lo:hi]
             nk = voxel_keys(new, self.voxel)
             if key in self.tiles:
-                old, ok = self.tiles[key]
+                old, ok, on = self.tiles[key]
                 new, nk = np.vstack([old, new]), np.concatenate([ok, nk])
+                nn = None if (nn is None or on is None) else np.vstack([on, nn])
             # Keep the first `cap` points of every voxel (old points first: stable sort).
             o = np.argsort(nk, kind="stable")
             sk = nk[o]
             start = np.r_[0, np.flatnonzero(np.diff(sk)) + 1]
             rank = np.arange(len(sk)) - np.repeat(start, np.diff(np.r_[start, len(sk)]))
             keep = np.sort(o[rank < self.cap])
-            self.tiles[key] = (new[keep], nk[keep])
+            self.tiles[key] = (new[keep], nk[keep], None if nn is None else nn[keep])
 
-    def points_near(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """All map points of tiles overlapping the box [lo, hi]."""
+    def points_near(self, lo: np.ndarray, hi: np.ndarray, with_normals: bool = False):
+        """All map points of tiles overlapping the box [lo, hi] (and their normals)."""
         a = np.floor(lo / self.tile).astype(int)
         b = np.floor(hi / self.tile).astype(int)
-        parts = [p for (i, j, k), (p, _) in self.tiles.items()
-                 if a[0] <= i <= b[0] and a[1] <= j <= b[1] and a[2] <= k <= b[2]]
-        return np.vstack(parts) if parts else np.zeros((0, 3))
+        sel = [v for (i, j, k), v in self.tiles.items()
+               if a[0] <= i <= b[0] and a[1] <= j <= b[1] and a[2] <= k <= b[2]]
+        pts = np.vstack([v[0] for v in sel]) if sel else np.zeros((0, 3))
+        if not with_normals:
+            return pts
+        nrm = np.vstack([v[2] for v in sel]) if sel and all(v[2] is not None for v in sel) else None
+        return pts, nrm
 
     def __len__(self) -> int:
-        return sum(len(p) for p, _ in self.tiles.values())
+        return sum(len(v[0]) for v in self.tiles.values())
 
 
 # ---------------------------------------------------------------- helpers
@@ -147,13 +155,13 @@ def _moved(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
-def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig):
+def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None):
     T = init
     its = 0
     res = None
     for dl, n in cfg.stages:
         res = icp(src, tree=tree, init=T, max_dist=dl, max_iter=n, tol=cfg.tol, method=cfg.method,
-                  min_pairs=cfg.min_pairs)
+                  min_pairs=cfg.min_pairs, target_normals=normals)
         if res.pairs < cfg.min_pairs:
             return None, its
         T = res.transform
@@ -207,6 +215,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     attached: dict[int, tuple[int, np.ndarray]] = {}  # scan -> (node number, pose relative to the node)
     model_pts: list[np.ndarray] = []  # per node: its scan as a model, own frame
     model_trees: list[cKDTree] = []
+    model_normals: list = []  # per node, own frame (point-to-plane only)
     lum_pts: list[np.ndarray] = []
     edges: list[tuple[int, int]] = []  # node numbers
     seq_edges: set = set()
@@ -220,7 +229,10 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         nodes.append(i)
         mp = voxel_reduce(scans[i], cfg.model_voxel)
         model_pts.append(mp)
-        model_trees.append(build_tree(mp) if (not metascan or use_lum) else None)
+        tree = build_tree(mp) if (not metascan or use_lum or cfg.method == "plane") else None
+        model_trees.append(tree)
+        nrm = estimate_normals(mp, tree=tree) if cfg.method == "plane" else None
+        model_normals.append(nrm)
         if use_lum:
             lp = voxel_reduce(scans[i], cfg.lum_voxel)
             if len(lp) > cfg.lum_max_points:
@@ -228,10 +240,11 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             lum_pts.append(lp)
         if metascan:
             g = _moved(T[i], mp)
+            gn = None if nrm is None else nrm @ T[i][:3, :3].T
             if vmap is not None:
-                vmap.add(g)
+                vmap.add(g, gn)
             else:
-                exact_all.append(g)
+                exact_all.append((g, gn))
 
     def relax_now(step: int):
         nonlocal T
@@ -240,7 +253,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         for s_, (k_, rel) in attached.items():
             T[s_] = Tn[k_] @ rel
         if metascan:  # the map follows the relaxed poses
-            _rebuild_map(vmap, exact_all, Tn, model_pts, cfg)
+            _rebuild_map(vmap, exact_all, Tn, model_pts, model_normals, cfg)
 
     t0 = time.perf_counter()
     add_node(0)
@@ -256,16 +269,17 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             g = _moved(pred, src)
             grow = max_dl + cfg.margin
             if vmap is not None:
-                local = vmap.points_near(g.min(axis=0) - grow, g.max(axis=0) + grow)
+                local, lnrm = vmap.points_near(g.min(axis=0) - grow, g.max(axis=0) + grow, with_normals=True)
             else:
-                local = np.vstack(exact_all)
+                local = np.vstack([e[0] for e in exact_all])
+                lnrm = np.vstack([e[1] for e in exact_all]) if cfg.method == "plane" else None
             res = None
             if len(local) >= cfg.min_pairs:
-                res, _ = _register(src, build_tree(local), pred, cfg)
+                res, _ = _register(src, build_tree(local), pred, cfg, lnrm)
             Ti = res.transform if res is not None else pred
         else:
             rel0 = np.linalg.solve(T[kf], pred)
-            res, _ = _register(src, model_trees[-1], rel0, cfg)
+            res, _ = _register(src, model_trees[-1], rel0, cfg, model_normals[-1])
             Ti = T[kf] @ res.transform if res is not None else pred
         T[i] = Ti
         if res is not None:
@@ -324,7 +338,8 @@ def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, h
     """LUM over all nodes so far; records the relaxation and the moved node poses."""
     t0 = time.perf_counter()
     r = lum.relax(Tn, edges, lum_pts, model_trees, max_dist=cfg.lum_max_dist, max_iter=cfg.lum_max_iter,
-                  tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges)
+                  tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges,
+                  max_dist_start=cfg.lum_max_dist_start)
     relaxations.append({"step": int(step), "nodes": len(Tn), "edges": len(edges), "edges_used": r.edges_used,
                         "iterations": r.iterations, "converged": r.converged, "changes": r.changes,
                         "seconds": time.perf_counter() - t0, "solve_seconds": r.solve_seconds,
@@ -334,10 +349,13 @@ def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, h
     return r.poses
 
 
-def _rebuild_map(vmap, exact_all, Tn, model_pts, cfg):
+def _rebuild_map(vmap, exact_all, Tn, model_pts, model_normals, cfg):
+    def nrm(k):
+        return None if model_normals[k] is None else model_normals[k] @ Tn[k][:3, :3].T
+
     if vmap is not None:
         vmap.tiles.clear()
         for k in range(len(Tn)):
-            vmap.add(_moved(Tn[k], model_pts[k]))
+            vmap.add(_moved(Tn[k], model_pts[k]), nrm(k))
     else:
-        exact_all[:] = [_moved(Tn[k], model_pts[k]) for k in range(len(Tn))]
+        exact_all[:] = [(_moved(Tn[k], model_pts[k]), nrm(k)) for k in range(len(Tn))]

@@ -73,6 +73,9 @@ def test_voxel_map_caps_points_per_voxel():
     assert len(m) == 6
     near = m.points_near(np.array([-1.0, -1, -1]), np.array([2.0, 2, 2]))
     np.testing.assert_allclose(near, pts[:3])  # the first points are kept
+    m.add(pts + [40.0, 0, 0], normals=np.tile([0, 0, 1.0], (10, 1)))
+    p, nrm = m.points_near(np.array([39.0, -1, -1]), np.array([42.0, 2, 2]), with_normals=True)
+    assert len(p) == 3 and np.allclose(nrm, [0, 0, 1])
 
 
 def test_loop_detection_3d_misses_what_2d_finds():
