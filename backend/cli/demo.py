@@ -1,0 +1,171 @@
+"""`refpath demo`: demo accounts, the simulated campus, every pipeline as a job, then the UI.
+
+What `make demo` runs. The pipelines go through the same job system as the server
+(rows in the database, executed on a Dask LocalCluster), so the UI shows them as any
+other job; the demo only waits for them and prints what they made.
+"""
+
+from __future__ import annotations
+
+import time
+
+import typer
+
+from ._common import err_console, fail
+
+# Demo accounts: (username, role, password). Printed at start; change them for real use.
+DEMO_ACCOUNTS = (
+    ("admin", "admin", "refpath-admin"),
+    ("alice", "supervisor", "refpath-alice"),
+    ("bob", "supervisor", "refpath-bob"),
+    ("carol", "submitter", "refpath-carol"),
+    ("dave", "viewer", "refpath-dave"),
+)
+PIPELINES = ("odometry", "odometry-gyro", "gps", "pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
+
+
+def ensure_accounts(sessions) -> list[tuple[str, str, str, bool]]:
+    """Create the demo accounts that are missing; returns (user, role, password, created)."""
+    from ..api.auth import service
+
+    out = []
+    with sessions() as db:
+        for username, role, password in DEMO_ACCOUNTS:
+            exists = service.get_user(db, username) is not None
+            if not exists:
+                service.create_user(db, username, role, password)
+            out.append((username, role, password, not exists))
+        db.commit()
+    return out
+
+
+def wait_for(sessions, job_ids: dict[str, int], poll_s: float = 0.5) -> dict[str, object]:
+    """Show one progress bar per job until all have ended; return the Job rows by label."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from ..db.models import Job
+
+    ended = {}
+    with Progress(TextColumn("{task.description:<16}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                  TextColumn("{task.fields[msg]}"), TimeElapsedColumn(), console=err_console) as bar:
+        tasks = {label: bar.add_task(label, total=1.0, msg="queued") for label in job_ids}
+        while len(ended) < len(job_ids):
+            with sessions() as db:
+                for label, jid in job_ids.items():
+                    if label in ended:
+                        continue
+                    job = db.get(Job, jid)
+                    bar.update(tasks[label], completed=job.progress or 0.0, msg=(job.message or job.status)[:48])
+                    if job.status in ("succeeded", "failed", "cancelled"):
+                        db.expunge(job)
+                        ended[label] = job
+                        bar.update(tasks[label], completed=1.0 if job.status == "succeeded" else job.progress,
+                                   msg=job.status if job.status != "failed" else f"failed: {job.error}"[:60])
+            time.sleep(poll_s)
+    return ended
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def demo(full: bool = typer.Option(False, "--full", help="the paper-scale campus (924 scans) instead of "
+                                                             "campus-mini (about 120 scans)"),
+             seed: int = typer.Option(0, help="seed of the simulation"),
+             scans: int = typer.Option(None, help="simulate only the first N scans (a quick look; the dataset is "
+                                                  "then named WORLD-N)"),
+             host: str = typer.Option(None, help="address to serve on (default: settings, 127.0.0.1)"),
+             port: int = typer.Option(None, help="port (default: settings, 8000)"),
+             serve: bool = typer.Option(True, "--serve/--no-serve", help="serve the UI when the pipelines are done"),
+             rerun: bool = typer.Option(False, "--rerun", help="run the pipelines again even if results exist")) -> None:
+        """Create the demo accounts, simulate the campus if missing, run every pipeline as a job
+        (baselines, MCL reference, the four SLAM strategies, scores against truth), then serve the UI."""
+        import sqlalchemy as sa
+
+        from ..api.datasets.service import sync_datasets
+        from ..db import create_engine, migrate, session_factory
+        from ..db.models import DatasetRow, TrajectoryRow
+        from ..jobs import service as jobs
+        from ..jobs.executor import JobExecutor
+        from ..settings import get_settings
+        from ..store import Store
+
+        on_dataset = DatasetRow.id == TrajectoryRow.dataset_id
+        s = get_settings()
+        world = "campus" if full else "campus-mini"
+        name = world if scans is None else f"{world}-{scans}"
+        s.data_dir.mkdir(parents=True, exist_ok=True)
+        url = s.effective_database_url
+        migrate.upgrade(url)
+        engine = create_engine(url)
+        sessions = session_factory(engine)
+        store = Store(s.datasets_dir)
+
+        err_console.print(f"[bold]refpath demo[/] — data in {s.data_dir.resolve()}, database {url}")
+        for username, role, password, created in ensure_accounts(sessions):
+            err_console.print(f"  account [cyan]{username:<6}[/] {role:<10} password [green]{password}[/]"
+                              + ("" if created else "  (existed)"))
+
+        executor = JobExecutor(url, s).start()
+        try:
+            def run(label_params: dict[str, tuple[str, dict]]) -> dict:
+                with sessions() as db:
+                    ids = {label: jobs.create_job(db, kind, params).id for label, (kind, params) in label_params.items()}
+                for jid in ids.values():
+                    executor.submit(jid)
+                done = wait_for(sessions, ids)
+                failed = {k: j.error for k, j in done.items() if j.status != "succeeded"}
+                if failed:
+                    fail("demo jobs failed: " + "; ".join(f"{k}: {e}" for k, e in failed.items()))
+                return {k: j.result or {} for k, j in done.items()}
+
+            if not store.exists(name):
+                err_console.print(f"simulating [bold]{name}[/] (seed {seed}) ...")
+                run({f"simulate {name}": ("simulate", {"world": world, "seed": seed, "n_scans": scans, "name": name})})
+            with sessions() as db:
+                sync_datasets(db, store)
+                have = set(db.scalars(sa.select(TrajectoryRow.method).join(DatasetRow, on_dataset)
+                                      .where(DatasetRow.name == name)))
+            todo = {}
+            if rerun or "mcl" not in have:
+                todo["mcl"] = ("mcl", {"dataset": name})
+            for strategy in PIPELINES:
+                if rerun or strategy not in have:
+                    todo[strategy] = ("slam", {"dataset": name, "strategy": strategy})
+            results = run(todo) if todo else {}
+            err_console.print(f"pipelines: {len(results)} run, {len(PIPELINES) + 1 - len(results)} already there")
+
+            with sessions() as db:
+                rows = db.scalars(sa.select(TrajectoryRow).join(DatasetRow, on_dataset)
+                                  .where(DatasetRow.name == name, TrajectoryRow.kind.in_(("reference", "slam", "baseline")))
+                                  .order_by(TrajectoryRow.id)).all()
+                latest = {r.method: r.id for r in rows}
+            scored = run({f"score {m}": ("score", {"trajectory_id": tid, "against": "truth"})
+                          for m, tid in latest.items()})
+            _print_scores(name, scored)
+        finally:
+            if not serve:
+                executor.close()
+        if serve:
+            import uvicorn
+
+            from ..api.app import ApiConfig, create_app
+
+            h, p = host or s.host, port or s.port
+            err_console.print(f"\nserving the UI at [bold]http://{h}:{p}/[/] — log in with an account above; Ctrl+C stops")
+            try:
+                uvicorn.run(create_app(s, ApiConfig(executor=executor)), host=h, port=p, log_level="warning")
+            finally:
+                executor.close()
+
+
+def _print_scores(world: str, scored: dict) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"{world}: the paper's metric against the simulated truth (all scans)")
+    for col in ("method", "sigma [m]", "e_max [m]", "sigma_theta [deg]", "e_theta_max [deg]", "n"):
+        t.add_column(col, justify="right" if col != "method" else "left")
+    for label, res in scored.items():
+        sc = res.get("scores", {})
+        t.add_row(label.removeprefix("score "), f"{sc.get('rms_pos', float('nan')):.3f}",
+                  f"{sc.get('max_pos', float('nan')):.3f}", f"{sc.get('rms_yaw_deg', float('nan')):.2f}",
+                  f"{sc.get('max_yaw_deg', float('nan')):.2f}", str(sc.get("n", "")))
+    err_console.print(t)

@@ -1,0 +1,36 @@
+"""`refpath demo` end to end on a few simulated scans: accounts, every pipeline as a job on a
+real LocalCluster, scores against truth — the same path `make demo` takes, only shorter."""
+
+import os
+import sqlite3
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_demo_runs_every_pipeline_as_jobs(tmp_path):
+    env = {**os.environ, "REFPATH_DATA_DIR": str(tmp_path), "REFPATH_STORE_FSYNC": "0", "COLUMNS": "160"}
+    refpath = Path(sys.executable).with_name("refpath")
+    r = subprocess.run([str(refpath), "demo", "--no-serve", "--scans", "8"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-3000:]
+    out = r.stdout + r.stderr
+    for account in ("admin", "alice", "bob", "carol", "dave"):
+        assert account in out
+    db = sqlite3.connect(tmp_path / "refpath.db")
+    jobs = db.execute("select kind, status from jobs").fetchall()
+    assert jobs and all(status == "succeeded" for _, status in jobs), jobs
+    kinds = [k for k, _ in jobs]
+    assert kinds.count("simulate") == 1 and kinds.count("mcl") == 1 and kinds.count("slam") == 7
+    assert kinds.count("score") == 8
+    methods = {m for (m,) in db.execute("select method from trajectories")}
+    assert {"mcl", "odometry", "odometry-gyro", "gps", "pairwise-icp", "metascan-icp", "pairwise-lum",
+            "metascan-lum"} <= methods
+    assert "metascan-lum" in out and "sigma" in out  # the score table was printed
+    # A second run finds everything and runs no pipeline again.
+    r2 = subprocess.run([str(refpath), "demo", "--no-serve", "--scans", "8"], cwd=tmp_path, env=env,
+                        capture_output=True, text=True, timeout=600)
+    assert r2.returncode == 0, r2.stderr[-3000:]
+    assert db.execute("select count(*) from jobs where kind in ('mcl', 'slam', 'simulate')").fetchone()[0] == 9
