@@ -44,6 +44,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--global-only", action="store_true", help="only the global-localisation runs")
     ap.add_argument("--global-starts", default="0,300,600", help="0-based scans to start global localisation at")
     ap.add_argument("--global-seeds", type=int, default=3)
+    ap.add_argument("--classify-only", action="store_true",
+                    help="only wall precision / recall against the stored true classes (every 46th scan)")
     a = ap.parse_args(argv)
 
     from scipy import ndimage
@@ -63,6 +65,24 @@ def main(argv=None) -> dict:
     inc = mcl.odometry_increments(poses[:, [0, 1, 5]])
     tr = ds.truth.poses if ds.truth is not None else None
     seg = ds.map.segments
+    if a.classify_only:
+        from backend.dataset import CLASS_WALL
+
+        tp = fp = fn = 0
+        per = []
+        for i in range(0, n, 46):
+            lv = virtual_scan.level_points(ds.scans[i], poses[i, 3], poses[i, 4])
+            pred = pointcloud.classify(lv) == CLASS_WALL
+            true = ds.scans.classes_of(i) == CLASS_WALL
+            a_, b_, c_ = (int(np.count_nonzero(x)) for x in (pred & true, pred & ~true, ~pred & true))
+            tp, fp, fn = tp + a_, fp + b_, fn + c_
+            per.append({"scan": i + 1, "precision": a_ / max(a_ + b_, 1), "recall": a_ / max(a_ + c_, 1)})
+        out["classification"] = {"scans": len(per), "wall_precision": tp / max(tp + fp, 1),
+                                 "wall_recall": tp / max(tp + fn, 1),
+                                 "min_scan_precision": min(p["precision"] for p in per),
+                                 "min_scan_recall": min(p["recall"] for p in per), "per_scan": per}
+        print(json.dumps(out, indent=2))
+        return out
     if a.global_only:
         starts = [int(v) for v in a.global_starts.split(",")]
         field = refmap.distance_field(seg, building_ids=ds.map.building_ids)
@@ -135,7 +155,7 @@ def main(argv=None) -> dict:
         return np.asarray(pcd.normals)
 
     t_o3d, _ = _timed(o3d_normals, a.repeats * 3)
-    out["local_pca_one_scan"] = {"points": int(len(cent)), "ours": t_ours, "open3d_estimate_normals": t_o3d}
+    out["local_pca_one_scan"] = {"points": len(cent), "ours": t_ours, "open3d_estimate_normals": t_o3d}
 
     designed = ds.manifest.extra.get("landmark_poor")
     out["mcl"] = {}

@@ -19,14 +19,14 @@ uses the full 3D scans and no particle filter.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 
 from ..dataset import CLASS_GROUND
 from . import icp as icp_mod
-from .geometry import pose_to_matrix, matrix_to_pose, wrap_angle
+from .geometry import matrix_to_pose, pose_to_matrix, wrap_angle
 from .pointcloud import ClassifyConfig, classify, voxel_reduce
 from .refmap import extrude_points, point_segment_distance
 

@@ -20,8 +20,8 @@ modes, landmark count and match distances.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 from scipy import ndimage
@@ -220,7 +220,7 @@ def _n_bins(particles: np.ndarray, bin_size) -> int:
     b -= b.min(axis=0)
     dims = b.max(axis=0) + 1
     key = (b[:, 0] * dims[1] + b[:, 1]) * dims[2] + b[:, 2]
-    return int(len(np.unique(key)))
+    return len(np.unique(key))
 
 
 def estimate(particles: np.ndarray, weights: np.ndarray):

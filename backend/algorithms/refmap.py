@@ -90,7 +90,7 @@ class DistanceField:
 
     @property
     def max_mm(self) -> int:
-        return int(round(self.max_distance * 1000.0))
+        return round(self.max_distance * 1000.0)
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
@@ -175,7 +175,7 @@ def distance_field(segments, resolution: float = 0.05, max_distance: float = 2.0
     tr = max(1, int(np.ceil((y1 - y0) / tile_m)))
     tc = max(1, int(np.ceil((x1 - x0) / tile_m)))
     origin = np.array([x0, y0])
-    max_mm = int(round(max_distance * 1000))
+    max_mm = round(max_distance * 1000)
 
     # Pairs (tile, segment piece) whose distance could be below max_distance.
     pieces = _split_segments(s, max_len=4 * tile_m) if len(s) else np.zeros((0, 4))
@@ -206,7 +206,7 @@ def distance_field(segments, resolution: float = 0.05, max_distance: float = 2.0
     pair_tile, pair_seg = pair_tile[near], pair_seg[near]
     order = np.argsort(pair_tile, kind="stable")
     pair_tile, pair_seg = pair_tile[order], pair_seg[order]
-    used, first = np.unique(pair_tile, return_index=True)
+    used = np.unique(pair_tile)
     tiles = np.full((len(used) + 1, TILE, TILE), max_mm, dtype=np.uint16)
     tile_index.ravel()[used] = np.arange(1, len(used) + 1, dtype=np.int32)
     slot_of_pair = np.searchsorted(used, pair_tile) + 1

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from itertools import combinations
+from itertools import combinations, pairwise
 
 import numpy as np
 
@@ -115,7 +115,7 @@ def hysteresis(bad, enter: int = 1, exit: int = 3) -> np.ndarray:
 def _merge_and_filter(mask: np.ndarray, merge_gap: int, min_length: int) -> np.ndarray:
     m = mask.copy()
     ranges = ranges_from_mask(m)
-    for (a1, b1), (a2, b2) in zip(ranges[:-1], ranges[1:]):
+    for (_, b1), (a2, _) in pairwise(ranges):
         if a2 - b1 - 1 <= merge_gap:
             m[b1:a2 - 1] = True  # 1-based b1+1 .. a2-1 are 0-based b1 .. a2-2
     for a, b in ranges_from_mask(m):

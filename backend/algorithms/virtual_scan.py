@@ -14,8 +14,8 @@ Steps per scan (the paper's Section III-A):
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from typing import Callable
 
 import numpy as np
 

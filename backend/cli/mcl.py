@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 import typer
@@ -189,8 +189,8 @@ def register(app: typer.Typer) -> None:
                         summary["position_rms_m_outside_designed"] = sc2.get("position_rms_m")
                         summary["yaw_rms_deg_outside_designed"] = sc2.get("yaw_rms_deg")
             if not no_store:
-                rid = run_id or f"mcl-s{seed}-{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}"
-                meta = {**summary, "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                rid = run_id or f"mcl-s{seed}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S')}"
+                meta = {**summary, "created": datetime.now(UTC).isoformat(timespec="seconds"),
                         "mcl_config": out["result"].config, "virtual_scan_config": vcfg.to_json(),
                         "supervision_config": scfg.to_json(), "signal_names": list(out["signals"])}
                 summary["run_id"] = rid
@@ -235,7 +235,7 @@ def register(app: typer.Typer) -> None:
             if mcl_run is None:
                 if not runs:
                     raise ValueError(f"dataset {name!r} has no MCL run: run `refpath run mcl {dataset}` first")
-                mcl_run = sorted(runs, key=lambda r: ((r.get("meta") or {}).get("created", ""), r["run_id"]))[-1]["run_id"]
+                mcl_run = max(runs, key=lambda r: ((r.get("meta") or {}).get("created", ""), r["run_id"]))["run_id"]
             arrays, _ = store.read_artifact(name, "mcl", mcl_run, keys=["estimates"])
             est = np.asarray(arrays["estimates"])
             ds = store.read_dataset(name, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
@@ -247,7 +247,7 @@ def register(app: typer.Typer) -> None:
             init = _scan_poses(stream, ds.scan_timestamps[sel]) if stream is not None else np.zeros((len(sel), 6))
             init[:, [0, 1, 5]] = est[sel]
             scans = [ds.scans[int(i)] for i in sel]
-            summary = {"dataset": name, "mcl_run": mcl_run, "n_scans": int(len(sel)), "every": every, "variants": {}}
+            summary = {"dataset": name, "mcl_run": mcl_run, "n_scans": len(sel), "every": every, "variants": {}}
             out_arrays = {"scan_index": sel}
             m = ds.map
             for v in chosen:
@@ -267,7 +267,7 @@ def register(app: typer.Typer) -> None:
                 six[:, [0, 1, 5]] = est[sel]
                 summary["mcl_vs_truth"] = mi.compare(ds.truth.poses[sel][:, [0, 1, 5]], six)
             if not no_store:
-                rid = run_id or f"map-icp-{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}"
+                rid = run_id or f"map-icp-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S')}"
                 summary["run_id"] = rid
                 summary["artifact"] = str(store.write_artifact(name, "map-icp", rid, out_arrays, dict(summary)))
         if json_out:

@@ -9,10 +9,10 @@ import pytest
 from typer.testing import CliRunner
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "unit"))
-import synth2d as S  # noqa: E402
+import synth2d as S
 
-from backend.algorithms.trajectory import Trajectory  # noqa: E402
-from backend.dataset import CLASS_GROUND, CLASS_OTHER, CLASS_WALL, Dataset, Manifest, ReferenceMap, Scans  # noqa: E402
+from backend.algorithms.trajectory import Trajectory
+from backend.dataset import CLASS_GROUND, CLASS_OTHER, CLASS_WALL, Dataset, Manifest, ReferenceMap, Scans
 
 N_SCANS = 30
 

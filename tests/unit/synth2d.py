@@ -106,7 +106,8 @@ def make_run(seed=0, laps=1, n_points=100, range_noise=0.03, outliers=0.1, odo_y
         odo.append(se2_compose(odo[-1], u))
     odo = np.array(odo)
     inc = np.vstack([np.zeros((1, 3)), se2_relative(odo[:-1], odo[1:])])
-    return dict(segments=segs, building_ids=ids, truth=truth, scans=scans, increments=inc, odometry=odo)
+    return {"segments": segs, "building_ids": ids, "truth": truth, "scans": scans, "increments": inc,
+            "odometry": odo}
 
 
 def errors(est, truth):

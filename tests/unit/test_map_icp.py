@@ -1,7 +1,7 @@
 import numpy as np
 
 from backend.algorithms import map_icp as mi
-from backend.algorithms.geometry import pose_to_matrix, invert, transform_points
+from backend.algorithms.geometry import invert, pose_to_matrix, transform_points
 
 
 def _world():

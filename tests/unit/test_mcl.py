@@ -1,10 +1,9 @@
 import numpy as np
 import pytest
+import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 from backend.algorithms import mcl, refmap
 from backend.algorithms.geometry import se2_compose, wrap_angle
-
-import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 
 @pytest.fixture(scope="module")
