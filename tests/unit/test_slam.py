@@ -13,11 +13,11 @@ except ImportError:  # tests/unit imported as a plain folder
 @pytest.fixture(scope="module")
 def run():
     rng = np.random.default_rng(1)
-    W = world_points(rng, density=12)
-    P = square_path(24)
-    scans = make_scans(W, P, rng, keep=0.4)
+    W = world_points(rng, density=10)
+    P = square_path(18)
+    scans = make_scans(W, P, rng, keep=0.3)
     O = drifting_odometry(P, rng)
-    cfg = slam.SlamConfig(loop_min_gap=10, lum_voxel=0.25)  # the test world is sparse
+    cfg = slam.SlamConfig(loop_min_gap=8, lum_voxel=0.25)  # the test world is sparse
     results = {s: slam.run_strategy(scans, O, s, cfg) for s in slam.STRATEGIES}
     return P, O, scans, results
 
@@ -55,10 +55,12 @@ def test_history_and_timings_are_recorded(run):
     assert len(lum_r.edges) > n - 1  # sequential edges plus loop edges
 
 
-def test_capped_voxel_map_metascan_matches_exact_metascan(run):
+@pytest.mark.parametrize("method", ["point", "plane"])
+def test_capped_voxel_map_metascan_matches_exact_metascan(run, method):
     P, O, scans, res = run
-    exact = slam.run_strategy(scans[:12], O[:12], "metascan-icp", slam.SlamConfig(exact_metascan=True))
-    capped = slam.run_strategy(scans[:12], O[:12], "metascan-icp", slam.SlamConfig(max_per_voxel=20))
+    exact = slam.run_strategy(scans[:10], O[:10], "metascan-icp", slam.SlamConfig(exact_metascan=True, method=method))
+    capped = slam.run_strategy(scans[:10], O[:10], "metascan-icp", slam.SlamConfig(max_per_voxel=20, method=method))
+    assert np.linalg.norm(capped.poses[:, :2] - P[:10, :2], axis=1).max() < 0.1
     Te, Tc = g.pose_to_matrix(exact.poses), g.pose_to_matrix(capped.poses)
     E = np.linalg.solve(Te, Tc)
     assert np.linalg.norm(E[:, :3, 3], axis=1).max() < 0.01
