@@ -153,6 +153,9 @@ def format_speed(res: dict) -> str:
                    f"that alone took {res['world_build_s']:.1f} s (wall)."),
               (f"Open3D RaycastingScene on the campus world, one scan's 32,580 rays: {a / 1e6:.2f} M rays/s with all threads, "
                f"{o / 1e6:.2f} M rays/s with one thread (ratio {a / o:.2f}).")]
+    lines += ["", ("Wall-clock times depend on the load of this shared machine (see the load average above); the process "
+                   "CPU time (all threads) does not, and on an otherwise idle machine the wall time is at most the CPU "
+                   "time (the simulation is one Python thread plus Embree's ray-casting threads).")]
     return "\n".join(lines)
 
 
