@@ -4,7 +4,8 @@ Time runs from 0 at the first scan's first line; the scanner scans back to back,
 scan i starts at i * 1.2 s and its points are in the robot frame at that time. The
 truth is the exact 6D robot pose at each scan's start. Every random stream is seeded
 from (seed, stream id), so the same seed gives byte-identical arrays, and the first N
-scans of a long run equal a run of N scans.
+scans of a long run equal a run of N scans (the scans bit for bit; the streams except
+their very last gyro sample, whose rate a shorter run takes from the step before).
 """
 
 from __future__ import annotations
