@@ -76,7 +76,8 @@ def main(argv=None) -> dict:
             true = ds.scans.classes_of(i) == CLASS_WALL
             a_, b_, c_ = (int(np.count_nonzero(x)) for x in (pred & true, pred & ~true, ~pred & true))
             tp, fp, fn = tp + a_, fp + b_, fn + c_
-            per.append({"scan": i + 1, "precision": a_ / max(a_ + b_, 1), "recall": a_ / max(a_ + c_, 1)})
+            if a_ + b_ and a_ + c_:  # scans without any (true or found) wall point have no score
+                per.append({"scan": i + 1, "precision": a_ / (a_ + b_), "recall": a_ / (a_ + c_)})
         out["classification"] = {"scans": len(per), "wall_precision": tp / max(tp + fp, 1),
                                  "wall_recall": tp / max(tp + fn, 1),
                                  "min_scan_precision": min(p["precision"] for p in per),
