@@ -68,7 +68,7 @@ class SlamConfig:
 
     @classmethod
     def for_scan_kind(cls, kind: str, **kw) -> "SlamConfig":
-        """Defaults for 3D scans or 2D laser lines (z = 0, 180 beams, cm accuracy)."""
+        """Defaults for 3D scans or 2D laser lines (z = 0, 180 beams, cm accuracy), as benchmarked."""
         if kind == "2d":
             base = dict(voxel=0.05, model_voxel=0.0, stages=((0.3, 50), (0.1, 50)), map_voxel=0.05,
                         max_per_voxel=5, tile=5.0, margin=1.0, loop_dist=3.0, lum_max_dist=0.2,
@@ -76,7 +76,11 @@ class SlamConfig:
                         min_move=0.5, min_turn=np.radians(25.0), relax_every=20)
             base.update(kw)
             return cls(**base)
-        return cls(**kw)
+        # 3D: point-to-plane, since point-to-point is biased by the scanner's sampling
+        # (docs/benchmarks-slam.md); method="point" is the paper's variant.
+        base = dict(method="plane", voxel=0.5)
+        base.update(kw)
+        return cls(**base)
 
     def to_json(self) -> dict:
         d = asdict(self)

@@ -67,21 +67,5 @@ def test_icp_without_pairs_reports_not_converged():
     r = icp.icp(a + 100.0, a + np.arange(10)[:, None], max_dist=0.5)
     assert not r.converged and r.pairs == 0
 
-
-def _load_uos(path):
-    d = np.loadtxt(path, dtype=np.float64)[:, :3] / 100.0  # cm, left-handed y-up
-    return np.c_[d[:, 2], -d[:, 0], d[:, 1]]
-
-
-def test_register_recovers_known_transform_of_real_scan(data_file):
-    pts = _load_uos(data_file("uos/scan000.3d"))
-    rng = np.random.default_rng(3)
-    T = g.pose_to_matrix([0.6, -0.4, 0.05, np.radians(1.5), np.radians(-1.0), np.radians(10.0)])
-    # Different points in the two clouds (two samples) and 3 mm noise: no exact copies.
-    tgt = pts[rng.random(len(pts)) < 0.6]
-    src = g.transform_points(g.invert(T), pts[rng.random(len(pts)) < 0.6])
-    src = src + rng.normal(0, 0.003, src.shape)
-    r = icp.register(src, tgt)
-    dt, dr = _err(T, r.transform)
-    assert dt < 0.01 and dr < 0.1, (dt, dr)
-    assert r.converged
+# The real-scan check (uos/scan000.3d, known transform within 1 cm / 0.1 deg) runs through the
+# CLI in tests/integration/test_slam_cli.py.
