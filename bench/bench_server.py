@@ -10,7 +10,7 @@ Runs `refpath serve` (with its LocalCluster of 2 workers) on 127.0.0.1 against a
 throwaway database `refpath_bench_<random>` that it drops afterwards. Every loop is
 bounded in count.
 
-    .venv/bin/python -m bench.bench_server [--clients 50] [--writes 20] [--submissions 10]
+    .venv/bin/python -m bench.bench_server [--clients 50] [--writes 20] [--submissions 10] [--think 0.5]
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ RETRIES = [0]
 
 def pct(xs, q):
     xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(round(q / 100 * (len(xs) - 1))))]
+    return xs[min(len(xs) - 1, round(q / 100 * (len(xs) - 1)))]
 
 
 def summary(xs_s) -> dict:
@@ -103,7 +103,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int) -> list[float]:
+async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int, think: float) -> list[float]:
     import httpx
 
     lat: list[float] = []
@@ -118,7 +118,10 @@ async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int
             ids.append(r.json()["id"])
 
         async def client(tok: str, aid: int):
+            import random
+
             version = 1
+            rnd = random.Random(aid)
             h = {"Authorization": f"Bearer {tok}"}
             for k in range(writes):
                 ranges = [{"first": 1, "last": 100 + k, "label": "valid", "comment": ""},
@@ -132,6 +135,8 @@ async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int
                 lat.append(time.perf_counter() - t0)
                 r.raise_for_status()
                 version = r.json()["version"]
+                if think:  # a person's pace: the UI saves after each marking
+                    await asyncio.sleep(think * rnd.uniform(0.5, 1.5))
 
         await asyncio.gather(*(client(t, a) for t, a in zip(tokens, ids)))
     return lat
@@ -216,6 +221,8 @@ def main() -> int:
     ap.add_argument("--clients", type=int, default=50)
     ap.add_argument("--writes", type=int, default=20, help="annotation writes per client")
     ap.add_argument("--submissions", type=int, default=10)
+    ap.add_argument("--think", type=float, default=0.5,
+                    help="seconds each client waits between its writes (0: closed loop, saturation)")
     args = ap.parse_args()
 
     import sqlalchemy as sa
@@ -245,7 +252,7 @@ def main() -> int:
                 except (httpx.TransportError, KeyError, ValueError):
                     pass
                 time.sleep(0.2)
-            api = summary(asyncio.run(annotation_load(base, tokens, ref_id, args.writes)))
+            api = summary(asyncio.run(annotation_load(base, tokens, ref_id, args.writes, args.think)))
             sql = summary(sql_floor(url, args.clients, args.writes))
             e2e, floor = submissions(base, sub_token, ds, args.submissions)
             sub = summary(e2e)
@@ -262,7 +269,7 @@ def main() -> int:
         "ratio_p95_api_to_sql": round(api["p95_ms"] / sql["p95_ms"], 2),
         "submission_end_to_end": sub, "score_in_process_floor": fl,
         "ratio_median_submission_to_floor": round(sub["median_ms"] / fl["median_ms"], 2),
-        "annotation_write_retries": RETRIES[0], "clients": args.clients, "writes_per_client": args.writes, "n_scans": N_SCANS,
+        "annotation_write_retries": RETRIES[0], "clients": args.clients, "think_s": args.think, "writes_per_client": args.writes, "n_scans": N_SCANS,
     }
     print(json.dumps(out, indent=2))
     return 0

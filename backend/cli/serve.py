@@ -35,7 +35,6 @@ def register(app: typer.Typer) -> None:
         from distributed import Worker
 
         from ..settings import get_settings
-
         from ._common import fail
 
         address = scheduler or get_settings().scheduler

@@ -33,10 +33,9 @@ def add(username: str = typer.Argument(..., help="login name"),
         if not sys.stdin.isatty():
             fail("give --password or --no-password (no terminal to ask on)")
         password = typer.prompt("password", hide_input=True, confirmation_prompt=True)
-    with user_errors():
-        with session_scope(_db()) as s:
-            u = service.create_user(s, username, role, password)
-            out = {"id": u.id, "username": u.username, "role": u.role, "has_password": password is not None}
+    with user_errors(), session_scope(_db()) as s:
+        u = service.create_user(s, username, role, password)
+        out = {"id": u.id, "username": u.username, "role": u.role, "has_password": password is not None}
     if as_json:
         print_json(out)
     else:

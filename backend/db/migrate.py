@@ -71,4 +71,4 @@ def schema_diff(url: str) -> list:
         engine.dispose()
 
 
-__all__ = ["upgrade", "downgrade", "head_revision", "current_revision", "is_up_to_date", "schema_diff"]
+__all__ = ["current_revision", "downgrade", "head_revision", "is_up_to_date", "schema_diff", "upgrade"]

@@ -39,7 +39,7 @@ class JobExecutor:
 
     # -- life cycle ---------------------------------------------------------------------
 
-    def start(self) -> "JobExecutor":
+    def start(self) -> JobExecutor:
         if self.client is None:
             from distributed import Client, LocalCluster
 
@@ -88,7 +88,7 @@ class JobExecutor:
                 job = db.get(service.Job, job_id)
                 if job is not None and job.status in ("queued", "running"):
                     service.fail_lost(db, job, f"the cluster gave up on the job: {type(exc).__name__}: {exc}")
-        except Exception:  # noqa: BLE001 - a callback must not raise into Dask
+        except Exception:
             log.exception("recording the failure of job %s", job_id)
 
     def cancel(self, job_id: int):
@@ -126,7 +126,7 @@ class JobExecutor:
                 if out["requeued"]:
                     log.warning("re-queued jobs with a lost worker: %s", out["requeued"])
                 self._submit_queued()
-            except Exception:  # noqa: BLE001 - keep watching through a database hiccup
+            except Exception:
                 log.exception("job watchdog")
 
     def state(self) -> dict:

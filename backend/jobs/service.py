@@ -87,7 +87,7 @@ def cancel_requested(db: Session, job_id: int) -> bool:
 
 def finish(db: Session, job_id: int, attempt: int, status: str, result: dict | None = None,
            error: str | None = None, message: str = "") -> bool:
-    values = dict(status=status, finished_at=utcnow(), error=error, message=message[:500] or status)
+    values = {"status": status, "finished_at": utcnow(), "error": error, "message": message[:500] or status}
     if status == "succeeded":
         values.update(progress=1.0, result=result or {})
     return _update(db, job_id, [Job.status == "running", Job.attempts == attempt], **values)

@@ -14,10 +14,26 @@ import sqlalchemy as sa
 from sqlalchemy.engine import make_url
 
 # Test modules do `from server_fixtures import *` to get every fixture.
-__all__ = ["pg_database", "db_url", "sqlite_template", "pg_template", "migrated_db_url", "server_settings",
-           "fast_password_hashing", "client", "tokens", "make_client", "add_user", "bearer", "add_dataset_row",
-           "dask_client", "executor", "wait_for",
-           "write_small_dataset", "add_reference_run"]
+__all__ = [
+    "add_dataset_row",
+    "add_reference_run",
+    "add_user",
+    "bearer",
+    "client",
+    "dask_client",
+    "db_url",
+    "executor",
+    "fast_password_hashing",
+    "make_client",
+    "migrated_db_url",
+    "pg_database",
+    "pg_template",
+    "server_settings",
+    "sqlite_template",
+    "tokens",
+    "wait_for",
+    "write_small_dataset",
+]
 
 
 def _admin_engine(url: str) -> sa.Engine:

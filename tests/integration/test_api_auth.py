@@ -7,7 +7,7 @@ from __future__ import annotations
 import hashlib
 
 import sqlalchemy as sa
-from server_fixtures import *  # noqa: F403 - the server's fixtures
+from server_fixtures import *
 from server_fixtures import add_user, bearer
 
 from backend.db import create_engine

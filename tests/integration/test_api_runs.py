@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from server_fixtures import *  # noqa: F403 - the server's fixtures
+from server_fixtures import *
 from server_fixtures import bearer, write_small_dataset
 
 from backend.db import create_engine, session_scope
@@ -83,7 +83,7 @@ def test_baseline_scored_against_truth(loop, server_settings):
     from backend.cli.slam import run_slam_on_dataset
     from backend.store import Store
 
-    c, h, ds = loop
+    c, h, _ds = loop
     res = _run(server_settings, "slam", {"dataset": "loop", "strategy": "odometry"})
     assert res["kind"] == "baseline" and res["n_poses"] == N
     sc = _run(server_settings, "score", {"trajectory_id": res["trajectory_id"], "against": "truth"})
@@ -109,7 +109,7 @@ def test_baseline_scored_against_truth(loop, server_settings):
 
 
 def test_report_job_and_its_files(loop, server_settings):
-    c, h, ds = loop
+    c, h, _ds = loop
     _run(server_settings, "slam", {"dataset": "loop", "strategy": "odometry"})
     eng = create_engine(server_settings.effective_database_url)
     try:

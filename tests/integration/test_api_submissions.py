@@ -9,7 +9,7 @@ import zipfile
 
 import numpy as np
 import pytest
-from server_fixtures import *  # noqa: F403 - the server's fixtures
+from server_fixtures import *
 from server_fixtures import add_reference_run, bearer, make_client, wait_for, write_small_dataset
 
 from backend.algorithms.metrics import paper_scores
@@ -103,7 +103,7 @@ def test_submission_scored_like_the_metric(world, server_settings, tmp_path):
 
 
 def test_uploads_quota_and_formats(world, tmp_path):
-    c, h, ref_id, ref = world
+    c, h, _ref_id, ref = world
     bad = b"0.0 1 2 3 0 0 0 1\n2.0 1 2 3 0 0 0 1\n4.0 1 2 x 0 0 0 1\n"
     r = _submit(c, h["submitter"], bad, filename="broken.tum")
     assert r.status_code == 422

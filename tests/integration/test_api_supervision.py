@@ -4,7 +4,7 @@ current state), append-only history with undo/redo, consensus and frozen release
 from __future__ import annotations
 
 import pytest
-from server_fixtures import *  # noqa: F403 - the server's fixtures
+from server_fixtures import *
 from server_fixtures import add_dataset_row, add_user, bearer
 
 V = "valid"

@@ -11,9 +11,8 @@ import time
 from pathlib import Path
 
 import httpx
+from server_fixtures import *
 from typer.testing import CliRunner
-
-from server_fixtures import *  # noqa: F403 - the server's fixtures
 
 from backend.cli import app
 

@@ -4,12 +4,10 @@ creates is exactly what the models describe."""
 from __future__ import annotations
 
 import sqlalchemy as sa
-from server_fixtures import *  # noqa: F403 - the server's fixtures
+from server_fixtures import *
 
-
-from backend.db import create_engine, migrate
+from backend.db import create_engine, migrate, models
 from backend.db.base import Base
-from backend.db import models
 
 
 def _tables(url: str) -> set[str]:

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from server_fixtures import *  # noqa: F403 - the server's fixtures
+from server_fixtures import *
 from server_fixtures import bearer, make_client, wait_for
 
 N_SCANS = 12

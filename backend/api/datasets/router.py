@@ -158,7 +158,7 @@ def artifact_array(name: str, kind: str, run_id: str, array: str, request: Reque
     a = np.asarray(arrays[array])
     if scan is not None:
         offsets = next((arrays[k] for k in (f"{array}_offsets", f"{array.rstrip('s')}_offsets",
-                                            f"{array[:-1] if array.endswith('s') else array}_offsets") if k in arrays),
+                                            f"{array.removesuffix('s')}_offsets") if k in arrays),
                        None)
         if offsets is None:
             if not 1 <= scan <= len(a):

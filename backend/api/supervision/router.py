@@ -13,8 +13,16 @@ from ..datasets.service import get_dataset
 from ..deps import CurrentUser, Db, Supervisor, require
 from ..errors import bad_request, not_found
 from . import service
-from .schemas import (AnnotationIn, AnnotationOut, AnnotationUpdate, ConsensusOut, EventOut, MaskReleaseOut,
-                      ReleaseIn, Transition)
+from .schemas import (
+    AnnotationIn,
+    AnnotationOut,
+    AnnotationUpdate,
+    ConsensusOut,
+    EventOut,
+    MaskReleaseOut,
+    ReleaseIn,
+    Transition,
+)
 
 router = APIRouter(prefix="/api", tags=["supervision"])
 Reader = Annotated[User, Depends(require("supervisor", "viewer"))]
