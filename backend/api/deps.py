@@ -56,7 +56,9 @@ def optional_user(request: Request, db: Db) -> User | None:
     return None
 
 
-def current_user(user: Annotated[User | None, Depends(optional_user)]) -> User:
+# The two checks below do no I/O: async, so they run on the event loop instead of
+# costing a thread-pool hop each.
+async def current_user(user: Annotated[User | None, Depends(optional_user)]) -> User:
     if user is None:
         raise ApiError(401, "log in or send an API token", "unauthenticated", headers={"WWW-Authenticate": "Bearer"})
     return user
@@ -69,7 +71,7 @@ def require(*roles: str):
     """A dependency that admits only users with one of `roles` (admin always passes)."""
     allowed = set(roles) | {"admin"}
 
-    def dep(user: CurrentUser) -> User:
+    async def dep(user: CurrentUser) -> User:
         if user.role not in allowed:
             raise forbidden(f"needs role {' or '.join(sorted(allowed))}; you are {user.role}")
         return user
