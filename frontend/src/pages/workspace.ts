@@ -38,7 +38,7 @@ import { type RangeTrack, type Signal, TimelineView } from "../timelineView";
 
 declare global {
   interface Window {
-    __refpath?: { firstFrameMs?: number; steps: number[]; ready: boolean; scan: number; frames: () => number };
+    __refpath?: { firstFrameMs?: number; steps: number[]; renders: number[]; ready: boolean; scan: number; frames: () => number };
   }
 }
 
@@ -118,6 +118,11 @@ class SliceCache {
   }
 }
 
+/** Start fetching the first scan's slice right away (it is ignored if the MCL run has virtual scans). */
+async function mclMissingOrSlice(slices: SliceCache, scan: number): Promise<void> {
+  slices.ensure(scan);
+}
+
 export async function workspacePage(root: HTMLElement, user: User, name: string): Promise<void> {
   const t0 = performance.now();
   const enc = encodeURIComponent(name);
@@ -132,19 +137,26 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     trajs.find((t) => t.id === wanted) ?? trajs.find((t) => t.kind === "reference") ?? trajs[0] ?? null;
 
   const optional = (url: string) => getArrayOrNull(url).catch(() => null); // 403 on hidden parts
-  const [mapArr, odoArr, gyroArr, truthArr, refArr, mcl] = await Promise.all([
+  // The first frame needs only the map, the reference path and the current scan: fetch
+  // those first (and together); streams, other runs and signals follow after the frame.
+  const slices = new SliceCache((s) => `/api/datasets/${enc}/scans/${s}.bin`, n);
+  const startScan = clampScan(scanFromHash() ?? 1, n);
+  const initialP: Promise<Annotation[]> = ref
+    ? get<Annotation[]>(`/api/datasets/${enc}/annotations?trajectory_id=${ref.id}`).catch(() => [])
+    : Promise.resolve([]);
+  const [mapArr, refArr, mcl] = await Promise.all([
     optional(`/api/datasets/${enc}/map.bin`),
+    ref ? optional(`/api/trajectories/${ref.id}/poses.bin`) : Promise.resolve(null),
+    ref ? loadMcl(ref.id).catch(() => null) : Promise.resolve(null),
+    mclMissingOrSlice(slices, startScan),
+  ]);
+  const later = Promise.all([
     optional(`/api/datasets/${enc}/odometry.bin`),
     optional(`/api/datasets/${enc}/odometry_gyro.bin`),
     optional(`/api/datasets/${enc}/truth.bin`),
-    ref ? optional(`/api/trajectories/${ref.id}/poses.bin`) : Promise.resolve(null),
-    ref ? loadMcl(ref.id).catch(() => null) : Promise.resolve(null),
+    Promise.all(trajs.filter((t) => t !== ref).map(async (t) => ({ t, a: await optional(`/api/trajectories/${t.id}/poses.bin`) }))),
   ]);
-  const others = await Promise.all(
-    trajs.filter((t) => t !== ref).map(async (t) => ({ t, a: await optional(`/api/trajectories/${t.id}/poses.bin`) })),
-  );
   const refPoses = refArr ? posesFrom7(refArr.data, refArr.shape[0] ?? 0) : null;
-  const odo = odoArr ? posesFrom7(odoArr.data, odoArr.shape[0] ?? 0) : null;
   const segments = mapArr ? (mapArr.data as Float32Array) : new Float32Array(0);
   const walls = new SegmentIndex(segments, 2.0, 4);
 
@@ -176,10 +188,6 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   const streamPath = (id: string, a: NumArray | null, colour: [number, number, number]) => {
     if (a) paths.push({ id, path: toFlat(posesFrom7(a.data, a.shape[0] ?? 0)), colour, width: 1.5, visible: false });
   };
-  streamPath("odometry", odoArr, [120, 120, 120]);
-  streamPath("odometry_gyro", gyroArr, [160, 140, 90]);
-  streamPath("truth", truthArr, [20, 160, 60]);
-  others.forEach(({ t, a }, i) => streamPath(`traj-${t.id}`, a, PATH_COLOURS[(i + 1) % PATH_COLOURS.length]!));
   const pathName = (id: string) =>
     id === "ref"
       ? `${ref?.method || ref?.kind} #${ref?.id} (reference)`
@@ -192,7 +200,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   view.setPaths(paths);
 
   // ---------- state ----------
-  let scan = clampScan(scanFromHash() ?? 1, n);
+  let scan = startScan;
   let sel: { first: number; last: number } | null = null;
   let playing: number | null = null;
   let annotations: Annotation[] = [];
@@ -200,7 +208,6 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   let externalVersion: number | null = null;
   const versions = new Map<number, number>();
 
-  const slices = new SliceCache((s) => `/api/datasets/${enc}/scans/${s}.bin`, n);
   const hasVirtual = !!(mcl?.virtual_points && mcl.virtual_offsets);
 
   const sessionApi = {
@@ -210,9 +217,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     transition: (id: number, action: string, version: number) =>
       post<Annotation>(`/api/annotations/${id}/${action}`, { version }),
   };
-  const initial = ref
-    ? (await get<Annotation[]>(`/api/datasets/${enc}/annotations?trajectory_id=${ref.id}`).catch(() => [])) ?? []
-    : [];
+  const initial = await initialP;
   annotations = initial;
   // A new annotation starts with every scan valid: supervisors mark what is wrong.
   const allValid = (): ScanRange[] => [{ first: 1, last: n, label: "valid", comment: "" }];
@@ -220,40 +225,43 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   const canEdit = user.role === "supervisor" || user.role === "admin";
 
   // ---------- signals ----------
-  const signals: Signal[] = [];
   let suggested: [number, number][] = [];
   let suggestNote = "";
-  if (mcl) {
-    const lm = mcl.landmarks!.data;
-    signals.push({ name: "landmarks", values: lm, colour: "#2058c8" });
-    if (mcl.covariances) {
-      const c = mcl.covariances.data;
-      signals.push({
-        name: "particle spread (m)",
-        values: Float64Array.from({ length: n }, (_, i) => Math.sqrt(Math.max(0, c[i * 9]! + c[i * 9 + 4]!))),
-        colour: "#9050dc",
-      });
-    }
-    if (mcl.ess) signals.push({ name: "ESS", values: mcl.ess.data, colour: "#14968c" });
-    if (mcl.n_modes) signals.push({ name: "modes", values: mcl.n_modes.data, colour: "#e67814" });
-    const sorted = Array.from(lm).sort((a, b) => a - b);
-    const med = sorted[sorted.length >> 1] ?? 0;
-    const modes = mcl.n_modes?.data;
-    suggested = rangesWhere(
-      Float64Array.from({ length: n }, (_, i) => (lm[i]! < 0.3 * med || (modes && modes[i]! > 1) ? 1 : 0)),
-      (v) => v > 0,
-    );
-    suggestNote = "landmarks < 30 % of the median, or several modes";
-  } else if (refPoses && odo && refPoses.n === n && Number.isFinite(refPoses.t[0])) {
-    const d = odometryDisagreement(refPoses, odo);
-    signals.push({ name: "jump vs odometry (m)", values: d, colour: "#d9463b" });
-    const sorted = Array.from(d).sort((a, b) => a - b);
-    const thr = Math.max(0.3, 5 * (sorted[sorted.length >> 1] ?? 0));
-    suggested = rangesWhere(d, (v) => v > thr);
-    suggestNote = `reference increment differs from odometry by > ${thr.toFixed(2)} m`;
-  }
   const timeline = new TimelineView(bottom, n);
-  timeline.setSignals(signals, "no signals: no MCL run arrays on the server and no odometry to compare with");
+  const computeSignals = (odo: Poses2D | null) => {
+    const signals: Signal[] = [];
+    if (mcl) {
+      const lm = mcl.landmarks!.data;
+      signals.push({ name: "landmarks", values: lm, colour: "#2058c8" });
+      if (mcl.covariances) {
+        const c = mcl.covariances.data;
+        signals.push({
+          name: "particle spread (m)",
+          values: Float64Array.from({ length: n }, (_, i) => Math.sqrt(Math.max(0, c[i * 9]! + c[i * 9 + 4]!))),
+          colour: "#9050dc",
+        });
+      }
+      if (mcl.ess) signals.push({ name: "ESS", values: mcl.ess.data, colour: "#14968c" });
+      if (mcl.n_modes) signals.push({ name: "modes", values: mcl.n_modes.data, colour: "#e67814" });
+      const sorted = Array.from(lm).sort((a, b) => a - b);
+      const med = sorted[sorted.length >> 1] ?? 0;
+      const modes = mcl.n_modes?.data;
+      suggested = rangesWhere(
+        Float64Array.from({ length: n }, (_, i) => (lm[i]! < 0.3 * med || (modes && modes[i]! > 1) ? 1 : 0)),
+        (v) => v > 0,
+      );
+      suggestNote = "landmarks < 30 % of the median, or several modes";
+    } else if (refPoses && odo && refPoses.n === n && Number.isFinite(refPoses.t[0])) {
+      const d = odometryDisagreement(refPoses, odo);
+      signals.push({ name: "jump vs odometry (m)", values: d, colour: "#d9463b" });
+      const sorted = Array.from(d).sort((a, b) => a - b);
+      const thr = Math.max(0.3, 5 * (sorted[sorted.length >> 1] ?? 0));
+      suggested = rangesWhere(d, (v) => v > thr);
+      suggestNote = `reference increment differs from odometry by > ${thr.toFixed(2)} m`;
+    }
+    timeline.setSignals(signals, "no signals: no MCL run arrays on the server and no odometry to compare with");
+  };
+  computeSignals(null);
 
   // ---------- frame ----------
   const frameFor = (s: number): ScanFrame => {
@@ -268,7 +276,9 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
       local = (mcl!.virtual_points!.data as Float32Array).subarray(2 * off[i]!, 2 * off[i + 1]!);
     } else {
       local = slices.get(s);
-      slices.prefetch(s);
+      // Neighbours only after the first frame: on two cores they would slow the first scan.
+      if (perf.ready) slices.prefetch(s);
+      else slices.ensure(s);
     }
     if (local) {
       const pts = transformPoints(local, pose[0], pose[1], pose[2]);
@@ -308,10 +318,11 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     return f;
   };
 
-  const perf = { steps: [] as number[], ready: false, scan, firstFrameMs: undefined as number | undefined, frames: () => view.frames };
+  const perf = { steps: [] as number[], renders: [] as number[], ready: false, scan, firstFrameMs: undefined as number | undefined, frames: () => view.frames };
   window.__refpath = perf;
   let pendingStep: number | null = null;
   const draw = async (): Promise<void> => {
+    const tDraw = performance.now();
     const f = frameFor(scan);
     status.textContent = `scan ${scan} / ${n}` + (f.pose ? `  x ${f.pose[0].toFixed(2)}  y ${f.pose[1].toFixed(2)}  yaw ${((f.pose[2] * 180) / Math.PI).toFixed(1)}°` : "");
     status.dataset.scan = String(scan);
@@ -319,6 +330,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     timeline.showSelection(sel?.first ?? null, sel?.last ?? null);
     await view.render(f);
     const full = !!f.points || !refPoses;
+    if (full) perf.renders.push(performance.now() - tDraw);
     if (pendingStep !== null && full) {
       perf.steps.push(performance.now() - pendingStep);
       pendingStep = null;
@@ -327,6 +339,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
       perf.firstFrameMs = performance.now();
       perf.ready = true;
       performance.mark("refpath-first-frame");
+      if (!hasVirtual) slices.prefetch(scan);
     }
   };
   slices.onLoaded = (s) => {
@@ -651,11 +664,23 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
       if (e instanceof ApiError && e.status === 401) location.reload();
     }
   }
-  await poll();
+  void poll();
   window.setInterval(() => void poll(), 2000);
 
   renderSide();
   refreshTracks();
   await draw();
+  // After the first frame: the other paths, and the signals that need the odometry.
+  void later.then(([odoArr, gyroArr, truthArr, others]) => {
+    streamPath("odometry", odoArr, [120, 120, 120]);
+    streamPath("odometry_gyro", gyroArr, [160, 140, 90]);
+    streamPath("truth", truthArr, [20, 160, 60]);
+    others.forEach(({ t, a }, i) => streamPath(`traj-${t.id}`, a, PATH_COLOURS[(i + 1) % PATH_COLOURS.length]!));
+    view.setPaths(paths);
+    computeSignals(odoArr ? posesFrom7(odoArr.data, odoArr.shape[0] ?? 0) : null);
+    refreshTracks();
+    renderSide();
+    void draw();
+  });
   console.info(`workspace ready in ${(performance.now() - t0).toFixed(0)} ms`);
 }
