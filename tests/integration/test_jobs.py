@@ -17,6 +17,7 @@ from server_fixtures import bearer, make_client, wait_for
 from backend.db import create_engine, session_scope
 from backend.db.base import utcnow
 from backend.db.models import Job
+from backend.jobs import service
 
 
 def _job(c, h, job_id):
@@ -131,8 +132,6 @@ def test_restart_recovers_jobs_left_running(server_settings, tokens, executor, f
 def test_stale_heartbeat_and_queued_cancel_without_cluster(client, server_settings, tokens):
     """The watchdog's rule (no cluster needed): running rows with an old heartbeat are
     re-queued; queued jobs cancel at once."""
-    from backend.jobs import service
-
     h = bearer(tokens["supervisor"])
     jid = client.post("/api/jobs", headers=h, json={"kind": "selftest"}).json()["id"]
     assert client.get(f"/api/jobs/{jid}", headers=h).json()["status"] == "queued"  # no executor here
@@ -160,3 +159,49 @@ def test_stale_heartbeat_and_queued_cancel_without_cluster(client, server_settin
     # submitters only see their own jobs
     assert client.get("/api/jobs", headers=bearer(tokens["submitter"])).json() == []
     assert client.get(f"/api/jobs/{jid}", headers=bearer(tokens["submitter"])).status_code == 404
+
+
+@pytest.mark.slow
+def test_external_scheduler_with_refpath_worker(tmp_path):
+    """REFPATH_SCHEDULER: the executor connects to an existing scheduler, and a
+    `refpath worker` process started for it runs the job."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from distributed import LocalCluster
+
+    from backend.db import migrate
+    from backend.jobs.executor import JobExecutor
+    from backend.settings import Settings
+
+    url = f"sqlite:///{tmp_path / 'x.db'}"
+    migrate.upgrade(url)
+    scheduler = LocalCluster(n_workers=0, processes=True, dashboard_address=None)
+    worker = subprocess.Popen([str(Path(sys.executable).parent / "refpath"), "worker", scheduler.scheduler_address],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ex = None
+    try:
+        s = Settings(data_dir=tmp_path, database_url=url, scheduler=scheduler.scheduler_address)
+        ex = JobExecutor(url, s, watch_interval_s=0.5).start()
+        assert ex.cluster is None  # no LocalCluster of its own
+        wait_for(lambda: ex.state()["n_workers"] == 1, timeout=120, what="the refpath worker to join")
+        eng = create_engine(url)
+        with session_scope(eng) as db:
+            jid = service.create_job(db, "selftest", {"seconds": 0.2}).id
+        ex.submit(jid)
+
+        def finished():
+            with session_scope(eng) as db:
+                j = db.get(Job, jid)
+                return j.status in ("succeeded", "failed") and (j.status, j.worker, j.result)
+
+        status, worker_name, result = wait_for(finished, timeout=60, what="the job")
+        eng.dispose()
+        assert status == "succeeded" and result["pid"] == worker.pid and str(worker.pid) in worker_name
+    finally:
+        if ex is not None:
+            ex.close()
+        worker.terminate()
+        worker.wait(30)
+        scheduler.close()
