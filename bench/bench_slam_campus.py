@@ -27,7 +27,9 @@ DEFAULT = "/work/sim-data/campus"
 
 
 def score(ds, tr, n):
-    return metrics.paper_scores(ds.truth.subset(slice(0, n)), tr, align_method="start", by="index")
+    # GPS is already in the map frame: moving it by its own (noisy) first pose would add error.
+    how = "none" if tr.meta.get("frame") == "map" else "start"
+    return metrics.paper_scores(ds.truth.subset(slice(0, n)), tr, align_method=how, by="index")
 
 
 def main(argv=None):
