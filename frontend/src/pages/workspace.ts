@@ -636,9 +636,18 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   }
 
   function openViewer(): void {
+    // The server has no session-gated route to the loopback viser viewer yet, so the UI
+    // hands out the command for the selected range instead of a link that could not open.
     const [a, b] = sel ? normalise(sel.first, sel.last) : [Math.max(1, scan - 10), Math.min(n, scan + 10)];
-    const url = `/viewer3d/?ds=${enc}&traj=${ref?.id ?? ""}&first=${a}&last=${b}`;
-    window.open(url, "_blank");
+    const run = ref ? ` --run mcl/${ref.run_id}` : "";
+    const cmd = `.venv/bin/python -m backend.viewer3d ${ds.name}${run} --first ${a} --last ${b}`;
+    const o: HTMLElement = h("div", { class: "overlay", "data-testid": "viewer3d", onclick: (e: Event) => e.target === o && o.remove() },
+      h("div", { class: "card" }, h("h3", {}, `3D view of scans ${a}–${b}`),
+        h("p", {}, "On the server machine (viser listens on 127.0.0.1 only):"),
+        h("pre", { class: "kbd", style: "white-space:pre-wrap" }, cmd),
+        h("p", { class: "muted" }, "This server does not yet forward /viewer3d/ to it for logged-in users."),
+        h("button", { onclick: () => o.remove() }, "Close")));
+    document.body.append(o);
   }
 
   // ---------- polling ----------

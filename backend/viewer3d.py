@@ -1,0 +1,126 @@
+"""The 3D view of a scan range: the 3D scans of scans FIRST..LAST placed at a trajectory's
+poses and coloured by class as in the paper's Fig. 5 (ground / wall / other), with the
+trajectories as lines, in a viser scene (float32 points).
+
+viser has no login of its own, so this binds to the loopback interface only; people reach
+it through the refpath app, which must check the session before forwarding (see the UI
+report: the proxy route is the server's to add). Run:
+
+    .venv/bin/python -m backend.viewer3d campus-mini --run mcl/ui-ref --first 40 --last 70
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .algorithms.geometry import pose_to_matrix, transform_points
+from .dataset import CLASS_GROUND, CLASS_OTHER, CLASS_WALL
+
+LOOPBACK = "127.0.0.1"
+# Fig. 5 of the paper: ground grey-brown, walls blue, other (trees, cars, people) green.
+CLASS_COLOURS = {CLASS_GROUND: (150, 130, 110), CLASS_WALL: (50, 110, 230), CLASS_OTHER: (60, 180, 80)}
+PATH_COLOURS = [(230, 60, 40), (240, 160, 20), (30, 160, 150), (150, 80, 220)]
+
+
+@dataclass
+class SceneData:
+    points: np.ndarray  # (N, 3) float32, map frame
+    colours: np.ndarray  # (N, 3) uint8
+    paths: dict[str, np.ndarray]  # name -> (K, 3) float32 positions
+
+
+def class_colours(classes: np.ndarray) -> np.ndarray:
+    out = np.empty((len(classes), 3), dtype=np.uint8)
+    out[:] = CLASS_COLOURS[CLASS_OTHER]
+    for c, rgb in CLASS_COLOURS.items():
+        out[classes == c] = rgb
+    return out
+
+
+def scene_data(ds, poses: np.ndarray, first: int, last: int, paths: dict[str, np.ndarray],
+               max_points_per_scan: int = 8000, seed: int = 0) -> SceneData:
+    """Scans first..last (1-based, inclusive) of `ds` at `poses` (rows = scans), classed
+    by the stored classes when the dataset has them, else by pointcloud.classify."""
+    if not 1 <= first <= last <= len(ds.scans):
+        raise ValueError(f"scan range [{first}, {last}] outside 1..{len(ds.scans)}")
+    if len(poses) < last:
+        raise ValueError(f"the trajectory has {len(poses)} poses, fewer than scan {last}")
+    rng = np.random.default_rng(seed)
+    pts, cols = [], []
+    for number in range(first, last + 1):
+        i = number - 1
+        p = np.asarray(ds.scans.points[ds.scans.offsets[i]:ds.scans.offsets[i + 1]], dtype=np.float64)
+        cls = ds.scans.classes_of(i)
+        if cls is None:
+            from .algorithms.pointcloud import classify
+
+            cls = classify(p)
+        if len(p) > max_points_per_scan:  # keep the browser responsive over long ranges
+            keep = rng.choice(len(p), max_points_per_scan, replace=False)
+            p, cls = p[keep], np.asarray(cls)[keep]
+        pts.append(transform_points(pose_to_matrix(poses[i]), p).astype(np.float32))
+        cols.append(class_colours(np.asarray(cls)))
+    return SceneData(np.concatenate(pts), np.concatenate(cols),
+                     {k: np.asarray(v[:, :3], dtype=np.float32) for k, v in paths.items()})
+
+
+def show(data: SceneData, port: int = 8081, host: str = LOOPBACK):
+    """Start a viser server with the scene; loopback only."""
+    if host not in (LOOPBACK, "localhost", "::1"):
+        raise ValueError(f"viewer3d binds to loopback only (got {host!r}); reach it through the app")
+    import viser
+
+    server = viser.ViserServer(host=host, port=port)
+    server.scene.add_point_cloud("/scans", data.points, data.colours, point_size=0.05, precision="float32")
+    for j, (name, xyz) in enumerate(data.paths.items()):
+        if len(xyz) >= 2:
+            seg = np.stack([xyz[:-1], xyz[1:]], axis=1)
+            server.scene.add_line_segments(f"/paths/{name}", seg, PATH_COLOURS[j % len(PATH_COLOURS)], line_width=3.0)
+    return server
+
+
+def _load(dataset: str, run: str | None):
+    from .store import resolve_dataset
+
+    store, name = resolve_dataset(dataset)
+    ds = store.read_dataset(name, parts=["scans", "truth", "odometry"])
+    paths: dict[str, np.ndarray] = {}
+    if run:
+        kind, _, run_id = run.partition("/")
+        arrays, _meta = store.read_artifact(name, kind, run_id)
+        poses = np.asarray(arrays["poses"], dtype=np.float64)
+        paths[run] = poses
+    elif ds.truth is not None:
+        poses = np.asarray(ds.truth.poses, dtype=np.float64)
+    else:
+        raise ValueError(f"dataset {name!r} has no truth: give --run KIND/RUN_ID")
+    if ds.truth is not None:
+        paths["truth"] = np.asarray(ds.truth.poses)
+    return ds, poses, paths
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("dataset", help="store name or dataset folder")
+    ap.add_argument("--run", help="trajectory artifact KIND/RUN_ID (default: the truth)")
+    ap.add_argument("--first", type=int, required=True)
+    ap.add_argument("--last", type=int, required=True)
+    ap.add_argument("--port", type=int, default=8081)
+    ap.add_argument("--max-points", type=int, default=8000, help="per scan")
+    a = ap.parse_args(argv)
+    ds, poses, paths = _load(a.dataset, a.run)
+    server = show(scene_data(ds, poses, a.first, a.last, paths, a.max_points), a.port)
+    print(f"viewer3d on http://{LOOPBACK}:{a.port} (loopback only)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    finally:
+        server.stop()
+
+
+if __name__ == "__main__":
+    main()
