@@ -29,17 +29,21 @@ from tests.e2e.harness import PASSWORD, launch_browser, start_server
 VIEW = {"width": 1400, "height": 850}
 
 
+def med(xs):
+    return statistics.median(xs) if xs else float("nan")
+
+
 def pct(xs, q):
     xs = sorted(xs)
-    return xs[min(len(xs) - 1, int(round(q * (len(xs) - 1))))] if xs else float("nan")
+    return xs[min(len(xs) - 1, round(q * (len(xs) - 1)))] if xs else float("nan")
 
 
 def machine() -> str:
-    cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
+    cpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout.splitlines()
     model = next((line.split(":", 1)[1].strip() for line in cpu if line.startswith("Model name")), "?")
     load = Path("/proc/loadavg").read_text().split()[:3]
-    chromium = subprocess.run(["/usr/bin/chromium", "--version"], capture_output=True, text=True).stdout.strip()
-    return f"{subprocess.run(['nproc'], capture_output=True, text=True).stdout.strip()} cores, {model}; " \
+    chromium = subprocess.run(["/usr/bin/chromium", "--version"], capture_output=True, text=True, check=False).stdout.strip()
+    return f"{subprocess.run(['nproc'], capture_output=True, text=True, check=False).stdout.strip()} cores, {model}; " \
            f"load average {' '.join(load)} at the start; {chromium}; Python {platform.python_version()}"
 
 
@@ -110,7 +114,6 @@ def main() -> None:
             b.close()
     finally:
         srv.stop()
-    med = lambda xs: statistics.median(xs) if xs else float("nan")  # noqa: E731
     first = [f["in_page_ms"] for f in ff]
     l2f = [f["login_to_frame_ms"] for f in ff]
     rows = [
@@ -131,15 +134,15 @@ def main() -> None:
         "",
         "| measure | median | p90 / p95 | target |",
         "|---|---:|---:|---:|",
-        *[f"| {n} | {m:.1f} | {q:.1f} | {'≤ %d' % t if t else ''} |" for n, m, q, t in rows],
+        *[f"| {n} | {m:.1f} | {q:.1f} | {f'≤ {t}' if t else ''} |" for n, m, q, t in rows],
         "",
         f"First-frame samples (ms): {', '.join(f'{x:.0f}' for x in first)}.",
         "Slowest requests of the last page load (ms, from navigation start):",
         "",
         *[f"- `{r['name'][:90]}`: {r['dur']:.0f} ms from {r['start']:.0f} ms, {r['size'] or 0} B" for r in ff[-1]["resources"]],
         "",
-        f"Steps recorded: {len(paced['renders'])} paced, {len(fast['renders'])} fast "
-        "(a step superseded by the next key before its scan arrived records no full frame).",
+        (f"Steps recorded: {len(paced['renders'])} paced, {len(fast['renders'])} fast "
+         "(a step superseded by the next key before its scan arrived records no full frame)."),
         "",
         "`render` is the UI's own cost per scan (layers for the scan's points coloured by wall distance,",
         "pose, selection; deck.gl draw); `step to full frame` adds waiting for the scan's points when the",

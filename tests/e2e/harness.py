@@ -102,7 +102,7 @@ def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=
     env = {**os.environ, "REFPATH_DATA_DIR": str(data_dir), "REFPATH_SCHEDULER": ""}
     env.pop("REFPATH_DATABASE_URL", None)
     port = free_port()
-    out = open(log, "wb") if log else subprocess.DEVNULL
+    out = open(log, "wb") if log else subprocess.DEVNULL  # noqa: SIM115 (the server keeps writing to it)
     cmd = [str(REFPATH), "serve", "--port", str(port), "--log-level", "warning"] + ([] if jobs else ["--no-jobs"])
     proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
     url = f"http://127.0.0.1:{port}"

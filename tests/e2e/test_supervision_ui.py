@@ -5,7 +5,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from .harness import login
+
+pytestmark = pytest.mark.slow  # a real server and browser: about 2 minutes on this machine
 
 DS = "campus-mini"
 VIEW = {"width": 1200, "height": 760}
