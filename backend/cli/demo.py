@@ -77,7 +77,7 @@ def register(app: typer.Typer) -> None:
              serve: bool = typer.Option(True, "--serve/--no-serve", help="serve the UI when the pipelines are done"),
              rerun: bool = typer.Option(False, "--rerun", help="run the pipelines again even if results exist")) -> None:
         """Create the demo accounts, simulate the campus if missing, run every pipeline as a job
-        (baselines, MCL reference, the four SLAM strategies, scores against truth), then serve the UI."""
+        (baselines, MCL reference, map ICP, the four SLAM strategies, scores against truth), then serve the UI."""
         import sqlalchemy as sa
 
         from ..api.datasets.service import sync_datasets
@@ -132,6 +132,13 @@ def register(app: typer.Typer) -> None:
                     todo[strategy] = ("slam", {"dataset": name, "strategy": strategy})
             results = run(todo) if todo else {}
             err_console.print(f"pipelines: {len(results)} run, {len(PIPELINES) + 1 - len(results)} already there")
+            if rerun or not store.list_artifacts(name, "map-icp"):
+                # Validates the reference just made: after the MCL job, not beside it.
+                mi = run({"map-icp": ("map-icp", {"dataset": name})})["map-icp"]
+                for variant, entry in mi.get("variants", {}).items():
+                    d = entry["vs_mcl"]
+                    err_console.print(f"  {variant} map ICP vs MCL: sigma {d['sigma_m']:.3f} m, max {d['max_m']:.3f} m, "
+                                      f"yaw {d['sigma_yaw_deg']:.2f} deg over {entry['covered']} scans")
 
             with sessions() as db:
                 rows = db.scalars(sa.select(TrajectoryRow).join(DatasetRow, on_dataset)

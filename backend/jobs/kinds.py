@@ -168,7 +168,7 @@ def mcl(ctx, p: MclParams) -> dict:
     from ..algorithms import mcl as mcl_alg
     from ..algorithms import supervision, virtual_scan
     from ..algorithms.trajectory import Trajectory
-    from ..cli.mcl import artifact_arrays, run_mcl_on_dataset, start_pose
+    from ..pipelines.reference import artifact_arrays, run_mcl_on_dataset, start_pose
 
     ds = ctx.store.read_dataset(p.dataset, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
     init, init_src = start_pose(ds, None, p.global_start)
@@ -222,3 +222,50 @@ def report(ctx, p: ReportParams) -> dict:
     ctx.progress(0.8, "writing tables and figures", force=True)
     files = write_report(rep, out)
     return {"folder": str(out), "files": sorted(str(Path(f).relative_to(out)) for f in files)}
+
+
+class MapIcpParams(BaseModel):
+    dataset: str
+    trajectory_id: int | None = Field(None, description="the MCL reference run to validate (default: the latest)")
+    every: int = Field(1, ge=1, description="only every k-th scan (the metascan then holds those)")
+    variants: list[Literal["map", "metascan", "metascan-noground"]] = Field(
+        default_factory=lambda: ["map", "metascan", "metascan-noground"])
+    max_dist: float = Field(1.0, gt=0, description="ICP distance limit, m")
+    run_id: str | None = None
+
+
+@job_kind("map-icp", MapIcpParams)
+def map_icp(ctx, p: MapIcpParams) -> dict:
+    """Validate an MCL reference with 3D map ICP against the extruded map (the journal's Tables III/IV)."""
+    import sqlalchemy as sa
+
+    from ..db.models import TrajectoryRow
+    from ..pipelines.reference import run_map_icp_on_dataset
+
+    with ctx.sessions() as db:
+        row = dataset_row(db, ctx.store, p.dataset)
+        q = sa.select(TrajectoryRow).where(TrajectoryRow.dataset_id == row.id, TrajectoryRow.method == "mcl")
+        if p.trajectory_id is not None:
+            q = q.where(TrajectoryRow.id == p.trajectory_id)
+        ref = db.scalar(q.order_by(TrajectoryRow.id.desc()).limit(1))
+        if ref is None:
+            raise ValueError(f"dataset {p.dataset!r} has no MCL reference run"
+                             + (f" with id {p.trajectory_id}" if p.trajectory_id is not None else "") + ": run mcl first")
+        mcl_kind, mcl_run = ref.artifact_path.split("/", 1)
+        ref_id = ref.id
+    arrays, _ = ctx.store.read_artifact(p.dataset, mcl_kind, mcl_run, keys=["estimates"])
+    ds = ctx.store.read_dataset(p.dataset, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
+    ctx.progress(0.02, "dataset loaded", force=True)
+    total = len(range(0, len(arrays["estimates"]), p.every)) * len(p.variants)
+    done = [0]
+
+    def advance(variant, k=1):
+        done[0] += k
+        ctx.progress(0.02 + 0.95 * done[0] / max(total, 1), f"{variant} map ICP {done[0]}/{total}")
+
+    summary, out = run_map_icp_on_dataset(ds, arrays["estimates"], p.every, tuple(p.variants), p.max_dist,
+                                          progress=advance)
+    run_id = p.run_id or f"map-icp-job{ctx.job_id}"
+    summary.update(dataset=p.dataset, mcl_run=mcl_run, reference_trajectory_id=ref_id, run_id=run_id)
+    ctx.store.write_artifact(p.dataset, "map-icp", run_id, out, dict(summary), overwrite=True)
+    return summary

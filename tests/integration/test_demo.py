@@ -24,7 +24,7 @@ def test_demo_runs_every_pipeline_as_jobs(tmp_path):
     assert jobs and all(status == "succeeded" for _, status in jobs), jobs
     kinds = [k for k, _ in jobs]
     assert kinds.count("simulate") == 1 and kinds.count("mcl") == 1 and kinds.count("slam") == 7
-    assert kinds.count("score") == 8
+    assert kinds.count("score") == 8 and kinds.count("map-icp") == 1
     methods = {m for (m,) in db.execute("select method from trajectories")}
     assert {"mcl", "odometry", "odometry-gyro", "gps", "pairwise-icp", "metascan-icp", "pairwise-lum",
             "metascan-lum"} <= methods
@@ -33,4 +33,4 @@ def test_demo_runs_every_pipeline_as_jobs(tmp_path):
     r2 = subprocess.run([str(refpath), "demo", "--no-serve", "--scans", "8"], cwd=tmp_path, env=env,
                         capture_output=True, text=True, timeout=600)
     assert r2.returncode == 0, r2.stderr[-3000:]
-    assert db.execute("select count(*) from jobs where kind in ('mcl', 'slam', 'simulate')").fetchone()[0] == 9
+    assert db.execute("select count(*) from jobs where kind in ('mcl', 'slam', 'simulate', 'map-icp')").fetchone()[0] == 10
