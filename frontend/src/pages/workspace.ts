@@ -579,7 +579,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
       h("h3", {}, "My annotation"),
       h("div", { "data-testid": "my-state" },
         me ? h("span", { class: `pill ${me.state}` }, me.state) : h("span", { class: "pill" }, "not started"),
-        me ? ` version ${me.version}` : "", session.pending ? " · saving…" : me ? " · saved" : ""),
+        me ? ` version ${me.version}` : "", session.conflict ? " · NOT saved (conflict)" : session.pending ? " · saving…" : me ? " · saved" : ""),
       me?.review_comment ? h("div", {}, `review: ${me.review_comment}`) : "",
       h("div", { class: "toolbar", style: "padding:4px 0" },
         me && !EDITABLE.has(me.state)
