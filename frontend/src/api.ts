@@ -110,6 +110,8 @@ const TYPED: Record<string, (b: ArrayBuffer) => NumArray["data"]> = {
   float32: (b) => new Float32Array(b),
   float64: (b) => new Float64Array(b),
   int32: (b) => new Int32Array(b),
+  // Offsets and counts often come as int64; the UI indexes with plain numbers.
+  int64: (b) => Float64Array.from(new BigInt64Array(b), Number),
   uint8: (b) => new Uint8Array(b),
   bool: (b) => new Uint8Array(b),
 };

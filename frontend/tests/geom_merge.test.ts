@@ -88,6 +88,10 @@ describe("parseArray", () => {
     expect(a.shape).toEqual([3, 2]);
     expect(a.data[5]).toBe(6);
   });
+  it("turns int64 offsets into plain numbers", () => {
+    const a = parseArray(new BigInt64Array([0n, 5n, 9n]).buffer, "3", "int64");
+    expect(Array.from(a.data)).toEqual([0, 5, 9]);
+  });
   it("rejects dtypes it cannot show", () => {
     expect(() => parseArray(new ArrayBuffer(8), "1", "complex128")).toThrow(/complex128/);
   });
