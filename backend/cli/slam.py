@@ -3,59 +3,14 @@
 from __future__ import annotations
 
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 import typer
 
+from ..pipelines.slam import ALL_STRATEGIES, result_arrays, run_slam_on_dataset
 from ._common import err_console, fail, print_json, progress_bar, run_app, user_errors
-
-ALL_STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum", "odometry", "odometry-gyro", "gps")
-
-
-def run_slam_on_dataset(ds, strategy: str, n_scans: int | None = None, odometry: str = "auto", progress=None,
-                        **overrides):
-    """(Trajectory, SlamResult | None) of one strategy or baseline on a Dataset."""
-    from ..algorithms import baselines, slam
-    from ..algorithms.trajectory import Trajectory
-
-    n = ds.manifest.n_scans if n_scans is None else min(n_scans, ds.manifest.n_scans)
-    if strategy in baselines.BASELINES:
-        tr = baselines.baseline(ds, strategy).subset(slice(0, n))
-        return tr, None
-    if ds.scans is None:
-        raise ValueError(f"dataset {ds.manifest.name!r} has no scans")
-    stream = _odometry_stream(ds, odometry)
-    init = baselines.stream_at_scans(stream, ds.scan_timestamps, "odometry").poses[:n]
-    cfg = slam.SlamConfig.for_scan_kind(ds.manifest.scan_kind, **overrides)
-    scans = [np.asarray(ds.scans[i]) for i in range(n)]
-    res = slam.run_strategy(scans, init, strategy, cfg, progress=progress)
-    tr = Trajectory(ds.scan_timestamps[:n], res.poses, indices=np.arange(n), name=strategy,
-                    meta={"frame": "odometry", "strategy": strategy})
-    return tr, res
-
-
-def _odometry_stream(ds, which: str):
-    if which == "gyro" or (which == "auto" and ds.odometry_gyro is not None):
-        if ds.odometry_gyro is None:
-            raise ValueError(f"dataset {ds.manifest.name!r} has no odometry_gyro stream")
-        return ds.odometry_gyro
-    if ds.odometry is None:
-        raise ValueError(f"dataset {ds.manifest.name!r} has no odometry stream to start the scans from")
-    return ds.odometry
-
-
-def result_arrays(tr, res) -> dict:
-    arrays = {"timestamps": tr.timestamps, "poses": tr.poses, "indices": tr.indices}
-    if res is not None:
-        arrays.update({
-            "history_scan": res.history_scan, "history_step": res.history_step,
-            "history_poses": res.history_poses, "history_type": res.history_type, "edges": res.edges,
-            **{f"timing_{k}": v for k, v in res.timings.items()},
-            **{f"icp_{k}": np.asarray(v) for k, v in res.icp_stats.items()},
-        })
-    return arrays
 
 
 def register(app: typer.Typer) -> None:
@@ -103,13 +58,13 @@ def register(app: typer.Typer) -> None:
                        "out": written}
             if res is not None:
                 summary.update({
-                    "edges": int(len(res.edges)), "relaxations": len(res.relaxations),
+                    "edges": len(res.edges), "relaxations": len(res.relaxations),
                     "icp_seconds_median": float(np.median(res.timings["icp"][1:])) if len(tr) > 1 else 0.0,
                     "lum_seconds_total": float(res.timings["lum"].sum()),
                     "icp_fallbacks": int(res.icp_stats["fallback"].sum()),
                     "config": res.config})
             if not no_store:
-                rid = run_id or f"{strategy}-{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%S')}"
+                rid = run_id or f"{strategy}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S')}"
                 meta = {k: v for k, v in summary.items() if k != "out"}
                 if res is not None:
                     meta["relaxation_log"] = res.relaxations

@@ -110,7 +110,7 @@ class SlamParams(BaseModel):
 @job_kind("slam", SlamParams)
 def slam(ctx, p: SlamParams) -> dict:
     """Run one SLAM strategy (or baseline) on a dataset; store its trajectory."""
-    from ..cli.slam import result_arrays, run_slam_on_dataset
+    from ..pipelines.slam import result_arrays, run_slam_on_dataset
 
     ds = ctx.store.read_dataset(p.dataset)
     ctx.progress(0.02, "dataset loaded", force=True)

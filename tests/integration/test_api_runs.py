@@ -80,7 +80,7 @@ def test_mcl_reference_and_artifacts(loop, server_settings):
 
 def test_baseline_scored_against_truth(loop, server_settings):
     from backend.algorithms.metrics import paper_scores
-    from backend.cli.slam import run_slam_on_dataset
+    from backend.pipelines.slam import run_slam_on_dataset
     from backend.store import Store
 
     c, h, _ds = loop
