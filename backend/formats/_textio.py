@@ -159,6 +159,16 @@ def write_text_atomic(path, text: str) -> Path:
     return Path(path)
 
 
+def write_bytes_atomic(path, data: bytes, durable: bool = True) -> Path:
+    """Write bytes under a temporary name, fsync (when durable), then rename onto `path`."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        f.write(data)
+        if durable:
+            f.flush()
+            os.fsync(f.fileno())
+    return Path(path)
+
+
 def format_rows(values: np.ndarray, fmt: str, sep: str = " ") -> str:
     """Rows of a 2D array as text lines, quickly ('%'-formatting the whole array at once)."""
     values = np.asarray(values, dtype=np.float64)

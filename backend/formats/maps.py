@@ -17,7 +17,6 @@ import json
 import math
 import os
 import re
-import tempfile
 import warnings
 import xml.parsers.expat
 from dataclasses import dataclass, field
@@ -28,6 +27,7 @@ import numpy as np
 
 from ..dataset import PAPER_CRS, PAPER_OFFSET, ReferenceMap
 from ..errors import FormatError
+from ._textio import write_text_atomic
 
 MAP_FORMATS = ("osm", "geojson", "dxf", "segments", "csv")
 WGS84 = "EPSG:4326"
@@ -216,7 +216,7 @@ def write_map(map_, path, fmt: str | None = None, crs: str | None = None, offset
             f"{a:.4f},{b:.4f},{c:.4f},{d:.4f},{int(i)}\n" for (a, b, c, d), i in zip(seg, ids))
     else:
         raise ValueError(f"map writer format must be geojson, segments or csv, not {fmt!r}")
-    _atomic_write(path, text)
+    write_text_atomic(path, text)
     return path
 
 
@@ -228,18 +228,6 @@ def map_extent(m: ReferenceMap) -> dict | None:
 
 
 # ---------------------------------------------------------------- helpers
-
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
 
 def _head(path: Path, n: int) -> str:
     try:

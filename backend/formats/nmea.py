@@ -12,14 +12,13 @@ import csv
 import datetime as dt
 import io
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import FormatError
+from ._textio import write_text_atomic
 from .carmen import read_lines
 
 
@@ -260,20 +259,8 @@ def write_nmea(path, timestamps, latlon, altitude=None, quality=None, hdop=None,
                              f"{alt_s},M,,M,,"))
         out.append(_sentence(f"{talker}RMC,{hms},{'A' if fix else 'V'},{lat},{ns},{lon},{ew},,,{when:%d%m%y},,,"
                              f"{'A' if fix else 'N'}"))
-    _atomic_write(path, "".join(out))
+    write_text_atomic(path, "".join(out))
     return path
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="ascii", newline="") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # ---------------------------------------------------------------- CSV
@@ -353,7 +340,7 @@ def write_gps_csv(path, fixes: NmeaFixes) -> Path:
         v = [fixes.timestamps[i], *fixes.latlon[i], fixes.altitude[i]]
         lines.append(f"{v[0]:.6f},{_s(v[1], 9)},{_s(v[2], 9)},{_s(v[3], 3)},{int(fixes.quality[i])},"
                      f"{_s(fixes.hdop[i], 2)}\n")
-    _atomic_write(path, "".join(lines))
+    write_text_atomic(path, "".join(lines))
     return path
 
 

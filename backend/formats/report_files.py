@@ -4,35 +4,16 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import tempfile
 from pathlib import Path
+
+from ._textio import write_bytes_atomic
 
 TABLE_FORMATS = ("md", "csv", "tex", "json")
 FIGURE_FORMATS = ("png", "svg")
 
 
-def _atomic_write(path: Path, data: bytes) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
-
-
 def write_text(path, text: str) -> Path:
-    return _atomic_write(Path(path), text.encode("utf-8"))
+    return write_bytes_atomic(Path(path), text.encode("utf-8"))
 
 
 def figure_bytes(fig, fmt: str, dpi: int = 150) -> bytes:
@@ -51,7 +32,7 @@ def figure_bytes(fig, fmt: str, dpi: int = 150) -> bytes:
 def write_figure(fig, base, formats=FIGURE_FORMATS, dpi: int = 150) -> list[Path]:
     """Write `fig` as base.png, base.svg, ...; returns the paths."""
     base = Path(base)
-    return [_atomic_write(base.with_name(f"{base.name}.{fmt}"), figure_bytes(fig, fmt, dpi)) for fmt in formats]
+    return [write_bytes_atomic(base.with_name(f"{base.name}.{fmt}"), figure_bytes(fig, fmt, dpi)) for fmt in formats]
 
 
 def write_table(table, base, formats=TABLE_FORMATS) -> list[Path]:
