@@ -6,12 +6,12 @@ import json
 import sys
 from contextlib import contextmanager
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from ..errors import RefpathError
+from ..formats._textio import json_default
 
 err_console = Console(stderr=True)
 
@@ -21,16 +21,8 @@ app = typer.Typer(help="refpath: reference paths for urban 6D SLAM, and scores a
 run_app = typer.Typer(help="Run a pipeline on a dataset (mcl, slam, ...).", no_args_is_help=True)
 
 
-def _default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def print_json(obj) -> None:
-    sys.stdout.write(json.dumps(obj, default=_default, indent=2) + "\n")
+    sys.stdout.write(json.dumps(obj, default=json_default, indent=2) + "\n")
 
 
 def fail(message: str, code: int = 2):

@@ -182,3 +182,12 @@ def write_rows_atomic(path, values, fmt: str, header: str = "", sep: str = " ",
                       transform: Callable[[str], str] | None = None) -> Path:
     text = header + format_rows(values, fmt, sep)
     return write_text_atomic(path, transform(text) if transform else text)
+
+
+def json_default(o):
+    """`json.dumps(default=...)` for numpy scalars and arrays."""
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

@@ -6,7 +6,7 @@ import io
 import json
 from pathlib import Path
 
-from ._textio import write_bytes_atomic
+from ._textio import json_default, write_bytes_atomic
 
 TABLE_FORMATS = ("md", "csv", "tex", "json")
 FIGURE_FORMATS = ("png", "svg")
@@ -56,7 +56,7 @@ def write_report(report, out_dir, table_formats=TABLE_FORMATS, figure_formats=FI
         if report.scores[ref] and all("e_pos" in s for s in report.scores[ref].values()):
             slug = "".join(ch if ch.isalnum() else "-" for ch in ref.lower()).strip("-")
             written.append(write_text(out / f"per-scan-errors-{slug}.csv", report.per_scan_csv(ref)))
-    written.append(write_text(out / "summary.json", json.dumps(report.summary(), indent=2, default=_json_default) + "\n"))
+    written.append(write_text(out / "summary.json", json.dumps(report.summary(), indent=2, default=json_default) + "\n"))
     index = [f"# Scores of dataset {report.dataset}", ""]
     for stem, table in report.tables.items():
         index += [table.to_markdown(), ""]
@@ -66,13 +66,3 @@ def write_report(report, out_dir, table_formats=TABLE_FORMATS, figure_formats=FI
     index += [f"- {n}" for n in report.notes]
     written.append(write_text(out / "report.md", "\n".join(index).rstrip() + "\n"))
     return written
-
-
-def _json_default(o):
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
