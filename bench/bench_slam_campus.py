@@ -67,7 +67,7 @@ def main(argv=None):
             strat = s
             if s.endswith("-2d"):
                 strat, kw["loop_2d"] = s[:-3], True
-            res = slam.run_strategy(scans, init, strat, slam.SlamConfig(**kw))
+            res = slam.run_strategy(scans, init, strat, slam.SlamConfig.for_scan_kind(ds.manifest.scan_kind, **kw))
             tr = Trajectory(ds.scan_timestamps[:n], res.poses, indices=np.arange(n), name=s)
         dt = time.perf_counter() - t0
         sc = score(ds, tr, n)

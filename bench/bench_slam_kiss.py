@@ -54,7 +54,7 @@ def main(argv=None):
     rows.append(("KISS-ICP", metrics.paper_scores(truth, tr), np.array(times)))
     # refpath metascan ICP
     init = baselines.odometry_gyro(ds).poses[:n]
-    res = slam.run_strategy(scans, init, "metascan-icp", slam.SlamConfig(**overrides))
+    res = slam.run_strategy(scans, init, "metascan-icp", slam.SlamConfig.for_scan_kind(ds.manifest.scan_kind, **overrides))
     tr = Trajectory(ds.scan_timestamps[:n], res.poses, indices=np.arange(n), name="metascan-icp")
     rows.append(("refpath metascan ICP", metrics.paper_scores(truth, tr), res.timings["total"]))
     print(f"dataset {name}, first {n} scans; refpath config overrides {overrides or 'none'}")

@@ -206,9 +206,22 @@ def _method_name(kind: str, run_id: str, meta: dict) -> str:
     return f"{base} ({run_id})"
 
 
-def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], None] | None = None,
-                 store=None, valid: np.ndarray | None = None) -> Report:
-    """Load a dataset (store name or folder) with its runs and build its report.
+@dataclass
+class Runs:
+    """A dataset's references and stored trajectories, as the report scores them."""
+
+    dataset: str
+    refs: list[Reference]
+    methods: dict[str, Trajectory]  # label -> trajectory (baselines and run artifacts)
+    kinds: dict[str, str]  # label -> artifact kind ("baseline" for the computed baselines)
+    validation: dict[str, Trajectory]
+    segments: object
+    notes: list[str]
+
+
+def load_runs(dataset_arg, progress: Callable[[str], None] | None = None, store=None,
+              valid: np.ndarray | None = None) -> Runs:
+    """Load a dataset (store name or folder) with its references and runs (no scoring).
 
     valid: optional (n_scans,) bool mask of the supervised scans for the MCL reference."""
     from ..store import resolve_dataset
@@ -220,6 +233,7 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
     n = ds.manifest.n_scans
     say(f"dataset {name}: {n} scans")
     methods: dict[str, Trajectory] = {}
+    kinds: dict[str, str] = {}
     try:
         from ..algorithms import baselines
     except ImportError:  # the baselines module belongs to another part of the project
@@ -228,6 +242,7 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
         for key, label in BASELINE_NAMES.items():
             try:
                 methods[label] = baselines.baseline(ds, key)
+                kinds[label] = "baseline"
             except ValueError as e:
                 say(f"no {label}: {e}")
     refs: list[Reference] = []
@@ -256,6 +271,7 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
         t = _artifact_trajectory(arrays, meta, ds.scan_timestamps, label)
         say(f"run {a['kind']}/{a['run_id']}: {len(t)} poses")
         methods[label] = t
+        kinds[label] = a["kind"]
         if a["kind"] in VALIDATION_KINDS:
             validation[label] = t
         if a["kind"] in REFERENCE_KINDS:
@@ -281,6 +297,7 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
         if len(mask) != len(t):
             raise ValueError(f"{label}: valid mask has {len(mask)} entries for {len(t)} poses")
         methods.pop(label)
+        kinds.pop(label)
         validation_t = validation.get(label)
         refs.append(Reference("MCL", Trajectory(t.timestamps, t.poses, t.indices, "MCL", {"frame": "map"}), mask))
         if validation_t is not None:
@@ -288,9 +305,18 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
     if not refs:
         raise ValueError(f"dataset {name}: no reference to score against (no truth and no MCL run)")
     segments = ds.map.segments if ds.map is not None else None
-    rep = assemble(name, refs, methods, segments, validation, wrap_yaw)
-    rep.notes += notes
     for r in refs:
         if r.invalid_ranges:
-            rep.notes.append(f"{r.name}: scans {', '.join(f'{a}-{b}' for a, b in r.invalid_ranges)} not valid, not scored")
+            notes.append(f"{r.name}: scans {', '.join(f'{a}-{b}' for a, b in r.invalid_ranges)} not valid, not scored")
+    return Runs(name, refs, methods, kinds, validation, segments, notes)
+
+
+def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], None] | None = None,
+                 store=None, valid: np.ndarray | None = None) -> Report:
+    """Load a dataset (store name or folder) with its runs and build its report.
+
+    valid: optional (n_scans,) bool mask of the supervised scans for the MCL reference."""
+    runs = load_runs(dataset_arg, progress, store, valid)
+    rep = assemble(runs.dataset, runs.refs, runs.methods, runs.segments, runs.validation, wrap_yaw)
+    rep.notes += runs.notes
     return rep

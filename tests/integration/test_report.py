@@ -167,3 +167,76 @@ def test_report_files_are_written_whole(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(ValueError, match="not a folder"):
         report_files.write_report(None, tmp_path / "file")
+
+
+def test_compare_prints_the_reference_accuracy_ratio_and_verdict(tmp_path):
+    """`refpath compare`: MCL and the stored SLAM runs against the truth over MCL's valid scans,
+    the ratio of the best strategy's error to the reference's, and the 10x verdict."""
+    from backend.cli import app
+
+    st = store_mod.Store(tmp_path / "store")
+    ds, truth = make_dataset()
+    st.write_dataset(ds)
+    n = ds.manifest.n_scans
+    rng = np.random.default_rng(1)
+    mcl = truth.copy()
+    mcl[:, :2] += rng.normal(0, 0.02, (n, 2))
+    mcl[:, 5] += np.radians(rng.normal(0, 0.05, n))
+    mcl[40:50, :2] += 3.0  # lost for scans 41-50: not valid, so not counted for either side
+    valid = np.ones(n, bool)
+    valid[40:50] = False
+    st.write_artifact("loop", "mcl", "m1", {"poses": mcl, "valid": valid}, {"name": "MCL", "frame": "map"})
+    T = g.pose_to_matrix(truth)
+    own = np.linalg.inv(T[0]) @ T  # SLAM in its own frame, exact up to the start pose
+
+    def slam_with_error(dx, dyaw, rid):
+        p = g.matrix_to_pose(own)
+        p[1:, 0] += dx  # a constant offset after the first pose (which aligns the run)
+        p[1:, 5] += np.radians(dyaw)
+        p[40:50, 0] += 100.0  # huge errors where MCL is not valid: must not count
+        st.write_artifact("loop", "slam", rid, {"poses": p}, {"strategy": rid})
+
+    slam_with_error(1.0, 2.0, "far")
+    slam_with_error(0.5, 1.0, "near")
+
+    def compare(*extra, code=0):
+        r = CliRunner().invoke(app, ["compare", str(st.path("loop")), *extra])
+        assert r.exit_code == code, r.output
+        return r
+
+    d = json.loads(compare("--json").stdout)
+    ref = d["reference"]
+    ok = valid
+    assert ref["valid_scans"] == n - 10 and ref["invalid_ranges"] == [[41, 50]]
+    exp = np.sqrt(np.mean(np.hypot(*(mcl[ok, :2] - truth[ok, :2]).T) ** 2))
+    assert ref["rms_pos"] == pytest.approx(exp, rel=1e-9)
+    near = d["methods"]["near (near)"]
+    # the offset is rotated by the start pose: its 2D length stays 0.5 m on every valid scan but the first
+    assert near["rms_pos"] == pytest.approx(0.5 * np.sqrt((n - 11) / (n - 10)), rel=1e-6)
+    assert near["kind"] == "strategy" and d["methods"]["Odometry"]["kind"] == "baseline"
+    assert d["best_position"] == "near (near)" and d["ratio_position"] == pytest.approx(near["rms_pos"] / exp)
+    assert d["ratio_position"] > 10 and d["ratio_yaw"] > 10 and d["met"] is True
+    text = compare().stdout
+    assert "| near (near) | strategy |" in text and "more accurate than the best SLAM strategy: yes" in text
+    # a stricter factor than the data support: NOT met, and --check fails
+    d = json.loads(compare("--json", "--factor", "1000").stdout)
+    assert d["met"] is False and d["met_position"] is False
+    assert "NOT met" in compare("--factor", "1000", "--check", code=1).stdout
+    # a supervised range given on the command line replaces the run's own validity
+    d = json.loads(compare("--json", "--valid", f"1-40,51-{n}").stdout)
+    assert d["reference"]["valid_scans"] == n - 10
+    d = json.loads(compare("--json", "--valid", f"1-{n}").stdout)
+    assert d["reference"]["valid_scans"] == n and d["methods"]["near (near)"]["rms_pos"] > 10
+
+
+def test_compare_needs_truth_mcl_and_a_slam_run(tmp_path):
+    from backend.cli import app
+
+    st = store_mod.Store(tmp_path / "store")
+    ds, truth = make_dataset(30)
+    st.write_dataset(ds)
+    r = CliRunner().invoke(app, ["compare", str(st.path("loop"))])
+    assert r.exit_code == 2 and "no MCL run" in r.output
+    st.write_artifact("loop", "mcl", "m1", {"poses": truth}, {"frame": "map"})
+    r = CliRunner().invoke(app, ["compare", str(st.path("loop"))])
+    assert r.exit_code == 2 and "no SLAM run" in r.output

@@ -1,0 +1,46 @@
+"""`refpath compare DATASET`: is the MCL reference 10x more accurate than the best SLAM run?"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+import typer
+
+from ._common import err_console, print_json, user_errors
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    def compare(
+        dataset: Annotated[str, typer.Argument(help="dataset with truth: store name or dataset folder")],
+        valid: Annotated[str | None, typer.Option("--valid", help="supervised valid scan ranges of the MCL "
+                                                  "reference, 1-based inclusive, e.g. 1-197,242-924")] = None,
+        factor: Annotated[float, typer.Option("--factor", help="required accuracy ratio (the paper: 10)")] = 10.0,
+        check: Annotated[bool, typer.Option("--check", help="exit 1 when the requirement is not met")] = False,
+        as_json: Annotated[bool, typer.Option("--json", help="print the comparison as one JSON object")] = False,
+    ) -> None:
+        """The MCL reference and every stored SLAM run against the truth over the reference's valid
+        scans: sigma, sigma_theta, their ratios to the reference's, and the verdict of the paper's
+        requirement (reference at least FACTOR x more accurate than the best strategy)."""
+        from ..reports.dataset_report import load_runs
+        from ..reports.reference_accuracy import compare_runs, markdown, to_json
+        from .score import parse_ranges
+
+        with user_errors():
+            mask = None
+            if valid is not None:
+                from ..algorithms.ranges import mask_from_ranges
+                from ..store import resolve_dataset
+
+                st, name = resolve_dataset(dataset)
+                mask = mask_from_ranges(parse_ranges(valid), st.read_manifest(name).n_scans)
+            runs = load_runs(dataset, progress=lambda msg: err_console.print(msg, highlight=False), valid=mask)
+            result = compare_runs(runs, factor)
+        if as_json:
+            print_json(to_json(result))
+        else:
+            typer.echo(markdown(result), nl=False)
+            for note in result["notes"]:
+                typer.echo(f"note: {note}")
+        if check and not result["met"]:
+            raise typer.Exit(1)
