@@ -3,8 +3,9 @@ poses and coloured by class as in the paper's Fig. 5 (ground / wall / other), wi
 trajectories as lines, in a viser scene (float32 points).
 
 viser has no login of its own, so this binds to the loopback interface only; people reach
-it through the refpath app, which must check the session before forwarding (see the UI
-report: the proxy route is the server's to add). Run:
+it through the refpath app, which starts one per request and forwards /viewer3d/{id}/
+(HTTP and websocket) only for the logged-in user who opened it (backend/api/viewer/).
+Standalone, on the server machine:
 
     .venv/bin/python -m backend.viewer3d campus-mini --run mcl/ui-ref --first 40 --last 70
 """
@@ -44,7 +45,8 @@ def class_colours(classes: np.ndarray) -> np.ndarray:
 def scene_data(ds, poses: np.ndarray, first: int, last: int, paths: dict[str, np.ndarray],
                max_points_per_scan: int = 8000, seed: int = 0) -> SceneData:
     """Scans first..last (1-based, inclusive) of `ds` at `poses` (rows = scans), classed
-    by the stored classes when the dataset has them, else by pointcloud.classify."""
+    by the stored classes when the dataset has them, else by pointcloud.classify. Scans
+    whose pose is NaN (a run that skipped them) are left out."""
     if not 1 <= first <= last <= len(ds.scans):
         raise ValueError(f"scan range [{first}, {last}] outside 1..{len(ds.scans)}")
     if len(poses) < last:
@@ -53,6 +55,8 @@ def scene_data(ds, poses: np.ndarray, first: int, last: int, paths: dict[str, np
     pts, cols = [], []
     for number in range(first, last + 1):
         i = number - 1
+        if not np.all(np.isfinite(poses[i])):
+            continue
         p = np.asarray(ds.scans.points[ds.scans.offsets[i]:ds.scans.offsets[i + 1]], dtype=np.float64)
         cls = ds.scans.classes_of(i)
         if cls is None:
@@ -64,22 +68,27 @@ def scene_data(ds, poses: np.ndarray, first: int, last: int, paths: dict[str, np
             p, cls = p[keep], np.asarray(cls)[keep]
         pts.append(transform_points(pose_to_matrix(poses[i]), p).astype(np.float32))
         cols.append(class_colours(np.asarray(cls)))
+    if not pts:
+        raise ValueError(f"the trajectory has no pose for any scan in [{first}, {last}]")
     return SceneData(np.concatenate(pts), np.concatenate(cols),
-                     {k: np.asarray(v[:, :3], dtype=np.float32) for k, v in paths.items()})
+                     {k: np.asarray(v[np.all(np.isfinite(v[:, :3]), axis=1), :3], dtype=np.float32)
+                      for k, v in paths.items()})
 
 
-def show(data: SceneData, port: int = 8081, host: str = LOOPBACK):
-    """Start a viser server with the scene; loopback only."""
+def show(data: SceneData, port: int = 8081, host: str = LOOPBACK, verbose: bool = True):
+    """Start a viser server with the scene; loopback only (port 0: a free one, see
+    server.get_port())."""
     if host not in (LOOPBACK, "localhost", "::1"):
         raise ValueError(f"viewer3d binds to loopback only (got {host!r}); reach it through the app")
     import viser
 
-    server = viser.ViserServer(host=host, port=port)
+    server = viser.ViserServer(host=host, port=port, verbose=verbose)
     server.scene.add_point_cloud("/scans", data.points, data.colours, point_size=0.05, precision="float32")
     for j, (name, xyz) in enumerate(data.paths.items()):
         if len(xyz) >= 2:
             seg = np.stack([xyz[:-1], xyz[1:]], axis=1)
-            server.scene.add_line_segments(f"/paths/{name}", seg, PATH_COLOURS[j % len(PATH_COLOURS)], line_width=3.0)
+            server.scene.add_line_segments(f"/paths/{name}", seg, PATH_COLOURS[j % len(PATH_COLOURS)],
+                                         thickness=3.0, thickness_units="screen")
     return server
 
 

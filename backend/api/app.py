@@ -86,6 +86,8 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
         finally:
             if own_executor is not None:
                 own_executor.close()
+            if getattr(app.state, "viewers", None) is not None:
+                app.state.viewers.stop_all()  # the 3D viewers' viser servers
             engine.dispose()
 
     app = FastAPI(title="refpath", version=_version(), lifespan=lifespan, openapi_tags=TAGS,
@@ -106,9 +108,10 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     from .results.router import router as results_router
     from .submissions.router import router as submissions_router
     from .supervision.router import router as supervision_router
+    from .viewer.router import router as viewer_router
 
     for r in (admin_router, auth_router, datasets_router, jobs_router, supervision_router, submissions_router,
-              results_router):
+              results_router, viewer_router):
         app.include_router(r)
     dist = config.frontend_dist
     if dist is not None and (dist / "index.html").is_file():
