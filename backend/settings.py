@@ -19,6 +19,22 @@ class Settings(BaseSettings):
     secret_key: str | None = Field(default=None, description="Session signing key; default: generated once in data_dir")
     host: str = "127.0.0.1"
     port: int = 8000
+    cookie_secure: bool = Field(default=False, description="Set Secure on the session cookie (serving behind HTTPS)")
+
+    # --- limits (every refusal names the limit, its value and the variable that sets it) ---
+    max_upload_bytes: int = Field(default=200 * 1024 * 1024, ge=1,
+                                  description="Largest submission upload body (413 above it)")
+    max_request_bytes: int = Field(default=2 * 1024 * 1024, ge=1,
+                                   description="Largest body of any other request (413 above it)")
+    request_timeout_s: float = Field(default=30.0, gt=0,
+                                     description="A request not answered by then gets 503 (long work belongs in jobs)")
+    upload_timeout_s: float = Field(default=300.0, gt=0,
+                                    description="The same for submission uploads (which include the transfer)")
+    submission_quota_per_day: int = Field(default=20, ge=0,
+                                          description="Submissions per user and dataset in any 24 h (429 above it)")
+    login_max_failures: int = Field(default=5, ge=1,
+                                    description="Failed logins per username and per client address in the window")
+    login_window_s: float = Field(default=60.0, gt=0, description="The login rate limit's window")
 
     @property
     def datasets_dir(self) -> Path:

@@ -16,6 +16,8 @@ from ..db import create_engine, migrate, session_factory
 from ..settings import Settings, get_settings
 from .auth.service import LoginLimiter
 from .errors import install_handlers
+from .limits import install_limits
+from .unavailable import install_unavailable_handlers
 
 log = logging.getLogger(__name__)
 ROOT = Path(__file__).resolve().parents[2]
@@ -28,12 +30,16 @@ class ApiConfig:
     migrate_on_start: bool = True
     start_executor: bool = True  # start/connect the Dask job executor with the app
     sync_store_on_start: bool = True  # register datasets found in the store
-    cookie_secure: bool = False  # True behind HTTPS: also set Secure on the session cookie
-    login_max_failures: int = 5
-    login_window_s: float = 60.0
+    cookie_secure: bool = False  # True behind HTTPS: also set Secure (so does settings.cookie_secure)
     quorum: int = 1  # approved annotations needed for a scan to enter a released mask
-    submission_quota: int = 50  # per user and dataset, unless the user row says otherwise
-    max_upload_bytes: int = 200 * 1024 * 1024
+    # Limits; None: the settings' value (REFPATH_*), see backend/settings.py.
+    login_max_failures: int | None = None
+    login_window_s: float | None = None
+    submission_quota: int | None = None  # per user and dataset in any 24 h, unless the user row says otherwise
+    max_upload_bytes: int | None = None
+    max_request_bytes: int | None = None
+    request_timeout_s: float | None = None
+    upload_timeout_s: float | None = None
     frontend_dist: Path | None = field(default_factory=lambda: ROOT / "frontend" / "dist")
     executor: object | None = None  # an already started JobExecutor to use (tests share one)
 
@@ -49,9 +55,24 @@ TAGS = [
 ]
 
 
+LIMITS = ("login_max_failures", "login_window_s", "max_upload_bytes", "max_request_bytes", "request_timeout_s",
+          "upload_timeout_s")
+
+
+def _resolve_limits(settings: Settings, config: ApiConfig) -> ApiConfig:
+    """Fill the limits the config leaves open from the settings."""
+    for name in LIMITS:
+        if getattr(config, name) is None:
+            setattr(config, name, getattr(settings, name))
+    if config.submission_quota is None:
+        config.submission_quota = settings.submission_quota_per_day
+    config.cookie_secure = config.cookie_secure or settings.cookie_secure
+    return config
+
+
 def create_app(settings: Settings | None = None, config: ApiConfig | None = None) -> FastAPI:
     settings = settings or get_settings()
-    config = config or ApiConfig()
+    config = _resolve_limits(settings, config or ApiConfig())
     url = settings.effective_database_url
     engine = create_engine(url)
 
@@ -100,6 +121,8 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     app.state.store = None
     app.state.login_limiter = LoginLimiter(config.login_max_failures, config.login_window_s)
     install_handlers(app)
+    install_limits(app, config)
+    install_unavailable_handlers(app)
 
     from .admin.router import router as admin_router
     from .auth.router import router as auth_router

@@ -8,6 +8,7 @@ foreign page, so it needs none.
 
 from __future__ import annotations
 
+import secrets
 from collections.abc import Iterator
 from typing import Annotated
 
@@ -47,7 +48,8 @@ def optional_user(request: Request, db: Db) -> User | None:
         if found is None:
             return None
         sess, user = found
-        if request.method not in SAFE_METHODS and request.headers.get(CSRF_HEADER) != sess.csrf_token:
+        if request.method not in SAFE_METHODS and not secrets.compare_digest(
+                request.headers.get(CSRF_HEADER, "").encode(), sess.csrf_token.encode()):
             raise ApiError(403, f"missing or wrong {CSRF_HEADER} header for a cookie-authenticated request",
                            "csrf")
         request.state.auth = "session"

@@ -91,7 +91,10 @@ def _score(ctx, p) -> dict:
     ctx.progress(0.3, "scoring", force=True)
     s = compute(ref, est, valid_scans, p.wrap_yaw)
     scores = {k: s[k] for k in SCORE_KEYS}
-    scores.update(against=p.against, reference_trajectory_id=ref_id, alignment=s["alignment"],
+    # Only the method: with the start alignment the matrix maps the submitter's first pose
+    # onto the reference's, i.e. it gives a hidden reference's start pose away. The matrix
+    # is in the score artifact (as protected as the per-scan errors).
+    scores.update(against=p.against, reference_trajectory_id=ref_id, alignment={"method": s["alignment"]["method"]},
                   wrap_yaw=p.wrap_yaw, mask_version=mask_version)
     with ctx.sessions() as db:
         row = Score(submission_id=p.submission_id, trajectory_id=None if p.submission_id else traj_id,
@@ -101,7 +104,8 @@ def _score(ctx, p) -> dict:
         run_id = f"score-{row.id}"
         ctx.store.write_artifact(ds_name, "scores", run_id, {
             "e_pos": s["e_pos"], "e_yaw": s["e_yaw"], "ref_index": s["ref_index"], "est_index": s["est_index"],
-            "valid": s["valid"]}, {"score_id": row.id, "metric_version": METRIC_VERSION}, overwrite=True)
+            "valid": s["valid"], "alignment_matrix": np.asarray(s["alignment"]["matrix"], dtype=np.float64)},
+            {"score_id": row.id, "metric_version": METRIC_VERSION}, overwrite=True)
         row.artifact_path = f"scores/{run_id}"
         if p.submission_id is not None:
             db.execute(sa.update(Submission).where(Submission.id == p.submission_id)

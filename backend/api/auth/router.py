@@ -18,6 +18,11 @@ def _client(request: Request) -> str:
     return request.client.host if request.client else "unknown"
 
 
+def _cookie_flags(request: Request) -> dict:
+    return {"httponly": True, "samesite": "lax", "path": "/",
+            "secure": request.app.state.config.cookie_secure or request.url.scheme == "https"}
+
+
 @router.post("/login", response_model=LoginOut, responses={401: {"description": "wrong credentials"},
                                                            429: {"description": "too many failed logins"}})
 def login(body: LoginIn, request: Request, response: Response, db: Db):
@@ -26,19 +31,26 @@ def login(body: LoginIn, request: Request, response: Response, db: Db):
     client = _client(request)
     wait = limiter.retry_after(client, body.username)
     if wait > 0:
-        raise ApiError(429, f"too many failed logins; try again in {wait:.0f} s", "rate_limited",
-                       headers={"Retry-After": str(int(wait) + 1)})
+        raise ApiError(429, f"too many failed logins: at most {limiter.max_failures} per {limiter.window:g} s "
+                            f"per username and per client address (login_max_failures, login_window_s); "
+                            f"try again in {int(wait) + 1} s", "rate_limited",
+                       headers={"Retry-After": str(int(wait) + 1)}, limit="login_max_failures",
+                       value=limiter.max_failures)
     user = service.authenticate(db, body.username, body.password)
     if user is None:
         limiter.failed(client, body.username)
         db.commit()
         raise ApiError(401, "wrong username or password", "unauthenticated")
     limiter.succeeded(body.username)
+    # Against session fixation: a session the browser brought along ends here; the
+    # login always issues a new secret.
+    previous = request.cookies.get(SESSION_COOKIE)
+    if previous:
+        service.end_session_by_cookie(db, previous)
     sess, secret = service.create_session(db, user)
     db.commit()
     response.set_cookie(SESSION_COOKIE, secret, max_age=int(service.SESSION_LIFETIME.total_seconds()),
-                        httponly=True, samesite="lax", secure=request.app.state.config.cookie_secure
-                        or request.url.scheme == "https", path="/")
+                        **_cookie_flags(request))
     return LoginOut(user=UserOut.model_validate(user), csrf_token=sess.csrf_token, auth="session")
 
 
@@ -48,7 +60,7 @@ def logout(request: Request, response: Response, user: CurrentUser, db: Db):
     if sess is not None:
         service.end_session(db, sess)
         db.commit()
-    response.delete_cookie(SESSION_COOKIE, path="/")
+    response.delete_cookie(SESSION_COOKIE, **_cookie_flags(request))
     response.status_code = 204
     return response
 

@@ -142,6 +142,11 @@ def end_session(db: Session, row: SessionRow) -> None:
     row.revoked_at = utcnow()
 
 
+def end_session_by_cookie(db: Session, secret: str) -> None:
+    db.execute(sa.update(SessionRow).where(SessionRow.token_hash == sha256(secret), SessionRow.revoked_at.is_(None))
+               .values(revoked_at=utcnow()))
+
+
 # --- login rate limit --------------------------------------------------------------------
 
 class LoginLimiter:
@@ -159,6 +164,12 @@ class LoginLimiter:
             q.popleft()
         return q
 
+    def _sweep(self, now: float) -> None:
+        """Forget keys without recent failures: random usernames must not grow memory forever."""
+        if len(self._failures) > 10_000:
+            for k in [k for k, q in self._failures.items() if not q or now - q[-1] > self.window]:
+                del self._failures[k]
+
     def retry_after(self, client: str, username: str) -> float:
         """Seconds until another attempt is allowed (0: allowed now)."""
         now = time.monotonic()
@@ -170,6 +181,7 @@ class LoginLimiter:
     def failed(self, client: str, username: str) -> None:
         now = time.monotonic()
         with self._lock:
+            self._sweep(now)
             for k in (f"ip:{client}", f"user:{username}"):
                 self._recent(k, now).append(now)
 

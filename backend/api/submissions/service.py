@@ -9,7 +9,8 @@ from sqlalchemy.orm import Session
 from ...db.models import DatasetRow, Score, Submission, TrajectoryRow, User
 from ...jobs import service as jobs
 from ...jobs.results import save_trajectory
-from ..errors import ApiError, bad_request
+from ..errors import bad_request
+from . import quota
 from .upload import read_upload
 
 
@@ -22,14 +23,14 @@ def quota_left(db: Session, user: User, ds: DatasetRow, default_quota: int) -> i
 
 def submit(db: Session, store, executor, user: User, ds: DatasetRow, method: str, file_name: str, data: bytes,
            fmt: str | None, default_quota: int) -> Submission:
-    if user.role != "admin" and quota_left(db, user, ds, default_quota) <= 0:
-        raise ApiError(429, f"submission quota for dataset {ds.name!r} used up", "quota")
+    quota.enforce(db, user, ds, default_quota)  # early, before the file is read (again below, locked)
     if not method.strip():
         raise bad_request("method: give the name of your method", "method")
     try:
         traj, fmt = read_upload(data, file_name, fmt)
     except ValueError as e:
         raise bad_request(str(e), "file") from None
+    quota.enforce(db, user, ds, default_quota, lock=True)
     sub = Submission(dataset_id=ds.id, user_id=user.id, method=method.strip()[:200], file_name=file_name[:500],
                      file_format=fmt, status="received")
     db.add(sub)
