@@ -24,6 +24,7 @@ the offending file in the DatasetError.
 
 from __future__ import annotations
 
+import errno
 import io
 import json
 import os
@@ -300,12 +301,44 @@ class _FolderWriter:
 
 
 def _atomic_folder(fs, target: str, fill, overwrite: bool) -> str:
-    w = _FolderWriter(fs, target)
+    w = None
     try:
+        w = _FolderWriter(fs, target)
         fill(w)
         return w.commit(overwrite)
+    except OSError as e:
+        if _disk_full(e):
+            # Name the disk, not the numpy internals: the user has to free space there.
+            why = e.strerror if e.errno else str(e)
+            raise DatasetError(f"{target}: not written, the disk is full ({why};{_free_space(fs, target)}); "
+                               "nothing of it was kept") from None
+        raise
     finally:
-        w.abort()  # no-op after a successful commit (the temp folder is gone)
+        if w is not None:
+            w.abort()  # no-op after a successful commit (the temp folder is gone)
+
+
+_NUMPY_SHORT_WRITE = re.compile(r"not enough free space|\d+ requested and \d+ written", re.IGNORECASE)
+
+
+def _disk_full(e: OSError) -> bool:
+    # numpy reports ENOSPC as a bare OSError, without errno: "Not enough free space to
+    # write N bytes ..." (its preallocation) or "N requested and M written" (a short write).
+    return e.errno in (errno.ENOSPC, errno.EDQUOT) or bool(_NUMPY_SHORT_WRITE.search(str(e)))
+
+
+def _free_space(fs, target: str) -> str:
+    if not fs.local:
+        return ""
+    p = fs.parent(target)
+    while p and not os.path.isdir(p):
+        p = os.path.dirname(p)
+    try:
+        st = os.statvfs(p)
+    except OSError:
+        return ""
+    free_mb, size_mb = st.f_bavail * st.f_frsize / 1e6, st.f_blocks * st.f_frsize / 1e6
+    return f" {free_mb:.1f} MB free of {size_mb:.1f} MB on the file system of {p}"
 
 
 def _json_default(o):

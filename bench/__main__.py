@@ -11,10 +11,14 @@ import pkgutil
 import sys
 from pathlib import Path
 
+# Scripts that are not benchmarks but run the same way (pass/fail verdicts with figures).
+SCRIPTS = {"reliability_faults": "bench.reliability_faults", "reliability_load": "bench.reliability_load"}
+
 
 def available() -> list[str]:
     here = Path(__file__).parent
-    return sorted(m.name[len("bench_"):] for m in pkgutil.iter_modules([str(here)]) if m.name.startswith("bench_"))
+    return sorted([m.name[len("bench_"):] for m in pkgutil.iter_modules([str(here)]) if m.name.startswith("bench_")]
+                  + list(SCRIPTS))
 
 
 def main(argv: list[str]) -> int:
@@ -28,8 +32,8 @@ def main(argv: list[str]) -> int:
         print(f"unknown benchmark(s): {' '.join(unknown)}; known: {' '.join(names)}", file=sys.stderr)
         return 2
     for name in argv:
-        mod = importlib.import_module(f"bench.bench_{name}")
-        sys.argv = [f"bench_{name}"]
+        mod = importlib.import_module(SCRIPTS.get(name, f"bench.bench_{name}"))
+        sys.argv = [SCRIPTS.get(name, f"bench_{name}")]
         rc = mod.main()
         if rc:
             return int(rc)

@@ -53,6 +53,9 @@ def create_engine(url: str, **kw) -> sa.Engine:
     # No pre-ping: it costs a round trip per request; connections are recycled instead,
     # and one that died with a database restart is dropped by the pool on its first error.
     kw.setdefault("pool_recycle", 1800)
+    # A database that is down or restarting answers at once; one that is unreachable must
+    # not hang a request for the OS's TCP timeout.
+    kw.setdefault("connect_args", {}).setdefault("connect_timeout", 10)
     kw.setdefault("pool_size", 10)  # the API's thread pool runs up to 40 requests at once
     kw.setdefault("max_overflow", 30)
     return sa.create_engine(url, **kw)

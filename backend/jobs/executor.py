@@ -108,8 +108,25 @@ class JobExecutor:
             out = service.recover_interrupted(db, reason, stale_after=stale)
         if out["requeued"] or out["failed"]:
             log.warning("recovered interrupted jobs: %s", out)
+        if self.cluster is not None:
+            self._sweep_store()
         self._submit_queued()
         return out
+
+    def _sweep_store(self) -> None:
+        """Remove the temporary folders of writes that died with the previous server (its
+        LocalCluster's workers were the only writers, and none of ours runs yet)."""
+        import os
+
+        from ..store import Store
+
+        try:
+            gone = Store(os.path.join(self.data_dir, "datasets")).cleanup()
+        except (OSError, ValueError) as e:
+            log.warning("could not sweep the store's temporary folders: %s", e)
+            return
+        if gone:
+            log.warning("removed leftovers of interrupted writes: %s", gone)
 
     def _submit_queued(self) -> None:
         with self.sessions() as db:

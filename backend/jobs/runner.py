@@ -3,6 +3,7 @@ writes progress (and notices cancellation), keep a heartbeat, write the outcome.
 
 from __future__ import annotations
 
+import logging
 import os
 import socket
 import threading
@@ -10,13 +11,18 @@ import time
 import traceback
 from typing import Any
 
+import sqlalchemy as sa
+
 from ..db import get_engine, session_factory
 from ..errors import RefpathError
 from . import service
 from .registry import JobCancelled, get_kind
 
 HEARTBEAT_S = 5.0
+FINISH_RETRY_S = 120.0  # how long a finished job waits for the database to come back
 PROGRESS_MIN_INTERVAL_S = 0.25  # progress callbacks may come per scan: write at most 4 per second
+
+log = logging.getLogger(__name__)
 
 
 class JobSuperseded(Exception):
@@ -54,8 +60,14 @@ class JobContext:
         if not force and message == self._last_message and now - self._last_write < PROGRESS_MIN_INTERVAL_S:
             return
         self._last_write, self._last_message = now, message
-        with self.sessions() as db:
-            state = service.set_progress(db, self.job_id, self.attempt, fraction, message)
+        try:
+            with self.sessions() as db:
+                state = service.set_progress(db, self.job_id, self.attempt, fraction, message)
+        except sa.exc.DBAPIError as e:
+            # Progress is advisory: a database outage (a restart) must not fail the job; the
+            # next update or the outcome is written once the database is back.
+            log.warning("job %s: progress not written (%s)", self.job_id, type(e.orig).__name__)
+            return
         if state is None:
             raise JobSuperseded(f"job {self.job_id} attempt {self.attempt} was superseded")
         if state:
@@ -73,9 +85,32 @@ class JobContext:
 
 def _heartbeat(ctx: JobContext, stop: threading.Event) -> None:
     while not stop.wait(HEARTBEAT_S):
-        with ctx.sessions() as db:
-            if not service.heartbeat(db, ctx.job_id, ctx.attempt):
-                return
+        try:
+            with ctx.sessions() as db:
+                if not service.heartbeat(db, ctx.job_id, ctx.attempt):
+                    return
+        except sa.exc.DBAPIError as e:
+            # Keep beating through a database outage: a dead heartbeat thread would let the
+            # watchdog re-queue a job that is still running.
+            log.warning("job %s: heartbeat not written (%s)", ctx.job_id, type(e.orig).__name__)
+
+
+def _finish(sessions, job_id: int, attempt: int, *args) -> None:
+    """Write the outcome, waiting out a database outage (up to FINISH_RETRY_S): the work is
+    done and must not be lost to a restart of the database."""
+    deadline = time.monotonic() + FINISH_RETRY_S
+    delay = 0.5
+    while True:
+        try:
+            with sessions() as db:
+                service.finish(db, job_id, attempt, *args)
+            return
+        except sa.exc.DBAPIError as e:
+            if time.monotonic() + delay > deadline:
+                raise
+            log.warning("job %s: outcome not written yet (%s); retrying", job_id, type(e.orig).__name__)
+            time.sleep(delay)
+            delay = min(delay * 2, 5.0)
 
 
 def run_job(job_id: int, db_url: str, data_dir: str) -> str:
@@ -108,8 +143,7 @@ def run_job(job_id: int, db_url: str, data_dir: str) -> str:
         message = "failed"
     finally:
         stop.set()
-    with sessions() as db:
-        service.finish(db, job_id, attempt, status, _jsonable(result), error, message)
+    _finish(sessions, job_id, attempt, status, _jsonable(result), error, message)
     return status
 
 
