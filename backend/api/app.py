@@ -16,7 +16,6 @@ from ..db import create_engine, migrate, session_factory
 from ..settings import Settings, get_settings
 from .auth.service import LoginLimiter
 from .errors import install_handlers
-from .unavailable import install_unavailable_handlers
 from .limits import install_limits
 from .unavailable import install_unavailable_handlers
 
@@ -122,7 +121,6 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     app.state.store = None
     app.state.login_limiter = LoginLimiter(config.login_max_failures, config.login_window_s)
     install_handlers(app)
-    install_unavailable_handlers(app)
     install_limits(app, config)
     install_unavailable_handlers(app)
 
