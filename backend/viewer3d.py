@@ -83,6 +83,14 @@ def show(data: SceneData, port: int = 8081, host: str = LOOPBACK, verbose: bool 
     import viser
 
     server = viser.ViserServer(host=host, port=port, verbose=verbose)
+    # Aim the first view at the scans: map coordinates are far from viser's default origin.
+    server.scene.set_up_direction("+z")
+    if len(data.points):
+        lo, hi = data.points.min(axis=0).astype(float), data.points.max(axis=0).astype(float)
+        centre, extent = (lo + hi) / 2, float(max(np.max(hi - lo), 5.0))
+        server.initial_camera.look_at = tuple(centre)
+        server.initial_camera.position = tuple(centre + np.array([-0.6, -0.6, 0.5]) * extent)
+        server.initial_camera.up = (0.0, 0.0, 1.0)
     server.scene.add_point_cloud("/scans", data.points, data.colours, point_size=0.05, precision="float32")
     for j, (name, xyz) in enumerate(data.paths.items()):
         if len(xyz) >= 2:

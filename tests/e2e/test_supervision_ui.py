@@ -181,3 +181,41 @@ def test_release_then_submission_is_scored(server, browser, artifacts, tmp_path)
     sam.screenshot(path=str(artifacts / "results.png"), full_page=True)
     assert errors == []
     sam_ctx.close()
+
+
+def test_open_3d_view_through_the_app(server, browser, artifacts):
+    """The workspace button starts a viser viewer for the selection and opens it under
+    /viewer3d/{id}/; its websocket runs through the app; a browser without the session
+    gets 401."""
+    ctx, ann, errors = _open(browser, server, "ann", "#scan=20")
+    ann.keyboard.press("[")
+    for _ in range(4):
+        ann.keyboard.press("ArrowRight")
+    ann.keyboard.press("]")
+    sockets: list = []
+    with ctx.expect_page(timeout=30_000) as new:
+        ann.click("[data-testid=open-viewer3d]")
+    viewer = new.value
+    viewer.on("websocket", sockets.append)
+    viewer.wait_for_url("**/viewer3d/*/", timeout=90_000)
+    viewer.wait_for_function("document.title === 'Viser'", timeout=30_000)
+    ann.wait_for_selector("[data-testid=viewer3d-link]", timeout=30_000)
+    assert "20–24" in ann.inner_text("[data-testid=viewer3d]")
+    viewer.wait_for_timeout(500)
+    deadline = 60
+    while not sockets and deadline:
+        viewer.wait_for_timeout(500)
+        deadline -= 1
+    page_path = viewer.url.split("?", 1)[0]  # viser appends ?websocket=... to its page URL
+    assert sockets and sockets[0].url == page_path.replace("http://", "ws://").rstrip("/"), [s.url for s in sockets]
+    viewer.wait_for_timeout(1500)
+    assert not sockets[0].is_closed()
+    viewer.screenshot(path=str(artifacts / "viewer3d.png"))
+    url = page_path
+
+    anon = browser.new_context()
+    r = anon.request.get(url)
+    assert r.status == 401
+    anon.close()
+    assert not errors, errors
+    ctx.close()

@@ -35,6 +35,7 @@ import { MapView, type PathSpec, type ScanFrame } from "../mapview";
 import { type Label, type ScanRange, applyRange, normalise, setComment } from "../ranges";
 import { AnnotationSession, EDITABLE } from "../session";
 import { type RangeTrack, type Signal, TimelineView } from "../timelineView";
+import { type ViewerInfo, viewerRange, viewerRequest } from "../viewer3d";
 
 declare global {
   interface Window {
@@ -588,7 +589,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
               class: "primary", "data-testid": "submit", ...(canEdit && ref ? {} : { disabled: true }),
               onclick: () => void session.transition("submit").then(() => toast("submitted for review")).catch((e) => toast(e.message)),
             }, "Submit for review"),
-        h("button", { onclick: () => openViewer() }, "3D view…")),
+        h("button", { onclick: () => void openViewer(), "data-testid": "open-viewer3d" }, "Open 3D view")),
       h("h3", {}, "Consensus"),
       consensus
         ? h("div", { "data-testid": "consensus" },
@@ -635,19 +636,30 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     }
   }
 
-  function openViewer(): void {
-    // The server has no session-gated route to the loopback viser viewer yet, so the UI
-    // hands out the command for the selected range instead of a link that could not open.
-    const [a, b] = sel ? normalise(sel.first, sel.last) : [Math.max(1, scan - 10), Math.min(n, scan + 10)];
-    const run = ref ? ` --run mcl/${ref.run_id}` : "";
-    const cmd = `.venv/bin/python -m backend.viewer3d ${ds.name}${run} --first ${a} --last ${b}`;
+  async function openViewer(): Promise<void> {
+    // viser runs on the server's loopback interface; the app starts it and forwards
+    // /viewer3d/{id}/ (page and websocket) for this session only.
+    if (!ref) return toast("no reference run: nothing to place the scans with");
+    const range = viewerRange(sel, scan, n);
+    const body = viewerRequest(ref.id, range, paths.filter((p) => p.visible).map((p) => p.id));
+    // Opened now, inside the click, so popup blockers let it through; pointed at the viewer once it runs.
+    const win = window.open("about:blank", "_blank");
+    const status = h("p", { "data-testid": "viewer3d-status" }, "starting the 3D viewer…");
     const o: HTMLElement = h("div", { class: "overlay", "data-testid": "viewer3d", onclick: (e: Event) => e.target === o && o.remove() },
-      h("div", { class: "card" }, h("h3", {}, `3D view of scans ${a}–${b}`),
-        h("p", {}, "On the server machine (viser listens on 127.0.0.1 only):"),
-        h("pre", { class: "kbd", style: "white-space:pre-wrap" }, cmd),
-        h("p", { class: "muted" }, "This server does not yet forward /viewer3d/ to it for logged-in users."),
+      h("div", { class: "card" }, h("h3", {}, `3D view of scans ${range[0]}–${range[1]}`), status,
+        h("p", { class: "muted" }, "Scans coloured by class: ground brown, walls blue, other green; trajectories as lines."),
         h("button", { onclick: () => o.remove() }, "Close")));
     document.body.append(o);
+    try {
+      const v = await post<ViewerInfo>("/api/viewers", body);
+      status.replaceChildren(`${v.reused ? "running" : "started"}: ${v.n_points.toLocaleString()} points. `,
+        h("a", { href: v.url, target: "_blank", rel: "noopener", "data-testid": "viewer3d-link" }, "Open the 3D view"),
+        " (stops after 10 min unused)");
+      if (win) win.location.href = v.url;
+    } catch (e) {
+      win?.close();
+      status.textContent = `could not start the 3D view: ${e instanceof Error ? e.message : String(e)}`;
+    }
   }
 
   // ---------- polling ----------
