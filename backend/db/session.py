@@ -56,8 +56,15 @@ def create_engine(url: str, **kw) -> sa.Engine:
     # A database that is down or restarting answers at once; one that is unreachable must
     # not hang a request for the OS's TCP timeout.
     kw.setdefault("connect_args", {}).setdefault("connect_timeout", 10)
-    kw.setdefault("pool_size", 10)  # the API's thread pool runs up to 40 requests at once
-    kw.setdefault("max_overflow", 30)
+    # Kept open, not churned: a connection beyond pool_size is closed when it is returned,
+    # and opening one costs PostgreSQL a backend process (profiled: 7% of a loaded
+    # server's request time went to connecting). 20 per process covers the API's
+    # concurrent requests (anyio runs up to 40 sync endpoints, most waiting on the
+    # network, not on the database); the overflow absorbs bursts. With
+    # `refpath serve --workers N` each process has its own pool: N * 30 must stay below
+    # PostgreSQL's max_connections (default 100).
+    kw.setdefault("pool_size", 20)
+    kw.setdefault("max_overflow", 10)
     return sa.create_engine(url, **kw)
 
 

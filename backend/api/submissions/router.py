@@ -29,7 +29,9 @@ async def submit(name: str, request: Request, user: Submitter, db: Db,
                  filename: str = Query("trajectory.txt", max_length=500,
                                        description="the file's name; its extension tells the format"),
                  format: str | None = Query(None, description="tum | kitti | csv | frames | pose")):
-    """Send the file as the raw request body, e.g.
+    """Small files (up to 20 000 poses) are scored within the request: the response has
+    `status` scored (or failed) and the scores. Larger ones come back `received`; poll
+    `GET /api/submissions/{id}` until it is scored. Send the file as the raw request body, e.g.
     `curl -H "Authorization: Bearer $TOKEN" --data-binary @run.tum
     "$SERVER/api/datasets/campus-mini/submissions?method=my-slam&filename=run.tum"`."""
     limit = request.app.state.config.max_upload_bytes
@@ -40,13 +42,21 @@ async def submit(name: str, request: Request, user: Submitter, db: Db,
             raise ApiError(413, f"upload larger than {limit} bytes", "too_large")
     from starlette.concurrency import run_in_threadpool
 
+    settings = request.app.state.settings
+
     def work():
         ds = get_dataset(db, name)
         sub = service.submit(db, request.app.state.store, request.app.state.executor, user, ds, method, filename,
-                             bytes(data), format, request.app.state.config.submission_quota)
+                             bytes(data), format, request.app.state.config.submission_quota,
+                             db_url=settings.effective_database_url, data_dir=_data_dir(settings))
         return service.to_out(db, sub)
 
     return await run_in_threadpool(work)
+
+
+def _data_dir(settings) -> str:
+    d = settings.data_dir
+    return str(d.resolve()) if hasattr(d, "resolve") else str(d)
 
 
 @router.get("/submissions", response_model=list[SubmissionOut])

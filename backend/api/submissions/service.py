@@ -13,6 +13,12 @@ from ..errors import bad_request
 from . import quota
 from .upload import read_upload
 
+# Up to this many poses a submission is scored in the server process, inside the upload
+# request (the campus recording's 924 poses score in ~5 ms; a Dask round trip costs
+# 100 ms to seconds of scheduling, and the client then polls). Larger ones go to the
+# cluster. Either way it is the same `score` job row, claimed and finished by run_job.
+INLINE_SCORE_MAX_POSES = 20_000
+
 
 def quota_left(db: Session, user: User, ds: DatasetRow, default_quota: int) -> int:
     quota = user.submission_quota if user.submission_quota is not None else default_quota
@@ -22,7 +28,10 @@ def quota_left(db: Session, user: User, ds: DatasetRow, default_quota: int) -> i
 
 
 def submit(db: Session, store, executor, user: User, ds: DatasetRow, method: str, file_name: str, data: bytes,
-           fmt: str | None, default_quota: int) -> Submission:
+           fmt: str | None, default_quota: int, db_url: str | None = None, data_dir: str | None = None) -> Submission:
+    """Store the upload and queue its score job. With an executor (jobs enabled) and
+    `db_url`/`data_dir` given, a small submission's job is run right here, so the
+    returned submission is already scored (or failed)."""
     quota.enforce(db, user, ds, default_quota)  # early, before the file is read (again below, locked)
     if not method.strip():
         raise bad_request("method: give the name of your method", "method")
@@ -45,7 +54,16 @@ def submit(db: Session, store, executor, user: User, ds: DatasetRow, method: str
     job = jobs.create_job(db, "score", {"submission_id": sub.id}, user_id=user.id)
     sub.job_id = job.id
     db.commit()
-    if executor is not None:
+    if executor is None:
+        return sub
+    if db_url is not None and data_dir is not None and len(traj) <= INLINE_SCORE_MAX_POSES:
+        from ...jobs.runner import run_job
+
+        # The job row records the run as any other (attempts, worker = this process,
+        # timings); if the server dies meanwhile, recovery on restart re-queues it.
+        run_job(job.id, db_url, data_dir)
+        db.refresh(sub)
+    else:
         executor.submit(job.id)
     return sub
 

@@ -30,12 +30,6 @@ Reader = Annotated[User, Depends(require("supervisor", "viewer"))]
 CONFLICT = {409: {"description": "version conflict or wrong state; the body's `current` is the annotation now"}}
 
 
-def _dataset_of(db, a: Annotation):
-    from ...db.models import DatasetRow
-
-    return db.get(DatasetRow, a.dataset_id)
-
-
 @router.get("/datasets/{name}/annotations", response_model=list[AnnotationOut])
 def list_annotations(name: str, user: Reader, db: Db, trajectory_id: int | None = None,
                      state: str | None = None):
@@ -64,9 +58,11 @@ def get_annotation(annotation_id: int, user: Reader, db: Db):
 @router.put("/annotations/{annotation_id}", response_model=AnnotationOut, responses=CONFLICT)
 def update_annotation(annotation_id: int, body: AnnotationUpdate, user: Supervisor, db: Db):
     """Replace the ranges; `version` must be the current one (else 409 with the current state)."""
-    a = service.get_annotation(db, annotation_id)
-    a = service.update(db, user, a, body.version, [r.model_dump() for r in body.ranges], _dataset_of(db, a).n_scans)
-    return service.to_out(db, a)
+    # The hot path (the UI saves after every marking): one read, the conditional UPDATE and
+    # the event INSERT in one transaction, and nothing read back after the commit.
+    a, n_scans = service.get_annotation_and_n_scans(db, annotation_id)
+    a = service.update(db, user, a, body.version, [r.model_dump() for r in body.ranges], n_scans)
+    return service.to_out(db, a, service.AFTER_UPDATE)
 
 
 def _transition(action: str):
@@ -91,14 +87,14 @@ for _action in ("submit", "approve", "reject", "reopen"):
 @router.post("/annotations/{annotation_id}/undo", response_model=AnnotationOut, responses=CONFLICT)
 def undo(annotation_id: int, body: Transition, user: Supervisor, db: Db):
     """Take back the last change of the ranges (recorded as an event, so it can be redone)."""
-    return service.to_out(db, service.undo_redo(db, user, service.get_annotation(db, annotation_id),
-                                                body.version, "undo"))
+    a, state = service.undo_redo(db, user, service.get_annotation(db, annotation_id), body.version, "undo")
+    return service.to_out(db, a, state)
 
 
 @router.post("/annotations/{annotation_id}/redo", response_model=AnnotationOut, responses=CONFLICT)
 def redo(annotation_id: int, body: Transition, user: Supervisor, db: Db):
-    return service.to_out(db, service.undo_redo(db, user, service.get_annotation(db, annotation_id),
-                                                body.version, "redo"))
+    a, state = service.undo_redo(db, user, service.get_annotation(db, annotation_id), body.version, "redo")
+    return service.to_out(db, a, state)
 
 
 @router.get("/annotations/{annotation_id}/history", response_model=list[EventOut])

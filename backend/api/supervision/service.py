@@ -36,12 +36,17 @@ def normalise_ranges(ranges: list[dict], n_scans: int) -> list[dict]:
     return out
 
 
-def to_out(db: Session, a: Annotation) -> dict:
-    undo, redo = _stacks(db, a.id)
+def to_out(db: Session, a: Annotation, undo_redo_state: tuple[bool, bool] | None = None) -> dict:
+    """The API view; `undo_redo_state` = (can_undo, can_redo) when the caller knows it
+    (a write just made it), else it is replayed from the events."""
+    if undo_redo_state is None:
+        undo, redo = _stacks(db, a.id)
+        undo_redo_state = bool(undo), bool(redo)
     user = db.get(User, a.user_id)  # usually in the session already (the caller)
     return {**{c: getattr(a, c) for c in ("id", "dataset_id", "trajectory_id", "user_id", "state", "version",
                                           "ranges", "reviewer_id", "review_comment", "created_at", "updated_at")},
-            "username": user.username if user else "", "can_undo": bool(undo), "can_redo": bool(redo)}
+            "username": user.username if user else "", "can_undo": undo_redo_state[0],
+            "can_redo": undo_redo_state[1]}
 
 
 def get_annotation(db: Session, annotation_id: int) -> Annotation:
@@ -49,6 +54,15 @@ def get_annotation(db: Session, annotation_id: int) -> Annotation:
     if a is None:
         raise not_found(f"annotation {annotation_id}")
     return a
+
+
+def get_annotation_and_n_scans(db: Session, annotation_id: int) -> tuple[Annotation, int]:
+    """The annotation and its dataset's scan count in one query (the write path's only read)."""
+    found = db.execute(sa.select(Annotation, DatasetRow.n_scans).join(DatasetRow, DatasetRow.id == Annotation.dataset_id)
+                       .where(Annotation.id == annotation_id)).first()
+    if found is None:
+        raise not_found(f"annotation {annotation_id}")
+    return found[0], found[1]
 
 
 def reference_run(db: Session, ds: DatasetRow, trajectory_id: int) -> TrajectoryRow:
@@ -115,7 +129,13 @@ def _owner_only(a: Annotation, user: User) -> None:
         raise forbidden("only the annotation's author may change its ranges")
 
 
+# An update pushes itself onto the undo stack and empties the redo stack (see _stacks),
+# so after it the state is known without replaying the events.
+AFTER_UPDATE = (True, False)
+
+
 def update(db: Session, user: User, a: Annotation, version: int, ranges: list[dict], n_scans: int) -> Annotation:
+    """Replace the ranges; afterwards the undo/redo state is AFTER_UPDATE."""
     _owner_only(a, user)
     _check_version(db, a, version)
     if a.state not in EDITABLE:
@@ -165,7 +185,9 @@ def _stacks(db: Session, annotation_id: int) -> tuple[list[AnnotationEvent], lis
     return undo, redo
 
 
-def undo_redo(db: Session, user: User, a: Annotation, version: int, action: str) -> Annotation:
+def undo_redo(db: Session, user: User, a: Annotation, version: int, action: str) -> tuple[Annotation, tuple[bool, bool]]:
+    """Undo or redo the last change of the ranges; returns the annotation and its
+    (can_undo, can_redo) afterwards (known from the stacks replayed before the write)."""
     _owner_only(a, user)
     _check_version(db, a, version)
     if a.state not in EDITABLE:
@@ -176,8 +198,9 @@ def undo_redo(db: Session, user: User, a: Annotation, version: int, action: str)
         raise conflict(f"nothing to {action}", current=to_out(db, a))
     target = stack[-1]
     ranges = target.payload["before"] if action == "undo" else target.payload["after"]
+    after = (len(undo) > 1, True) if action == "undo" else (True, len(redo) > 1)
     return _apply(db, a, user, version, action, {"target": target.seq, "before": a.ranges, "after": ranges},
-                  ranges=ranges, state="draft")
+                  ranges=ranges, state="draft"), after
 
 
 # --- consensus and releases ---------------------------------------------------------------
