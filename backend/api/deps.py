@@ -8,8 +8,9 @@ foreign page, so it needs none.
 
 from __future__ import annotations
 
+import asyncio
 import secrets
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from typing import Annotated
 
 from fastapi import Depends, Request
@@ -23,7 +24,35 @@ CSRF_HEADER = "X-CSRF-Token"
 SAFE_METHODS = {"GET", "HEAD", "OPTIONS"}
 
 
-def get_db(request: Request) -> Iterator[Session]:
+DB_GATE_RESERVE = 4  # connections left for the few users outside get_db (event streams, websockets)
+
+
+def _db_gate(app) -> asyncio.Semaphore | None:
+    gate = getattr(app.state, "db_gate", None)
+    if gate is None:
+        pool = app.state.engine.pool
+        size, overflow = getattr(pool, "size", lambda: 0)(), getattr(pool, "_max_overflow", -1)
+        if size <= 0 or overflow < 0:
+            return None  # a pool without a limit: nothing to wait for
+        gate = app.state.db_gate = asyncio.Semaphore(max(1, size + overflow - DB_GATE_RESERVE))
+    return gate
+
+
+async def _db_slot(request: Request) -> AsyncIterator[None]:
+    """Admit a request to the database only when a pooled connection is free for it, and
+    wait on the event loop, not in a worker thread. A request holds its connection across
+    several thread-pool steps (dependencies, endpoint, closing the session); were threads
+    to wait in the pool, with more requests than connections every thread would end up
+    waiting and no connection would come back: a deadlock until the pool's timeout."""
+    gate = _db_gate(request.app)
+    if gate is None:
+        yield
+        return
+    async with gate:
+        yield
+
+
+def get_db(request: Request, _slot: Annotated[None, Depends(_db_slot)]) -> Iterator[Session]:
     with request.app.state.sessions() as s:
         yield s
 

@@ -289,3 +289,37 @@ def test_job_outcome_and_heartbeat_survive_a_database_outage(tmp_path, monkeypat
     finally:
         eng.dispose()
         dispose_engines()
+
+
+# --- more requests than database connections -----------------------------------------------------
+
+def test_more_requests_than_connections_do_not_deadlock_the_pool(client, server_settings, tokens):
+    """Found by the load run: with more concurrent requests than pooled connections, worker
+    threads blocked in the pool while the requests holding connections waited for a thread:
+    every request stalled for the pool's timeout, then 503. Now requests wait for a
+    connection on the event loop, so 60 at once through a pool of 3 all succeed, quickly."""
+    import asyncio
+
+    import httpx
+
+    from backend.db import session_factory
+
+    app = client.app
+    small = create_engine(server_settings.effective_database_url, pool_size=2, max_overflow=1, pool_timeout=5)
+    old = app.state.engine, app.state.sessions, getattr(app.state, "db_gate", None)
+    app.state.engine, app.state.sessions, app.state.db_gate = small, session_factory(small), None
+    h = bearer(tokens["supervisor"])
+
+    async def burst():
+        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t") as c:
+            return await asyncio.gather(*(c.get("/api/datasets", headers=h) for _ in range(60)))
+
+    try:
+        t0 = time.monotonic()
+        codes = [r.status_code for r in asyncio.run(burst())]
+        took = time.monotonic() - t0
+    finally:
+        app.state.engine, app.state.sessions, app.state.db_gate = old
+        small.dispose()
+    assert codes == [200] * 60, {c: codes.count(c) for c in set(codes)}
+    assert took < 5  # the pool's timeout: nobody waited it out
