@@ -124,6 +124,8 @@ def _artifact_allowed(user, ds, kind: str, meta: dict | None) -> bool:
         return True
     if kind == "submission":
         return (meta or {}).get("user_id") == user.id
+    if kind == "scores":
+        return False  # anyone's per-scan errors: /api/scores/{id}/errors.bin checks whose they are
     return not (ds.hidden and kind in SECRET_ARTIFACT_KINDS)
 
 
