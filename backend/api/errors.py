@@ -5,6 +5,8 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import JSONResponse
 
@@ -39,7 +41,66 @@ def install_handlers(app: FastAPI) -> None:
         body = jsonable_encoder({"detail": e.message, "code": e.code, **e.extra})
         return JSONResponse(body, status_code=e.status, headers=e.headers)
 
+    @app.exception_handler(StarletteHTTPException)
+    async def _http_error(_request: Request, e: StarletteHTTPException):
+        # Raised by FastAPI/Starlette themselves (unknown route, wrong method, a body that
+        # is not JSON): the same shape as ours.
+        message = str(e.detail)
+        extra = {}
+        if e.status_code == 400 and "parsing the body" in message:
+            message, extra = "body: not a valid JSON document", {"field": "body", "location": "body"}
+        return JSONResponse({"detail": message, "code": _HTTP_CODES.get(e.status_code, "error"), **extra},
+                            status_code=e.status_code, headers=getattr(e, "headers", None))
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation_error(_request: Request, e: RequestValidationError):
+        # FastAPI's default is a list under "detail"; ours is one message that names the
+        # field and where it was (query, path, body, header), like every other 4xx.
+        errors = [{"loc": [str(x) for x in err.get("loc", ())], "msg": str(err.get("msg", "")),
+                   "type": str(err.get("type", ""))} for err in e.errors()]
+        location, field = _where(errors[0]["loc"]) if errors else ("request", "request")
+        parts = [f"{'.'.join(err['loc']) or 'request'}: {err['msg']}" for err in errors[:5]]
+        more = f" (and {len(errors) - 5} more)" if len(errors) > 5 else ""
+        return JSONResponse({"detail": "; ".join(parts) + more, "code": "invalid", "field": field,
+                             "location": location, "errors": errors}, status_code=422)
+
+    @app.exception_handler(OverflowError)
+    async def _out_of_range(request: Request, e: OverflowError):
+        # An id or count beyond the database's 64-bit integers (SQLite raises this on
+        # bind); the request is at fault, so name the parameter. Anything else is a bug.
+        for location, params in (("path", request.path_params), ("query", request.query_params)):
+            for name, value in params.items():
+                if _beyond_int64(value):
+                    return JSONResponse({"detail": f"{location}.{name}: {str(value)[:40]} is out of range "
+                                                   f"(at most {INT64_MAX})", "code": "invalid", "field": name,
+                                         "location": location}, status_code=422)
+        raise e
+
     @app.exception_handler(RefpathError)
     async def _refpath_error(_request: Request, e: RefpathError):
         # Bad user input found below the API (a malformed upload, an invalid dataset).
         return JSONResponse({"detail": str(e), "code": "invalid"}, status_code=422)
+
+
+INT64_MAX = 2**63 - 1
+
+
+def _beyond_int64(value) -> bool:
+    try:
+        return abs(int(str(value))) > INT64_MAX
+    except ValueError:
+        return False
+
+
+_HTTP_CODES = {400: "bad_request", 401: "unauthorized", 403: "forbidden", 404: "not_found",
+               405: "method_not_allowed", 409: "conflict", 413: "too_large", 415: "unsupported_media_type",
+               422: "invalid", 429: "too_many_requests"}
+
+
+def _where(loc: list[str]) -> tuple[str, str]:
+    """(location, field) of a validation error's loc, e.g. ["query", "limit"] -> ("query", "limit")."""
+    if not loc:
+        return "request", "request"
+    if loc[0] in ("query", "path", "header", "cookie", "body") and len(loc) > 1:
+        return loc[0], ".".join(loc[1:])
+    return loc[0], loc[0]

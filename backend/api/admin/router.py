@@ -34,6 +34,14 @@ def list_users(_: Admin, db: Db):
 
 @router.post("/admin/users", response_model=UserAdminOut, status_code=201)
 def add_user(body: UserIn, _: Admin, db: Db):
+    # each check on its own, so that the 422 names the field at fault
+    for field, check in (("username", auth.check_username), ("role", auth.check_role)):
+        try:
+            check(getattr(body, field))
+        except ValueError as e:
+            raise bad_request(str(e), field) from None  # the message starts with the field
+    if auth.get_user(db, body.username) is not None:
+        raise bad_request(f"username: user {body.username!r} exists already", "username")
     try:
         user = auth.create_user(db, body.username, body.role, body.password)
     except ValueError as e:

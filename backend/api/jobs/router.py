@@ -7,14 +7,14 @@ import asyncio
 import json
 
 import sqlalchemy as sa
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Query, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
 from ...db.models import JOB_FINAL_STATES, DatasetRow, Job, User
 from ...jobs import service
-from ...jobs.registry import all_kinds
+from ...jobs.registry import all_kinds, get_kind
 from ..deps import CurrentUser, Db, Supervisor
 from ..errors import ApiError, bad_request, conflict, forbidden, not_found
 from .schemas import JobIn, JobOut, KindOut
@@ -49,9 +49,9 @@ def kinds(user: CurrentUser):
 
 @router.get("", response_model=list[JobOut])
 def list_jobs(user: CurrentUser, db: Db, status: str | None = None, kind: str | None = None,
-              limit: int = 100, offset: int = 0):
+              limit: int = Query(100, ge=1, le=1000), offset: int = Query(0, ge=0, le=2**63 - 1)):
     """Newest first. Submitters and viewers see their own jobs only."""
-    q = sa.select(Job).order_by(Job.id.desc()).limit(min(limit, 1000)).offset(offset)
+    q = sa.select(Job).order_by(Job.id.desc()).limit(limit).offset(offset)
     if user.role not in ("admin", "supervisor"):
         q = q.where(Job.user_id == user.id)
     if status:
@@ -65,9 +65,13 @@ def list_jobs(user: CurrentUser, db: Db, status: str | None = None, kind: str | 
 def create_job(body: JobIn, request: Request, user: Supervisor, db: Db):
     """Queue a job (parameters are checked against the kind's schema, see /api/jobs/kinds)."""
     try:
+        get_kind(body.kind)
+    except ValueError as e:
+        raise bad_request(str(e), "kind") from None
+    try:
         job = service.create_job(db, body.kind, body.parameters, user_id=user.id)
     except ValueError as e:
-        raise bad_request(str(e), "parameters") from None
+        raise bad_request(f"parameters: {e}", "parameters") from None
     if request.app.state.executor is not None:
         request.app.state.executor.submit(job.id)
     return job

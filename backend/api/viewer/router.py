@@ -37,11 +37,14 @@ MAX_SCANS = 400  # one viewer's range; longer ranges make the browser crawl
 PASS_HEADERS = ("content-type", "content-encoding", "cache-control", "etag", "last-modified")
 
 
+DbId = Annotated[int, Field(ge=1, le=2**63 - 1)]  # ids beyond the database's integers: 422, not 500
+
+
 class ViewerIn(BaseModel):
-    trajectory_id: int
-    first: int = Field(ge=1, description="first scan, 1-based")
-    last: int = Field(ge=1, description="last scan, inclusive")
-    extra_trajectory_ids: list[int] = Field(default_factory=list, max_length=8,
+    trajectory_id: DbId
+    first: int = Field(ge=1, le=2**63 - 1, description="first scan, 1-based")
+    last: int = Field(ge=1, le=2**63 - 1, description="last scan, inclusive")
+    extra_trajectory_ids: list[DbId] = Field(default_factory=list, max_length=8,
                                             description="further trajectories drawn as lines")
 
 
@@ -85,9 +88,9 @@ def open_viewer(body: ViewerIn, request: Request, user: CurrentUser, db: Db):
     asking for the same view gets the running one back)."""
     traj, ds = datasets.get_trajectory(db, user, body.trajectory_id)
     if not body.first <= body.last <= ds.n_scans:
-        raise bad_request(f"scan range [{body.first}, {body.last}] outside 1..{ds.n_scans}", "last")
+        raise bad_request(f"first, last: scan range [{body.first}, {body.last}] outside 1..{ds.n_scans}", "last")
     if body.last - body.first + 1 > MAX_SCANS:
-        raise bad_request(f"at most {MAX_SCANS} scans per 3D view (asked for {body.last - body.first + 1})", "last")
+        raise bad_request(f"first, last: at most {MAX_SCANS} scans per 3D view (asked for {body.last - body.first + 1})", "last")
     reg = registry(request.app)
     key = ViewerKey(user.id, traj.id, body.first, body.last, tuple(sorted(set(body.extra_trajectory_ids))))
     running = reg.find(key)
@@ -102,7 +105,7 @@ def open_viewer(body: ViewerIn, request: Request, user: CurrentUser, db: Db):
             continue
         other, other_ds = datasets.get_trajectory(db, user, tid)
         if other_ds.id != ds.id:
-            raise bad_request(f"trajectory {tid} belongs to another dataset", "extra_trajectory_ids")
+            raise bad_request(f"extra_trajectory_ids: trajectory {tid} belongs to another dataset", "extra_trajectory_ids")
         paths[f"{other.method or other.kind} #{other.id}"] = _poses(store, ds, other)
     try:
         scans = store.read_dataset(ds.name, parts=["scans"])
@@ -111,7 +114,7 @@ def open_viewer(body: ViewerIn, request: Request, user: CurrentUser, db: Db):
     except DatasetError as e:
         raise not_found(f"scans of dataset {ds.name!r} ({e})") from None
     except ValueError as e:
-        raise bad_request(str(e), "first") from None
+        raise bad_request(f"first: {e}", "first") from None
     return _out(reg.start(key, ds.name, data))
 
 
