@@ -60,10 +60,22 @@ export class ApiError extends Error {
     readonly status: number,
     message: string,
     readonly body: Record<string, unknown>,
+    /** seconds the server asks to wait (429 rate limit or quota, 503 time limit), from Retry-After */
+    readonly retryAfter: number | null = null,
   ) {
     super(message);
   }
 }
+
+// For answers without the API's JSON detail (e.g. a reverse proxy's own error page).
+const STATUS_TEXT: Record<number, string> = {
+  408: "the request took too long",
+  413: "the request is larger than the server accepts",
+  429: "too many requests",
+  502: "the server is not reachable",
+  503: "the server did not answer in time or is unavailable",
+  504: "the server did not answer in time",
+};
 
 export interface NumArray {
   data: Float32Array | Float64Array | Int32Array | Uint8Array;
@@ -76,15 +88,18 @@ export function setCsrf(token: string | null): void {
   csrf = token;
 }
 
-async function errorOf(r: Response): Promise<ApiError> {
+export async function errorOf(r: Response): Promise<ApiError> {
   let body: Record<string, unknown> = {};
   try {
     body = (await r.json()) as Record<string, unknown>;
   } catch {
     /* not JSON */
   }
-  const detail = typeof body.detail === "string" ? body.detail : `${r.status} ${r.statusText}`;
-  return new ApiError(r.status, detail, body);
+  const wait = Number.parseInt(r.headers.get("Retry-After") ?? "", 10);
+  const retryAfter = Number.isFinite(wait) ? wait : null;
+  let detail = typeof body.detail === "string" ? body.detail : `${r.status} ${STATUS_TEXT[r.status] ?? r.statusText}`;
+  if (retryAfter !== null && !/try again|next slot/.test(detail)) detail += ` (try again in ${retryAfter} s)`;
+  return new ApiError(r.status, detail, body, retryAfter);
 }
 
 export async function request<T>(method: string, url: string, body?: unknown): Promise<T> {
