@@ -123,6 +123,13 @@ def run_job(job_id: int, db_url: str, data_dir: str) -> str:
             return job.status if job else "missing"
         job = db.get(service.Job, job_id)
         kind, params = job.kind, dict(job.parameters)
+    return run_claimed(job_id, attempt, kind, params, db_url, data_dir)
+
+
+def run_claimed(job_id: int, attempt: int, kind: str, params: dict, db_url: str, data_dir: str) -> str:
+    """Run attempt `attempt` of a job this process has claimed (the row is 'running' with
+    that attempt number) and write its outcome."""
+    sessions = session_factory(get_engine(db_url))
     ctx = JobContext(job_id, attempt, params, db_url, str(data_dir))
     stop = threading.Event()
     beat = threading.Thread(target=_heartbeat, args=(ctx, stop), daemon=True, name=f"heartbeat-{job_id}")

@@ -174,3 +174,30 @@ def test_hidden_dataset_shows_scores_only(world, tmp_path):
     assert np.allclose(np.frombuffer(r.content, "<f8").reshape(N, 7)[:, 1:], ref.poses)
     assert c.get("/api/datasets/loop/truth.bin", headers=sup).status_code == 200
     assert c.get("/api/datasets/loop/map.bin", headers=s).headers["x-array-shape"] == "2,4"
+
+
+def test_small_submission_scored_in_the_request_large_one_on_the_cluster(world, tmp_path, monkeypatch):
+    """Up to INLINE_SCORE_MAX_POSES the upload's response carries the score (its job row
+    was claimed and run by the server process, attempt 1); above it the row is queued for
+    the cluster and scored there, with the same numbers."""
+    import os
+
+    from backend.api.submissions import service
+
+    c, h, _ref_id, ref = world
+    data = _tum(ref, tmp_path)
+    r = _submit(c, h["submitter"], data, method="inline")
+    assert r.status_code == 201, r.text
+    sub = r.json()
+    assert sub["status"] == "scored" and sub["score"]["scores"]["rms_pos"] < 1e-3, sub
+    job = c.get(f"/api/jobs/{sub['job_id']}", headers=h["admin"]).json()
+    assert (job["status"], job["attempts"], job["kind"]) == ("succeeded", 1, "score")
+    assert job["worker"].endswith(f"pid {os.getpid()}")  # this (the server's) process
+
+    monkeypatch.setattr(service, "INLINE_SCORE_MAX_POSES", N - 1)
+    r = _submit(c, h["submitter"], data, method="on-cluster")
+    assert r.status_code == 201 and r.json()["status"] == "received", r.text
+    done = _scored(c, h["submitter"], r.json()["id"])
+    assert done["status"] == "scored" and done["score"]["scores"] == sub["score"]["scores"]
+    job = c.get(f"/api/jobs/{done['job_id']}", headers=h["admin"]).json()
+    assert job["status"] == "succeeded" and not job["worker"].endswith(f"pid {os.getpid()}")

@@ -157,3 +157,28 @@ def test_concurrent_writers_one_wins(run, server_settings):
         eng.dispose()
     hist = c.get(f"/api/annotations/{a['id']}/history", headers=h["ann"]).json()
     assert [e["type"] for e in hist] == ["create", "update"]
+
+
+def test_write_responses_tell_the_same_undo_redo_state_as_the_replay(run):
+    """A write's response reports can_undo/can_redo without replaying the events (it knows
+    what the write did); after every step it must equal what a fresh GET replays."""
+    c, h, traj = run
+    a = c.post("/api/datasets/campus-mini/annotations", headers=h["ann"],
+               json={"trajectory_id": traj, "ranges": [R(1, 10)]}).json()
+    url = f"/api/annotations/{a['id']}"
+    steps = [("put", [R(1, 20)]), ("put", [R(1, 30)]), ("undo", None), ("put", [R(2, 3)]), ("undo", None),
+             ("undo", None), ("redo", None), ("undo", None), ("redo", None), ("redo", None), ("put", [R(7, 9)])]
+    version, seen = 1, []
+    for action, ranges in steps:
+        if action == "put":
+            r = c.put(url, headers=h["ann"], json={"version": version, "ranges": ranges})
+        else:
+            r = c.post(f"{url}/{action}", headers=h["ann"], json={"version": version})
+        assert r.status_code == 200, (action, version, r.text)
+        out = r.json()
+        version = out["version"]
+        got = c.get(url, headers=h["viewer"]).json()
+        assert (out["can_undo"], out["can_redo"]) == (got["can_undo"], got["can_redo"]), (action, version)
+        assert out["ranges"] == got["ranges"]
+        seen.append((out["can_undo"], out["can_redo"]))
+    assert {(True, True), (True, False), (False, True)} <= set(seen)  # every state was exercised

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import httpx
+import pytest
 from server_fixtures import *
 from typer.testing import CliRunner
 
@@ -96,3 +97,70 @@ def test_frontend_dist_served_at_root(server_settings, tmp_path):
         r = c.get("/")
         assert r.status_code == 200 and "refpath ui" in r.text
         assert c.get("/api/health").status_code == 200
+
+
+def _wait_up(proc, base: str, timeout: float = 120):
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            r = httpx.get(f"{base}/api/health", timeout=5)
+            if r.json()["scheduler"]["ok"]:
+                return r
+        except (httpx.TransportError, KeyError, ValueError):
+            pass
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.terminate()
+            raise AssertionError(f"serve did not come up: {proc.communicate(timeout=30)[1].decode()[-3000:]}")
+        time.sleep(0.3)
+
+
+@pytest.mark.slow
+def test_serve_with_several_workers_keeps_the_jobs_in_one_process(store_dir, monkeypatch):
+    """`--workers 2`: two API processes on one port; the Dask cluster (its worker
+    processes) belongs to the parent alone, a job posted to any API process runs there,
+    and stopping the parent stops all."""
+    import psutil
+    from argon2 import PasswordHasher
+
+    from backend.api.auth import service
+
+    monkeypatch.setattr(service, "_hasher", PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1))
+    code, out, _ = _run("user", "add", "root", "--role", "admin", "--no-password", "--json")
+    assert code == 0, out
+    code, out, _ = _run("user", "token", "root", "--json")
+    h = {"Authorization": f"Bearer {json.loads(out)['token']}"}
+
+    port = _free_port()
+    base = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "REFPATH_DATA_DIR": str(store_dir), "REFPATH_N_WORKERS": "1"}
+    proc = subprocess.Popen([str(Path(sys.executable).parent / "refpath"), "serve", "--port", str(port),
+                             "--workers", "2", "--log-level", "warning"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    parent = psutil.Process(proc.pid)
+    try:
+        _wait_up(proc, base)
+        children = [p for p in parent.children() if "resource_tracker" not in " ".join(p.cmdline())]
+        api = [p for p in children if _listens_on(p, port)]  # uvicorn's workers share the socket
+        dask = [p for p in children if p not in api]
+        assert len(api) == 2 and len(dask) == 1, [(p.pid, p.cmdline()) for p in children]
+        assert all(not p.children() for p in api)  # no cluster of their own
+        for _ in range(6):  # answered by either process: all see the parent's scheduler
+            assert httpx.get(f"{base}/api/health", timeout=10).json()["scheduler"]["ok"]
+
+        with httpx.Client(base_url=base, headers=h, timeout=30) as c:
+            job = c.post("/api/jobs", json={"kind": "selftest", "parameters": {}}).json()
+            deadline = time.monotonic() + 60
+            while (j := c.get(f"/api/jobs/{job['id']}").json())["status"] not in ("succeeded", "failed"):
+                assert time.monotonic() < deadline, j
+                time.sleep(0.2)
+            assert j["status"] == "succeeded" and j["result"]["pid"] == dask[0].pid, j
+    finally:
+        everything = [parent, *parent.children(recursive=True)]
+        proc.terminate()
+        proc.wait(60)
+    _gone, alive = psutil.wait_procs(everything, timeout=30)
+    assert not alive, [p.pid for p in alive]
+
+
+def _listens_on(p, port: int) -> bool:
+    return any(c.status == "LISTEN" and c.laddr.port == port for c in p.net_connections(kind="tcp"))

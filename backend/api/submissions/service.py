@@ -6,8 +6,10 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from ...db.models import DatasetRow, Score, Submission, TrajectoryRow, User
+from ...db.base import utcnow
+from ...db.models import DatasetRow, Job, Score, Submission, TrajectoryRow, User
 from ...jobs import service as jobs
+from ...jobs.registry import check_parameters
 from ...jobs.results import save_trajectory
 from ..errors import bad_request
 from . import quota
@@ -51,20 +53,31 @@ def submit(db: Session, store, executor, user: User, ds: DatasetRow, method: str
     sub.trajectory_id = t.id
     sub.artifact_path = t.artifact_path
     db.commit()
-    job = jobs.create_job(db, "score", {"submission_id": sub.id}, user_id=user.id)
+    inline = executor is not None and db_url is not None and data_dir is not None \
+        and len(traj) <= INLINE_SCORE_MAX_POSES
+    if not inline:
+        job = jobs.create_job(db, "score", {"submission_id": sub.id}, user_id=user.id)
+        sub.job_id = job.id
+        db.commit()
+        if executor is not None:
+            executor.submit(job.id)
+        return sub
+    from ...jobs.runner import run_claimed, worker_name
+
+    # The job row is written already claimed by this process (attempt 1, running), in the
+    # submission's transaction: no watchdog sees it queued and hands it to the cluster as
+    # well. If the server dies meanwhile, recovery on restart re-queues it like any job.
+    now = utcnow()
+    params = check_parameters("score", {"submission_id": sub.id})
+    job = Job(kind="score", parameters=params, user_id=user.id, status="running", attempts=1, started_at=now,
+              heartbeat_at=now, worker=worker_name(), progress=0.0, message="started",
+              max_attempts=jobs.DEFAULT_MAX_ATTEMPTS)
+    db.add(job)
+    db.flush()
     sub.job_id = job.id
     db.commit()
-    if executor is None:
-        return sub
-    if db_url is not None and data_dir is not None and len(traj) <= INLINE_SCORE_MAX_POSES:
-        from ...jobs.runner import run_job
-
-        # The job row records the run as any other (attempts, worker = this process,
-        # timings); if the server dies meanwhile, recovery on restart re-queues it.
-        run_job(job.id, db_url, data_dir)
-        db.refresh(sub)
-    else:
-        executor.submit(job.id)
+    run_claimed(job.id, 1, "score", params, db_url, data_dir)
+    db.refresh(sub)
     return sub
 
 
