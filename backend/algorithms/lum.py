@@ -69,15 +69,10 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return S
 
 
-def edge_estimate(a: np.ndarray, b: np.ndarray, centre: np.ndarray, min_sigma: float = 1e-3):
-    """D̄, information matrix C^-1 and rmse from paired global points a (scan j), b (scan k).
-
-    Accumulates M^T M and M^T Z in closed form (no (3m, 6) matrix is formed).
-    """
-    m = 0.5 * (a + b) - centre  # linearise about the pair's midpoint
-    Z = b - a
+def _point_system(m: np.ndarray, Z: np.ndarray):
+    """(n, M^T M, M^T Z) of the point-to-point model Z_i = M_i D, M_i = [I | -[m_i]x], in closed form."""
     n = len(m)
-    # M_i = [I | -[m_i]x]; M^T M = [[n I, -[sum m]x], [[sum m]x, sum(|m|^2 I - m m^T)]]
+    # M^T M = [[n I, -[sum m]x], [[sum m]x, sum(|m|^2 I - m m^T)]]
     sm = m.sum(axis=0)
     S = _skew(sm[None])[0]
     mm = m.T @ m
@@ -88,6 +83,17 @@ def edge_estimate(a: np.ndarray, b: np.ndarray, centre: np.ndarray, min_sigma: f
     A[3:, 3:] = np.trace(mm) * np.eye(3) - mm
     # M^T Z = [sum Z, sum m x Z]  ((-[m]x)^T Z = [m]x Z = m x Z)
     g = np.concatenate([Z.sum(axis=0), np.cross(m, Z).sum(axis=0)])
+    return n, A, g
+
+
+def edge_estimate(a: np.ndarray, b: np.ndarray, centre: np.ndarray, min_sigma: float = 1e-3):
+    """D̄, information matrix C^-1 and rmse from paired global points a (scan j), b (scan k).
+
+    Accumulates M^T M and M^T Z in closed form (no (3m, 6) matrix is formed).
+    """
+    m = 0.5 * (a + b) - centre  # linearise about the pair's midpoint
+    Z = b - a
+    n, A, g = _point_system(m, Z)
     dbar = np.linalg.solve(A, g)
     # residual sum of squares |Z - M dbar|^2, with M dbar = t + w x m
     r = Z - (dbar[:3] + np.cross(dbar[3:], m))
@@ -159,8 +165,11 @@ def apply_delta(T: np.ndarray, delta: np.ndarray, centre: np.ndarray) -> np.ndar
 
 
 def correspondences(Tj: np.ndarray, Tk: np.ndarray, tree_j: cKDTree, pts_k: np.ndarray,
-                    max_dist: float) -> tuple[np.ndarray, np.ndarray]:
-    """Closest-point pairs of scan k's points in scan j's tree; both in the global frame."""
+                    max_dist: float, normals_j: np.ndarray | None = None):
+    """Closest-point pairs of scan k's points in scan j's tree; both in the global frame.
+
+    With `normals_j` (scan j's model normals, own frame) also the normals of the paired
+    points of j, rotated into the global frame: (a, b, n)."""
     Tjk = np.linalg.solve(Tj, Tk)  # k's frame -> j's frame
     q = pts_k @ Tjk[:3, :3].T + Tjk[:3, 3]
     d, idx = tree_j.query(q, k=1, distance_upper_bound=max_dist, workers=1)
@@ -168,13 +177,43 @@ def correspondences(Tj: np.ndarray, Tk: np.ndarray, tree_j: cKDTree, pts_k: np.n
     aj = tree_j.data[idx[ok]]
     a = aj @ Tj[:3, :3].T + Tj[:3, 3]
     b = q[ok] @ Tj[:3, :3].T + Tj[:3, 3]
-    return a, b
+    if normals_j is None:
+        return a, b
+    return a, b, normals_j[idx[ok]] @ Tj[:3, :3].T
+
+
+def edge_estimate_plane(a: np.ndarray, b: np.ndarray, nrm: np.ndarray, centre: np.ndarray,
+                        min_sigma: float = 1e-3, point_weight: float = 1e-2):
+    """The point-to-plane form of `edge_estimate`: only the offset along a's normal counts.
+
+    Point pairs on a scanner's sampling pattern (rings on the ground, 2D beams at grazing
+    angles) are not the same surface point, and point-to-point pairs pull the relative pose
+    towards zero motion (docs/benchmarks-slam.md); along the normal the offset is unbiased.
+    Residual r_i = n_i.(Z_i - M_i D) with J_i = [n_i, m_i x n_i]. The directions the planes
+    leave free (z, roll, pitch of a 2D scan; the axis of a corridor) are held by the
+    point-to-point system with weight `point_weight`, so the information stays full rank.
+    """
+    m = 0.5 * (a + b) - centre
+    Z = b - a
+    J = np.hstack([nrm, np.cross(m, nrm)])  # (n, 6)
+    z = np.einsum("ij,ij->i", nrm, Z)
+    A = J.T @ J
+    g = J.T @ z
+    _, Ap, gp = _point_system(m, Z)
+    At, gt = A + point_weight * Ap, g + point_weight * gp
+    dbar = np.linalg.solve(At, gt)
+    r = z - J @ dbar
+    rp = Z - (dbar[:3] + np.cross(dbar[3:], m))
+    ss = float(r @ r) + point_weight * float(np.einsum("ij,ij->", rp, rp))
+    s2 = max(ss / max(len(m) - 6, 1), min_sigma ** 2)
+    return dbar, At / s2, float(np.sqrt(np.mean(np.einsum("ij,ij->i", Z, Z))))
 
 
 def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[np.ndarray],
           trees: Sequence[cKDTree], max_dist: float = 0.5, max_iter: int = 20, tol: float = 1e-4,
           fixed: int = 0, min_pairs: int = 30, threads: int | None = None,
-          keep_edges: set | None = None, min_sigma: float = 1e-3, max_dist_start: float | None = None) -> LumResult:
+          keep_edges: set | None = None, min_sigma: float = 1e-3, max_dist_start: float | None = None,
+          normals: Sequence[np.ndarray | None] | None = None) -> LumResult:
     """Relax the poses (n, 4, 4) over the graph `edges` (pairs (j, k), j != k).
 
     `points[k]` are scan k's (reduced) points in its own frame, `trees[j]` a cKDTree
@@ -183,7 +222,8 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
     edges: then it keeps the current relative pose with a weak information, so the graph
     stays connected). `max_dist_start` > max_dist: the pairing distance shrinks from it
     to max_dist over the first half of the iterations, so a loop that closes with a gap
-    larger than max_dist still finds its pairs.
+    larger than max_dist still finds its pairs. `normals[j]`: scan j's model normals (own
+    frame) for point-to-plane edges (`edge_estimate_plane`); None: the paper's point pairs.
     """
     T = np.array(poses, dtype=np.float64)
     n = len(T)
@@ -201,10 +241,15 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
 
             def one(e, T=T, centre=centre, dl=dl):
                 j, k = e
-                a, b = correspondences(T[j], T[k], trees[j], points[k], dl)
+                nj = None if normals is None else normals[j]
+                c = correspondences(T[j], T[k], trees[j], points[k], dl, nj)
+                a, b = c[0], c[1]
                 if len(a) < min_pairs:
                     return None if e not in keep_edges else EdgeEstimate(j, k, np.zeros(6), np.eye(6) * 1e-2, len(a), np.inf)
-                dbar, info, rmse = edge_estimate(a, b, centre, min_sigma)
+                if nj is None:
+                    dbar, info, rmse = edge_estimate(a, b, centre, min_sigma)
+                else:
+                    dbar, info, rmse = edge_estimate_plane(a, b, c[2], centre, min_sigma)
                 return EdgeEstimate(j, k, dbar, info, len(a), rmse)
 
             ests = list(pool.map(one, edges))

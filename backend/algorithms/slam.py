@@ -62,6 +62,7 @@ class SlamConfig:
     lum_max_iter: int = 10
     lum_tol: float = 1e-4
     lum_min_pairs: int = 30
+    lum_method: str = "auto"  # LUM edges: "point" (Borrmann et al.), "plane", or "auto" = ICP's method
     min_pairs: int = 20  # below this ICP is not trusted: keep the odometry prediction
     min_move: float = 0.0  # a scan becomes a graph node after this much motion (m) ...
     min_turn: float = 0.0  # ... or turn (rad) from the last node; 0/0 = every scan (paper)
@@ -235,7 +236,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         model_pts.append(mp)
         tree = build_tree(mp) if (not metascan or use_lum or cfg.method == "plane") else None
         model_trees.append(tree)
-        nrm = estimate_normals(mp, tree=tree) if cfg.method == "plane" else None
+        need_nrm = cfg.method == "plane" or (use_lum and _lum_method(cfg) == "plane")
+        nrm = estimate_normals(mp, tree=tree) if need_nrm else None
         model_normals.append(nrm)
         if use_lum:
             lp = voxel_reduce(scans[i], cfg.lum_voxel)
@@ -252,7 +254,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
 
     def relax_now(step: int):
         nonlocal T
-        Tn = _relax(T[nodes], edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes)
+        Tn = _relax(T[nodes], edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes,
+                    model_normals)
         T[nodes] = Tn
         for s_, (k_, rel) in attached.items():
             T[s_] = Tn[k_] @ rel
@@ -338,12 +341,20 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         config=cfg.to_json(), nodes=node_arr)
 
 
-def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes):
+def _lum_method(cfg: SlamConfig) -> str:
+    m = cfg.method if cfg.lum_method == "auto" else cfg.lum_method
+    if m not in ("point", "plane"):
+        raise ValueError(f"lum_method: {cfg.lum_method!r}, expected 'auto', 'point' or 'plane'")
+    return m
+
+
+def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes, model_normals):
     """LUM over all nodes so far; records the relaxation and the moved node poses."""
     t0 = time.perf_counter()
     r = lum.relax(Tn, edges, lum_pts, model_trees, max_dist=cfg.lum_max_dist, max_iter=cfg.lum_max_iter,
                   tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges,
-                  max_dist_start=cfg.lum_max_dist_start)
+                  max_dist_start=cfg.lum_max_dist_start,
+                  normals=model_normals if _lum_method(cfg) == "plane" else None)
     relaxations.append({"step": int(step), "nodes": len(Tn), "edges": len(edges), "edges_used": r.edges_used,
                         "iterations": r.iterations, "converged": r.converged, "changes": r.changes,
                         "seconds": time.perf_counter() - t0, "solve_seconds": r.solve_seconds,

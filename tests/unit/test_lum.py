@@ -67,3 +67,30 @@ def test_relax_closes_a_perturbed_loop(loop):
     assert np.allclose(r.poses[0], T[0])  # the fixed pose
     assert after < 0.05 < before, (before, after)
     assert r.iterations >= 2 and r.changes[-1] < r.changes[0]
+
+
+def test_plane_edge_is_unbiased_where_point_pairs_are_not():
+    """Two scans of the same ground plane and wall, sampled on the same sensor-fixed grid:
+    a point of one scan is not the same surface point as its closest point of the other, so
+    point pairs pull the motion along the plane towards zero; the point-to-plane edge does
+    not, and its information stays full rank (the plane leaves directions free)."""
+    rng = np.random.default_rng(3)
+    grid = np.stack(np.meshgrid(np.arange(-10, 10, 0.5), np.arange(-10, 10, 0.5)), -1).reshape(-1, 2)
+    ground = np.c_[grid, np.zeros(len(grid))]
+    wall = np.c_[grid[:, 0], np.full(len(grid), 8.0), grid[:, 1] + 10]  # plane y = 8
+    wall2 = np.c_[np.full(len(grid), 9.0), grid[:, 0], grid[:, 1] + 10]  # plane x = 9
+    scan = np.vstack([ground, wall, wall2]) + rng.normal(0, 0.002, (3 * len(grid), 3))
+    c = np.zeros(3)
+    d = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])  # the true motion: 0.1 m along x (in both planes y=8, z=0)
+    # b: the same sensor-fixed sample pattern, taken after the motion (points slid along the planes)
+    b = scan.copy()
+    b[:, 0] += np.where(np.abs(scan[:, 0] - 9.0) < 0.01, d[0], 0.0)  # only the x = 9 wall moves with x
+    n = np.zeros_like(scan)
+    n[:len(grid), 2] = 1
+    n[len(grid):2 * len(grid), 1] = 1
+    n[2 * len(grid):, 0] = 1
+    dp, _, _ = lum.edge_estimate(scan, b, c)
+    dq, info, _ = lum.edge_estimate_plane(scan, b, n, c)
+    assert abs(dp[0] - d[0]) > 0.05  # point pairs: mostly "no motion"
+    np.testing.assert_allclose(dq, d, atol=5e-3)
+    assert np.all(np.linalg.eigvalsh(info) > 0)

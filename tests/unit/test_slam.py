@@ -90,3 +90,19 @@ def test_loop_detection_3d_misses_what_2d_finds():
 def test_unknown_strategy_is_refused():
     with pytest.raises(ValueError, match="strategy"):
         slam.run_strategy([np.zeros((5, 3))], np.zeros((1, 6)), "magic")
+
+
+def test_point_to_plane_lum_closes_the_loop_too(run):
+    """With point-to-plane ICP, LUM's edges are point-to-plane as well (lum_method 'auto'), or
+    the paper's point pairs when asked."""
+    P, O, scans, res = run
+    errs = {}
+    for lm in ("auto", "point"):
+        cfg = slam.SlamConfig(loop_min_gap=8, lum_voxel=0.25, method="plane", lum_method=lm)
+        r = slam.run_strategy(scans, O, "pairwise-lum", cfg)
+        assert r.relaxations and r.relaxations[0]["edges_used"] > len(P) - 1
+        errs[lm] = _pos_err(P, r.poses).max()
+    assert errs["auto"] < 0.1 and errs["point"] < 0.1, errs
+    assert errs["auto"] != errs["point"]  # a different edge model was used
+    with pytest.raises(ValueError, match="lum_method"):
+        slam.run_strategy(scans[:3], O[:3], "pairwise-lum", slam.SlamConfig(lum_method="line"))
