@@ -131,10 +131,11 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     from .results.router import router as results_router
     from .submissions.router import router as submissions_router
     from .supervision.router import router as supervision_router
+    from .supervision.stream import router as supervision_stream_router
     from .viewer.router import router as viewer_router
 
     for r in (admin_router, auth_router, datasets_router, jobs_router, supervision_router, submissions_router,
-              results_router, viewer_router):
+              results_router, viewer_router, supervision_stream_router):
         app.include_router(r)
     dist = config.frontend_dist
     if dist is not None and (dist / "index.html").is_file():

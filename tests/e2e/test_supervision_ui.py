@@ -101,10 +101,20 @@ def test_supervisors_mark_submit_and_agree(server, browser, artifacts):
     bob.click("[data-testid=submit]")
     bob.wait_for_selector("[data-testid=my-state]:has-text('submitted')")
 
-    # Both see the consensus (48-49 are contested 1:1, so not valid): 120 - 13 valid.
+    # Both see the consensus (48-49 are contested 1:1, so not valid): 120 - 13 valid, pushed
+    # to them by server-sent events.
     for page in (ann, bob):
+        assert page.evaluate("window.__refpath.live") == "sse"
         page.wait_for_selector("[data-testid=consensus]:has-text('107 of 120 scans valid, from 2 annotation')",
                                timeout=10_000)
+    # Where the event stream is refused (an old server, a proxy), the workspace polls instead.
+    ctx_c = browser.new_context(viewport=VIEW)
+    ctx_c.route("**/annotations/stream*", lambda route: route.fulfill(status=404, body="{}"))
+    carl = ctx_c.new_page()
+    login(carl, server, "ann", DS, "#scan=40")
+    carl.wait_for_function("window.__refpath && window.__refpath.live === 'polling'", timeout=30_000)
+    carl.wait_for_selector("[data-testid=consensus]:has-text('107 of 120 scans valid')", timeout=10_000)
+    ctx_c.close()
     ann.wait_for_selector("[data-testid=consensus]:has-text('contested: 48–49')")
     ann.keyboard.press("?")
     ann.wait_for_selector("[data-testid=help]:has-text('undo / redo')")

@@ -1,7 +1,8 @@
 // The supervision workspace: map with the reference (MCL) path, the current scan's
 // virtual 2D scan coloured by distance to the nearest wall, particles and covariance;
 // the timeline with signal and range tracks; marking with mouse and keyboard; my
-// annotation saved with optimistic locking; everyone's ranges and the consensus polled.
+// annotation saved with optimistic locking; everyone's ranges and the consensus pushed
+// by server-sent events (polled where those fail).
 import {
   type Annotation,
   ApiError,
@@ -36,10 +37,11 @@ import { type Label, type ScanRange, applyRange, normalise, setComment } from ".
 import { AnnotationSession, EDITABLE } from "../session";
 import { type RangeTrack, type Signal, TimelineView } from "../timelineView";
 import { type ViewerInfo, viewerRange, viewerRequest } from "../viewer3d";
+import { LiveFeed, type Snapshot, browserDeps } from "../live";
 
 declare global {
   interface Window {
-    __refpath?: { firstFrameMs?: number; steps: number[]; renders: number[]; ready: boolean; scan: number; frames: () => number };
+    __refpath?: { firstFrameMs?: number; steps: number[]; renders: number[]; ready: boolean; scan: number; frames: () => number; live?: string };
   }
 }
 
@@ -662,35 +664,46 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     }
   }
 
-  // ---------- polling ----------
-  async function poll(): Promise<void> {
-    if (!ref) return;
+  // ---------- live updates (server-sent events, else polling) ----------
+  async function fetchSnapshot(): Promise<Snapshot> {
     try {
       const [anns, cons] = await Promise.all([
-        get<Annotation[]>(`/api/datasets/${enc}/annotations?trajectory_id=${ref.id}`),
-        getOrNull<Consensus>(`/api/datasets/${enc}/consensus?trajectory_id=${ref.id}&include_submitted=true&per_scan=true`),
+        get<Annotation[]>(`/api/datasets/${enc}/annotations?trajectory_id=${ref!.id}`),
+        getOrNull<Consensus>(`/api/datasets/${enc}/consensus?trajectory_id=${ref!.id}&include_submitted=true&per_scan=true`),
       ]);
-      for (const a of anns) {
-        const before = versions.get(a.id);
-        if (before !== undefined && before !== a.version && a.user_id !== user.id) toast(`${a.username} changed their ranges (${a.state})`);
-        versions.set(a.id, a.version);
-        if (a.user_id === user.id && session.annotation && a.id === session.annotation.id && a.version > session.annotation.version && !session.pending)
-          externalVersion = a.version;
-      }
-      annotations = anns;
-      consensus = cons;
-      refreshTracks();
-      renderSide();
+      return { annotations: anns, consensus: cons };
     } catch (e) {
       if (e instanceof ApiError && e.status === 401) location.reload();
+      throw e;
     }
   }
-  void poll();
-  window.setInterval(() => void poll(), 2000);
+  function applySnapshot(snap: Snapshot): void {
+    const anns = snap.annotations;
+    for (const a of anns) {
+      const before = versions.get(a.id);
+      if (before !== undefined && before !== a.version && a.user_id !== user.id) toast(`${a.username} changed their ranges (${a.state})`);
+      versions.set(a.id, a.version);
+      if (a.user_id === user.id && session.annotation && a.id === session.annotation.id && a.version > session.annotation.version && !session.pending)
+        externalVersion = a.version;
+    }
+    annotations = anns;
+    consensus = snap.consensus;
+    refreshTracks();
+    renderSide();
+  }
+  const live = ref
+    ? new LiveFeed(`/api/datasets/${enc}/annotations/stream?trajectory_id=${ref.id}`, browserDeps(fetchSnapshot), applySnapshot)
+    : null;
+  async function poll(): Promise<void> {
+    await live?.refresh().catch(() => {});
+  }
+  window.addEventListener("pagehide", () => live?.stop());
+  if (window.__refpath) Object.defineProperty(window.__refpath, "live", { get: () => live?.mode ?? "none", configurable: true });
 
   renderSide();
   refreshTracks();
   await draw();
+  live?.start(); // after the first frame: the stream must not queue ahead of the frame's arrays
   // After the first frame: the other paths, and the signals that need the odometry.
   void later.then(([odoArr, gyroArr, truthArr, others]) => {
     streamPath("odometry", odoArr, [120, 120, 120]);
