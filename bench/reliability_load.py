@@ -218,7 +218,8 @@ def main() -> int:
         "final_state_not_last_acknowledged": final_mismatch,
     })
     ok = (check["lost"] == 0 and not check["chain_broken"] and not check["replay_mismatch"]
-          and not final_mismatch and not errors and not sub_bad and len(scored) > 0 and len(acked) > 0)
+          and not final_mismatch and not errors and not sub_bad and len(acked) > 0
+          and (len(scored) > 0 or args.submitters == 0))
     out["verdict"] = "PASS" if ok else "FAIL"
     print(json.dumps(out, indent=2, default=str))
     return 0 if ok else 1
