@@ -13,6 +13,7 @@ import secrets
 from collections.abc import AsyncIterator, Iterator
 from typing import Annotated
 
+import sqlalchemy as sa
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
 
@@ -48,8 +49,16 @@ async def _db_slot(request: Request) -> AsyncIterator[None]:
     if gate is None:
         yield
         return
-    async with gate:
+    # As long as the pool itself would wait: then 503 (long event streams hold their slot).
+    timeout = getattr(request.app.state.engine.pool, "_timeout", 30.0)
+    try:
+        await asyncio.wait_for(gate.acquire(), timeout)
+    except TimeoutError:
+        raise sa.exc.TimeoutError(f"no free database connection within {timeout} s") from None
+    try:
         yield
+    finally:
+        gate.release()
 
 
 def get_db(request: Request, _slot: Annotated[None, Depends(_db_slot)]) -> Iterator[Session]:

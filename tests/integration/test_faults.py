@@ -323,3 +323,38 @@ def test_more_requests_than_connections_do_not_deadlock_the_pool(client, server_
         small.dispose()
     assert codes == [200] * 60, {c: codes.count(c) for c in set(codes)}
     assert took < 5  # the pool's timeout: nobody waited it out
+
+
+def test_waiting_for_a_connection_ends_in_503_not_a_hang(client, server_settings, tokens):
+    """Every connection taken (e.g. by long event streams): a request waits as long as the
+    pool would, then gets 503 'no free database connection'."""
+    import asyncio
+
+    import httpx
+
+    from backend.api.deps import _db_gate
+    from backend.db import session_factory
+
+    app = client.app
+    small = create_engine(server_settings.effective_database_url, pool_size=1, max_overflow=0, pool_timeout=1)
+    old = app.state.engine, app.state.sessions, getattr(app.state, "db_gate", None)
+    app.state.engine, app.state.sessions, app.state.db_gate = small, session_factory(small), None
+
+    async def blocked():
+        gate = _db_gate(app)
+        await gate.acquire()  # what a long-lived request holds
+        try:
+            async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://t") as c:
+                return await c.get("/api/datasets", headers=bearer(tokens["supervisor"]))
+        finally:
+            gate.release()
+
+    try:
+        t0 = time.monotonic()
+        r = asyncio.run(blocked())
+        took = time.monotonic() - t0
+    finally:
+        app.state.engine, app.state.sessions, app.state.db_gate = old
+        small.dispose()
+    assert r.status_code == 503 and "no free database connection" in r.json()["detail"]
+    assert 0.9 < took < 10
