@@ -123,6 +123,24 @@ def _fmt_allowed(allowed) -> str:
     return str(s[0]) if len(s) == 1 else " or ".join(map(str, s))
 
 
+def iter_csv_records(path, text: str):
+    """(line number, stripped fields) of each CSV record of `text` (the file's content);
+    a record the csv module refuses (an over-long field, a stray quote) is a FormatError
+    naming the line instead of a bare csv.Error."""
+    import csv
+    import io
+
+    reader = csv.reader(io.StringIO(text))
+    while True:
+        try:
+            rec = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as e:
+            raise FormatError(path, f"unreadable CSV record ({e})", line=reader.line_num) from None
+        yield reader.line_num, [t.strip() for t in rec]
+
+
 def data_line_numbers(path, comments="#", skip_lines=0) -> np.ndarray:
     """1-based file line numbers of the data rows (for errors found after parsing)."""
     return np.array([no for no, _ in iter_data_lines(path, comments, skip_lines)], dtype=np.int64)

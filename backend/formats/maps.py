@@ -11,8 +11,6 @@ elsewhere into the UTM zone of the map centre with the rounded centre as offset.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import math
 import os
@@ -27,7 +25,7 @@ import numpy as np
 
 from ..dataset import PAPER_CRS, PAPER_OFFSET, ReferenceMap
 from ..errors import FormatError
-from ._textio import write_text_atomic
+from ._textio import iter_csv_records, write_text_atomic
 
 MAP_FORMATS = ("osm", "geojson", "dxf", "segments", "csv")
 WGS84 = "EPSG:4326"
@@ -508,6 +506,8 @@ def _read_geojson(path: Path, crs, offset) -> MapFile:
         doc = json.loads(text)
     except json.JSONDecodeError as e:
         raise FormatError(path, f"invalid JSON: {e.msg} (column {e.colno})", line=e.lineno) from None
+    except (ValueError, RecursionError) as e:  # a 10^6-digit number, arrays nested 10^5 deep
+        raise FormatError(path, f"invalid JSON: {str(e)[:200]}") from None
     if not isinstance(doc, dict) or "type" not in doc:
         raise FormatError(path, "not a GeoJSON object (no 'type')", line=1)
     src = WGS84
@@ -761,8 +761,7 @@ def _read_csv(path: Path, crs, offset) -> MapFile:
     with open(path, encoding="utf-8", errors="replace", newline="") as f:
         text = f.read()
     rows, header = [], None
-    for lineno, rec in enumerate(csv.reader(io.StringIO(text)), 1):
-        tok = [t.strip() for t in rec]
+    for lineno, tok in iter_csv_records(path, text):
         if not tok or all(t == "" for t in tok) or tok[0].startswith("#"):
             continue
         if header is None and not rows and not _is_float(tok[0]):

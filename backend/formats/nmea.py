@@ -8,9 +8,7 @@ A line may start with a number before the `$`: a logger's receive time, used ins
 
 from __future__ import annotations
 
-import csv
 import datetime as dt
-import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError
-from ._textio import write_text_atomic
+from ._textio import iter_csv_records, write_text_atomic
 from .carmen import read_lines
 
 
@@ -285,8 +283,7 @@ def read_gps_csv(path) -> NmeaFixes:
     text = path.read_text(encoding="utf-8", errors="replace")
     cols, rows = None, []
     width = None
-    for lineno, rec in enumerate(csv.reader(io.StringIO(text)), 1):
-        tok = [x.strip() for x in rec]
+    for lineno, tok in iter_csv_records(path, text):
         if not tok or all(x == "" for x in tok) or tok[0].startswith("#"):
             continue
         if cols is None and not rows and not _isfloat(tok[0]):

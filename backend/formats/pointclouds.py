@@ -36,6 +36,8 @@ RTS_INVALID = 0x10  # rts type flag bit of points without a valid measurement
 RTS_ODOMETRY_NAME = "odometry_0_sync_interpol.dat"
 # Coordinates larger than this (m) lose float32 precision below ~1 cm: subtract an offset.
 OFFSET_THRESHOLD = 1e5
+MAX_COORDINATE_M = 1e9  # |coordinate| beyond this is a broken file (Earth's radius is 6.4e6 m)
+FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 _UOS_HEADER = re.compile(r"^\s*\d+\s*x\s*\d+\s*$", re.IGNORECASE)
 _RTS_NAME = re.compile(r"^scan3d_\d+_\d+\.3d$", re.IGNORECASE)
@@ -73,13 +75,33 @@ class PointCloud:
         return p if self.offset is None else p + self.offset
 
 
-def _cloud(points64, intensity, fmt, pose=None, meta=None) -> PointCloud:
-    """Build a PointCloud from float64 points, moving large coordinates to an offset."""
+def _cloud(points64, intensity, fmt, pose=None, meta=None, path=None, lines=None) -> PointCloud:
+    """Build a PointCloud from float64 points, moving large coordinates to an offset.
+
+    With `path`: absurd values (see _check_magnitudes) are a FormatError naming the file
+    and, with `lines` (a callable giving each point's line number), the line."""
+    if path is not None:
+        _check_magnitudes(path, points64, intensity, lines)
     offset = None
     if len(points64) and np.abs(points64).max() > OFFSET_THRESHOLD:
         offset = np.floor(points64.min(axis=0))
         points64 = points64 - offset
     return PointCloud(points64, intensity, pose, fmt, offset, meta or {})
+
+
+def _check_magnitudes(path, points64, intensity, lines) -> None:
+    # float32 storage would turn 1e300 into inf silently; no scene is 10^9 m across.
+    big = np.abs(np.asarray(points64, np.float64)) > MAX_COORDINATE_M
+    bad = np.flatnonzero(big.any(axis=1)) if big.ndim == 2 else np.zeros(0, np.int64)
+    what = f"coordinate beyond ±{MAX_COORDINATE_M:g} m"
+    if not len(bad) and intensity is not None:
+        bad = np.flatnonzero(np.abs(np.asarray(intensity, np.float64)) > FLOAT32_MAX)
+        what = "intensity beyond the float32 range"
+    if len(bad):
+        k = int(bad[0])
+        value = points64[k] if what.startswith("coordinate") else intensity[k]
+        raise FormatError(path, f"point {k}: {what} ({np.array2string(np.asarray(value), precision=3)})",
+                          line=int(lines()[k]) if lines is not None else None)
 
 
 # ---------------------------------------------------------------- detection
@@ -147,7 +169,8 @@ def read_uos(path, intensity_column: int | None = 3, read_pose: bool = True) -> 
     if read_pose and pose_path.is_file():
         pose = read_uos_pose(pose_path)
     meta = {"header": first_line(path).strip()} if skip else {}
-    return _cloud(points, intensity, "uos", pose, meta)
+    return _cloud(points, intensity, "uos", pose, meta, path=path,
+                  lines=lambda: data_line_numbers(path, skip_lines=skip))
 
 
 def read_uos_pose_raw(path) -> tuple[np.ndarray, np.ndarray]:
@@ -191,7 +214,8 @@ def read_rts_scan(path) -> PointCloud:
     valid = (flags.astype(np.int64) & RTS_INVALID) == 0
     t = table[valid]
     uos_cm = np.stack([t[:, 1] / 10.0, -t[:, 2] / 10.0, t[:, 0] / 10.0], axis=1)
-    return _cloud(uos_frame.points_uos_to_ours(uos_cm), None, "rts",
+    return _cloud(uos_frame.points_uos_to_ours(uos_cm), None, "rts", path=path,
+                  lines=lambda: data_line_numbers(path)[valid],
                   meta={"n_invalid": int((~valid).sum()), "n_lines": len(table)})
 
 
@@ -217,7 +241,7 @@ def read_xyz(path) -> PointCloud:
     path = Path(path)
     table = read_numeric_table(path, range(3, 64), what="point")
     intensity = table[:, 3] if table.shape[1] >= 4 else None
-    return _cloud(table[:, :3], intensity, "xyz")
+    return _cloud(table[:, :3], intensity, "xyz", path=path, lines=lambda: data_line_numbers(path))
 
 
 def _check_finite_points(path, pts, what_record, ascii_lines=None):
@@ -282,9 +306,11 @@ def _ply_header(path):
             fmt = w[1]
         elif w[0] == "element" and len(w) == 3:
             try:
-                elements.append({"name": w[1], "count": int(w[2]), "props": [], "has_list": False, "line": no})
+                count = int(w[2])
             except ValueError:
                 raise FormatError(path, f"element count {w[2]!r} is not an integer", line=no) from None
+            _check_count(path, count, f"element {w[1]}", no)
+            elements.append({"name": w[1], "count": count, "props": [], "has_list": False, "line": no})
         elif w[0] == "property" and elements:
             if len(w) >= 2 and w[1] == "list":
                 elements[-1]["has_list"] = True
@@ -313,6 +339,7 @@ def read_ply(path) -> PointCloud:
         raise FormatError(path, "PLY vertex element lacks x, y, z properties", line=vertex["line"])
     ascii_lines = None
     if fmt == "ascii":
+        _check_count(path, vertex["count"], "element vertex", vertex["line"], ascii_size=path.stat().st_size - header_size)
         ascii_lines = _check_ply_ascii(path, elements, vertex, header_lines)
     else:
         _check_ply_binary_size(path, elements, header_size)
@@ -320,7 +347,18 @@ def read_ply(path) -> PointCloud:
     if len(pts) != vertex["count"]:
         raise FormatError(path, f"Open3D read {len(pts)} of {vertex['count']} vertices")
     _check_finite_points(path, pts, "vertex", ascii_lines)
-    return _cloud(pts, intensity, "ply")
+    return _cloud(pts, intensity, "ply", path=path, lines=None if ascii_lines is None else lambda: ascii_lines)
+
+
+def _check_count(path, n: int, what: str, line: int, ascii_size: int | None = None) -> None:
+    """A header's element/point count: not negative and, for an ASCII body of
+    `ascii_size` bytes, not more lines than the body could hold (checked before anything
+    is allocated for them)."""
+    if n < 0:
+        raise FormatError(path, f"{what}: negative count {n}", line=line)
+    if ascii_size is not None and n > max(ascii_size, 0) // 2 + 1:
+        raise FormatError(path, f"{what}: the header claims {n} points but the {ascii_size}-byte body can hold "
+                                f"at most {max(ascii_size, 0) // 2 + 1} lines", line=line)
 
 
 def _check_ply_ascii(path, elements, vertex, header_lines):
@@ -397,6 +435,10 @@ def read_pcd(path) -> PointCloud:
     if n == 0:
         raise FormatError(path, "PCD file has no points", line=h["POINTS"][1])
     data = h["DATA"][0][0].lower() if h["DATA"][0] else ""
+    _check_count(path, n, "POINTS", h["POINTS"][1],
+                 ascii_size=path.stat().st_size - header_size if data == "ascii" else None)
+    if any(v < 0 for v in sizes + counts):
+        raise FormatError(path, "negative SIZE or COUNT in the PCD header", line=h["SIZE"][1])
     ascii_lines = None
     if data == "ascii":
         want = sum(counts)
@@ -435,7 +477,8 @@ def read_pcd(path) -> PointCloud:
     _check_finite_points(path, pts, "point", ascii_lines)
     if not len(pts):
         raise FormatError(path, "all PCD points are NaN")
-    return _cloud(pts, intensity, "pcd", meta={"n_nan": int(nan.sum())})
+    return _cloud(pts, intensity, "pcd", meta={"n_nan": int(nan.sum())}, path=path,
+                  lines=None if ascii_lines is None else lambda: ascii_lines)
 
 
 # --- LAS / LAZ
@@ -465,7 +508,7 @@ def read_las(path) -> PointCloud:
         crs = c.to_string() if c is not None else None
     except Exception:  # noqa: BLE001 - a CRS we cannot parse is just unknown
         crs = None
-    return _cloud(pts, intensity, "laz" if path.suffix.lower() == ".laz" else "las", meta={"crs": crs})
+    return _cloud(pts, intensity, "laz" if path.suffix.lower() == ".laz" else "las", meta={"crs": crs}, path=path)
 
 
 # ---------------------------------------------------------------- writing

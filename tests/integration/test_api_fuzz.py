@@ -15,11 +15,11 @@ import shutil
 from collections import Counter
 
 import pytest
-from server_fixtures import *  # noqa: F403
+from server_fixtures import *
 
 schemathesis = pytest.importorskip("schemathesis")
-from hypothesis import HealthCheck, Phase, given, settings  # noqa: E402
-from schemathesis import GenerationMode  # noqa: E402
+from hypothesis import HealthCheck, Phase, given, settings
+from schemathesis import GenerationMode
 
 MAX_EXAMPLES = 15  # per operation, auth mode and generation mode (~5,000 requests in all)
 AUTH_MODES = ("admin", "submitter", "anonymous")
@@ -30,11 +30,11 @@ STATUSES: Counter = Counter()  # (auth mode, status code) of every fuzzing reque
 def fuzz_app(tmp_path_factory, sqlite_template):
     """(schema, headers per auth mode): the app started once for the whole module."""
     from argon2 import PasswordHasher
+    from schemathesis.python import asgi
 
     from backend.api.app import ApiConfig, create_app
     from backend.api.auth import service
     from backend.settings import Settings
-    from schemathesis.python import asgi
 
     root = tmp_path_factory.mktemp("fuzz")
     (root / "data").mkdir()
@@ -44,24 +44,24 @@ def fuzz_app(tmp_path_factory, sqlite_template):
     fast = PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1)
     saved = service._hasher, service._DUMMY_HASH
     service._hasher, service._DUMMY_HASH = fast, fast.hash("not a real password")
-    write_small_dataset(cfg, "loop", n=20)  # noqa: F405
-    write_small_dataset(cfg, "hidden-loop", n=10, seed=3)  # noqa: F405
+    write_small_dataset(cfg, "loop", n=20)
+    write_small_dataset(cfg, "hidden-loop", n=10, seed=3)
     app = create_app(cfg, ApiConfig(start_executor=False, frontend_dist=None, login_max_failures=10**6,
                                     submission_quota=10**6))
     schema = schemathesis.openapi.from_asgi("/openapi.json", app)  # starts the app's lifespan (migrates, syncs)
-    tokens = {role: add_user(cfg, f"{role}1", role, password="correct horse 1") for role in  # noqa: F405
+    tokens = {role: add_user(cfg, f"{role}1", role, password="correct horse 1") for role in
               ("admin", "supervisor", "submitter", "viewer")}
-    traj_id, _ = add_reference_run(cfg, "loop")  # noqa: F405
+    traj_id, _ = add_reference_run(cfg, "loop")
+    import sqlalchemy as sa
+
     from backend.db import create_engine, session_scope
     from backend.db.models import DatasetRow
-
-    import sqlalchemy as sa
 
     eng = create_engine(cfg.effective_database_url)
     with session_scope(eng) as s:
         s.execute(sa.update(DatasetRow).where(DatasetRow.name == "hidden-loop").values(hidden=True))
     eng.dispose()
-    headers = {"admin": bearer(tokens["admin"]), "submitter": bearer(tokens["submitter"]),  # noqa: F405
+    headers = {"admin": bearer(tokens["admin"]), "submitter": bearer(tokens["submitter"]),
                "anonymous": {}}
     try:
         yield schema, headers, {"name": "loop", "traj_id": traj_id}
@@ -200,7 +200,7 @@ def _new_token_headers(schema, username: str) -> dict:
 
     with session_scope(schema.app.state.engine) as s:
         _row, secret = service.create_token(s, service.get_user(s, username), "fuzz")
-    return bearer(secret)  # noqa: F405
+    return bearer(secret)
 
 
 def test_fuzzing_reached_the_endpoints():
