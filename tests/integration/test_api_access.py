@@ -249,6 +249,7 @@ def test_every_route_x_role_against_the_policy(site):
             else:
                 assert r.status_code == 403 and r.json()["code"] == "forbidden", (method, path, role, r.status_code)
     assert tried >= 250
+    print(f"FIGURES routes x roles: {len(api_routes(c.app))} routes, {tried} requests")
 
 
 def test_no_role_escalation_through_bodies(site):
@@ -344,6 +345,7 @@ def test_csrf_on_every_state_changing_route(site):
         for bad in (None, "wrong", other_csrf, csrf + "x", ""):
             r = _call(c, method, url, {} if bad is None else {"X-CSRF-Token": bad})
             assert r.status_code == 403 and r.json()["code"] == "csrf", (method, path, bad, r.status_code)
+    print(f"FIGURES csrf: {len(changing)} state-changing routes x 5 bad tokens")
     # and the right token passes (a harmless one)
     assert c.post("/api/auth/tokens", json={"name": "x"}, headers={"X-CSRF-Token": csrf}).status_code == 201
     # login itself cannot be forged from a foreign page: a form can only post text/plain
@@ -405,6 +407,7 @@ def test_revoked_token_and_session_fail_on_every_route(site):
             assert r.status_code == 401, (method, path, r.status_code)
             n += 1
     assert n >= 50
+    print(f"FIGURES revoked: {n} routes x (revoked token, logged-out cookie)")
     # a deactivated user's tokens stop too
     tok = w["tok"]["viewer2"]
     assert c.patch("/api/admin/users/viewer2", headers=bearer(w["tok"]["admin"]), json={"active": False}
@@ -550,6 +553,7 @@ QUERY = {"trajectory_id": None, "include_runs": "true", "per_scan": "true", "inc
          "dtype": "float32"}
 
 
+@pytest.mark.slow
 def test_hidden_dataset_never_shows_reference_or_truth(site):
     c, s, tok = site["c"], site["settings"], site["tok"]
     assert c.patch("/api/datasets/loop", headers=bearer(tok["admin"]), json={"hidden": True}).json()["hidden"]
@@ -587,6 +591,8 @@ def test_hidden_dataset_never_shows_reference_or_truth(site):
                 found = _leaks(r.content + b"".join(v.encode() for v in r.headers.values()), text, binary)
                 assert not found, (who, url, params, r.status_code, found[:3], r.content[:300])
     assert tried > 300
+    print(f"FIGURES hidden: {len(urls)} GET URLs x 2 query sets x 3 users = {tried} requests, "
+          f"{len(text)} text and {len(binary)} binary needles")
     # the submitter still has the scores of its own submission
     mine = c.get(f"/api/submissions/{site['subs']['sub1']}", headers=bearer(tok["sub1"])).json()
     assert mine["score"]["scores"]["rms_pos"] > 0 and mine["score"]["scores"]["alignment"] == {"method": "start"}

@@ -276,6 +276,30 @@ def test_login_limit_per_username_and_per_address(world):
         assert _login(a, "eve", "right password").status_code == 200
 
 
+def test_login_limit_holds_for_attempts_sent_at_once(server_settings):
+    """Twelve wrong passwords at the same moment, with the real (slow) argon2: only the
+    allowed three are checked; before the fix all twelve passed the limit's check while
+    the first were still hashing."""
+    import httpx
+
+    add_user(server_settings, "gus", "viewer", "right password")
+    with served(_app(server_settings, login_max_failures=3, login_window_s=60)) as port:
+        barrier = threading.Barrier(12)
+        codes: list[int] = []
+
+        def one():
+            barrier.wait()
+            codes.append(httpx.post(f"http://127.0.0.1:{port}/api/auth/login", timeout=60,
+                                    json={"username": "gus", "password": "wrong password"}).status_code)
+
+        threads = [threading.Thread(target=one) for _ in range(12)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    assert sorted(codes) == [401] * 3 + [429] * 9, codes
+
+
 def test_limits_come_from_the_settings(server_settings, monkeypatch):
     from backend.api.app import ApiConfig, create_app
     from backend.settings import Settings

@@ -29,7 +29,7 @@ def login(body: LoginIn, request: Request, response: Response, db: Db):
     """Browser login: sets the HttpOnly session cookie and returns the CSRF token."""
     limiter: service.LoginLimiter = request.app.state.login_limiter
     client = _client(request)
-    wait = limiter.retry_after(client, body.username)
+    wait, stamp = limiter.begin(client, body.username)  # counts as a failure until it succeeds
     if wait > 0:
         raise ApiError(429, f"too many failed logins: at most {limiter.max_failures} per {limiter.window:g} s "
                             f"per username and per client address (login_max_failures, login_window_s); "
@@ -38,10 +38,9 @@ def login(body: LoginIn, request: Request, response: Response, db: Db):
                        value=limiter.max_failures)
     user = service.authenticate(db, body.username, body.password)
     if user is None:
-        limiter.failed(client, body.username)
         db.commit()
         raise ApiError(401, "wrong username or password", "unauthenticated")
-    limiter.succeeded(body.username)
+    limiter.succeeded(body.username, client, stamp)
     # Against session fixation: a session the browser brought along ends here; the
     # login always issues a new secret.
     previous = request.cookies.get(SESSION_COOKIE)

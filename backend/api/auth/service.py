@@ -3,6 +3,7 @@ server-side browser sessions with a CSRF token, and a login rate limit."""
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import re
 import secrets
@@ -151,7 +152,11 @@ def end_session_by_cookie(db: Session, secret: str) -> None:
 
 class LoginLimiter:
     """At most `max_failures` failed logins per `window` seconds per client address and
-    per username (either one exceeding blocks), counted in this process."""
+    per username (either one exceeding blocks), counted in this process.
+
+    An attempt counts as a failure from the moment it begins (`begin`, before the slow
+    password check) until it succeeds: otherwise many attempts sent at once would all
+    pass the check before the first failure is recorded."""
 
     def __init__(self, max_failures: int = 5, window: float = 60.0):
         self.max_failures, self.window = max_failures, window
@@ -170,21 +175,34 @@ class LoginLimiter:
             for k in [k for k, q in self._failures.items() if not q or now - q[-1] > self.window]:
                 del self._failures[k]
 
+    def _wait(self, keys: tuple[str, ...], now: float) -> float:
+        return max((self.window - (now - q[-self.max_failures]) for k in keys
+                    if len(q := self._recent(k, now)) >= self.max_failures), default=0.0)
+
     def retry_after(self, client: str, username: str) -> float:
         """Seconds until another attempt is allowed (0: allowed now)."""
-        now = time.monotonic()
         with self._lock:
-            waits = [self.window - (now - q[0]) for k in (f"ip:{client}", f"user:{username}")
-                     if len(q := self._recent(k, now)) >= self.max_failures]
-        return max(waits, default=0.0)
+            return self._wait((f"ip:{client}", f"user:{username}"), time.monotonic())
 
-    def failed(self, client: str, username: str) -> None:
+    def begin(self, client: str, username: str) -> tuple[float, float]:
+        """(seconds to wait, 0 if allowed; the attempt's stamp for `succeeded`). An allowed
+        attempt is recorded as a failure at once."""
         now = time.monotonic()
+        keys = (f"ip:{client}", f"user:{username}")
         with self._lock:
+            wait = self._wait(keys, now)
+            if wait > 0:
+                return wait, now
             self._sweep(now)
-            for k in (f"ip:{client}", f"user:{username}"):
+            for k in keys:
                 self._recent(k, now).append(now)
+        return 0.0, now
 
-    def succeeded(self, username: str) -> None:
+    def succeeded(self, username: str, client: str | None = None, stamp: float | None = None) -> None:
+        """The username's failures are forgotten; the attempt's own mark on the address too."""
         with self._lock:
             self._failures.pop(f"user:{username}", None)
+            q = self._failures.get(f"ip:{client}") if client is not None else None
+            if q is not None and stamp is not None:
+                with contextlib.suppress(ValueError):
+                    q.remove(stamp)
