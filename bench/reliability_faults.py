@@ -457,7 +457,7 @@ def scenario_disk(tmp: Path, size_mb: int = 20) -> dict:
             except DatasetError as e:
                 artifact_error = str(e)
             left_artifact = _leftovers(TMPFS)
-            ds = store.read_dataset("bench")
+            ds = store.read_dataset("bench", mmap=False)
             ds.validate()
             free1 = os.statvfs(TMPFS).f_bavail * os.statvfs(TMPFS).f_frsize
         err = job["error"] or ""
@@ -469,7 +469,8 @@ def scenario_disk(tmp: Path, size_mb: int = 20) -> dict:
                 "leftovers_after_artifact": left_artifact, "dataset_still_valid": ds.manifest.n_scans,
                 "free_mb_before": round(free0 / 1e6, 1), "free_mb_after": round(free1 / 1e6, 1)}
     finally:
-        subprocess.run(["umount", str(TMPFS)], check=False)
+        if subprocess.run(["umount", str(TMPFS)], check=False, capture_output=True).returncode != 0:
+            subprocess.run(["umount", "-l", str(TMPFS)], check=False)  # busy (memory maps): detach it
 
 
 SCENARIOS = {"worker": scenario_worker, "server": scenario_server, "postgres": scenario_postgres,

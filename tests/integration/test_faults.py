@@ -48,7 +48,11 @@ def small_disk(tmp_path):
     try:
         yield mnt
     finally:
-        subprocess.run(["umount", str(mnt)], check=False)
+        import gc
+
+        gc.collect()  # memory-mapped arrays of the test keep the mount busy
+        if subprocess.run(["umount", str(mnt)], check=False, capture_output=True).returncode != 0:
+            subprocess.run(["umount", "-l", str(mnt)], check=False)  # detached now, freed when unused
 
 
 def _free(p: Path) -> int:
