@@ -557,6 +557,19 @@ QUERY = {"trajectory_id": None, "include_runs": "true", "per_scan": "true", "inc
 def test_hidden_dataset_never_shows_reference_or_truth(site):
     c, s, tok = site["c"], site["settings"], site["tok"]
     assert c.patch("/api/datasets/loop", headers=bearer(tok["admin"]), json={"hidden": True}).json()["hidden"]
+    # Simulated datasets carry their start pose (a truth pose) in the manifest: put one there.
+    from sqlalchemy.orm import Session
+
+    from backend.db.models import DatasetRow
+
+    eng = create_engine(s.effective_database_url)
+    with Session(eng) as db:
+        row = db.scalar(sa.select(DatasetRow).where(DatasetRow.name == "loop"))
+        row.manifest = {**row.manifest, "extra": {"start_pose": [float(v) for v in site["truth"].poses[1]]}}
+        db.commit()
+    eng.dispose()
+    sup_view = c.get("/api/datasets/loop", headers=bearer(tok["supervisor"])).json()
+    assert sup_view["manifest"]["extra"]["start_pose"][0] == site["truth"].poses[1, 0]
     text, binary = _needles([site["truth"].poses[:, :2], site["ref"].poses[:, :2], site["ref"].poses[:, 5]])
     assert len(text) > 100 and len(binary) > 100
     urls = _get_urls(site)

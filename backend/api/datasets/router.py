@@ -23,7 +23,7 @@ def list_datasets(user: CurrentUser, db: Db):
 
     from ...db.models import DatasetRow
 
-    return db.scalars(sa.select(DatasetRow).order_by(DatasetRow.name)).all()
+    return [service.dataset_out(user, ds) for ds in db.scalars(sa.select(DatasetRow).order_by(DatasetRow.name))]
 
 
 @router.post("/datasets/sync", response_model=SyncOut)
@@ -34,7 +34,7 @@ def sync(request: Request, _: Admin, db: Db):
 
 @router.get("/datasets/{name}", response_model=DatasetOut)
 def get_dataset(name: str, user: CurrentUser, db: Db):
-    return service.get_dataset(db, name)
+    return service.dataset_out(user, service.get_dataset(db, name))
 
 
 @router.patch("/datasets/{name}", response_model=DatasetOut)

@@ -57,6 +57,26 @@ def may_see_trajectory(user: User, ds: DatasetRow, traj: TrajectoryRow) -> bool:
     return True
 
 
+# Manifest entries that are the truth itself (the simulator writes its start pose there).
+SECRET_MANIFEST_KEYS = {"start_pose"}
+
+
+def _without_secrets(value):
+    if isinstance(value, dict):
+        return {k: _without_secrets(v) for k, v in value.items() if k not in SECRET_MANIFEST_KEYS}
+    if isinstance(value, list):
+        return [_without_secrets(v) for v in value]
+    return value
+
+
+def dataset_out(user: User, ds: DatasetRow):
+    """The row as the caller may see it: a hidden dataset's manifest without its truth poses."""
+    if not ds.hidden or sees_hidden(user):
+        return ds
+    return {"id": ds.id, "name": ds.name, "n_scans": ds.n_scans, "hidden": ds.hidden, "created_at": ds.created_at,
+            "manifest": _without_secrets(ds.manifest)}
+
+
 def check_secret_part(user: User, ds: DatasetRow, part: str) -> None:
     if ds.hidden and part in SECRET_KINDS and not sees_hidden(user):
         raise forbidden(f"dataset {ds.name!r} is hidden: its {part} is not shown to role {user.role}")
