@@ -1,4 +1,4 @@
-// Entry: a page per `?page=` (datasets, workspace, results, submissions), the scan in the
+// Entry: a page per `?page=` (datasets, workspace, results, submissions, admin), the scan in the
 // hash (#scan=198) so deep links survive reloads; login first when there is no session.
 import "./style.css";
 import { type User, logout, me } from "./api";
@@ -8,6 +8,7 @@ import { datasetsPage } from "./pages/datasets";
 import { workspacePage } from "./pages/workspace";
 import { resultsPage } from "./pages/results";
 import { submissionsPage } from "./pages/submissions";
+import { adminPage } from "./pages/admin";
 
 export function pageUrl(page: string, ds?: string, hash = ""): string {
   const q = new URLSearchParams({ page, ...(ds ? { ds } : {}) });
@@ -23,6 +24,7 @@ function header(user: User, ds: string | null): HTMLElement {
     ds ? h("a", { href: pageUrl("workspace", ds) }, `Workspace: ${ds}`) : null,
     ds ? h("a", { href: pageUrl("results", ds) }, "Results") : null,
     ds ? h("a", { href: pageUrl("submissions", ds) }, "Submissions") : null,
+    user.role === "admin" ? h("a", { href: pageUrl("admin"), "data-testid": "admin-link" }, "Admin") : null,
     h("span", { class: "grow" }),
     h("span", { "data-testid": "whoami" }, `${user.username} (${user.role})`),
     h("button", {
@@ -51,6 +53,7 @@ async function start(): Promise<void> {
     await workspacePage(body, user, ds);
   } else if (page === "results" && ds) await resultsPage(body, user, ds);
   else if (page === "submissions" && ds) await submissionsPage(body, user, ds);
+  else if (page === "admin") await adminPage(body, user);
   else await datasetsPage(body, user);
 }
 

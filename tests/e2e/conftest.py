@@ -34,7 +34,7 @@ def server(tmp_path_factory):
     pytest.importorskip("playwright.sync_api", reason="the playwright Python package is not installed")
     data = tmp_path_factory.mktemp("refpath-e2e")
     srv = start_server(data, _dataset_source(tmp_path_factory),
-                       {"ann": "supervisor", "bob": "supervisor", "sam": "submitter"}, jump=(50, 60),
+                       {"ann": "supervisor", "bob": "supervisor", "sam": "submitter", "root": "admin"}, jump=(50, 60),
                        log=data / "serve.log", jobs=True)
     yield srv
     srv.stop()

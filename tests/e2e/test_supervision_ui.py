@@ -229,3 +229,42 @@ def test_open_3d_view_through_the_app(server, browser, artifacts):
     anon.close()
     assert not errors, errors
     ctx.close()
+
+
+def test_admin_adds_and_disables_a_user(server, browser, artifacts):
+    ctx = browser.new_context(viewport=VIEW)
+    page = ctx.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    login(page, server, "root")
+    page.click("[data-testid=admin-link]")
+    page.wait_for_selector("[data-testid=admin-users] tr[data-user=ann]")
+    page.wait_for_selector(f"[data-testid=admin-masks] [data-testid=release-{DS}]")
+    page.wait_for_selector("[data-testid=admin-jobs] h2:has-text('Jobs (')")
+    # the client-side check names the problem before any request
+    page.fill("input[name=new-username]", "new bie")
+    page.click("button:has-text('Add user')")
+    page.wait_for_selector("[data-testid=new-user-error]:has-text('username')")
+    page.fill("input[name=new-username]", "newbie")
+    page.select_option("select[name=new-role]", "viewer")
+    page.fill("input[name=new-password]", "a long enough secret")
+    page.click("button:has-text('Add user')")
+    row = "[data-testid=admin-users] tr[data-user=newbie]"
+    page.wait_for_selector(row)
+    page.select_option(f"{row} select", "supervisor")
+    page.uncheck(f"{row} input[type=checkbox]")
+    page.click(f"{row} button:has-text('Save')")
+    page.wait_for_selector(f"{row}:has-text('disabled')")
+    users = page.evaluate("async () => (await (await fetch('/api/admin/users')).json())")
+    newbie = next(u for u in users if u["username"] == "newbie")
+    assert newbie["role"] == "supervisor" and newbie["active"] is False
+    # an admin cannot lock themselves out from here
+    me = "[data-testid=admin-users] tr[data-user=root]"
+    page.uncheck(f"{me} input[type=checkbox]")
+    page.click(f"{me} button:has-text('Save')")
+    page.wait_for_selector(".toast:has-text('own account')")
+    page.click("[data-testid=admin-tokens] button:has-text('New token')")
+    page.wait_for_selector("[data-testid=new-token] code:has-text('rp_')")
+    page.screenshot(path=str(artifacts / "admin.png"), full_page=True)
+    assert not errors, errors
+    ctx.close()
