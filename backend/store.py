@@ -30,6 +30,7 @@ import json
 import os
 import re
 import shutil
+import socket
 import uuid
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -230,6 +231,28 @@ def _filesystem(root, durable: bool | None = None) -> tuple[object, str]:
 # ---------------------------------------------------------------------------------------
 # Atomic folder writes.
 
+# Temporary folders carry their writer (pid and host), so the leftovers of a writer that
+# died (a killed worker) can be swept while other writers are busy.
+_WRITER_RE = re.compile(r"-w(\d+)@([^/@]+)$")
+
+
+def _writer_tag() -> str:
+    return f"-w{os.getpid()}@{socket.gethostname()}"
+
+
+def _writer_dead(name: str) -> bool:
+    """True only for a temporary folder of a process of this host that no longer runs."""
+    m = _WRITER_RE.search(name)
+    if m is None or m.group(2) != socket.gethostname():
+        return False
+    try:
+        os.kill(int(m.group(1)), 0)
+    except ProcessLookupError:
+        return True
+    except OSError:  # e.g. EPERM: it exists
+        return False
+    return False
+
 
 class _FolderWriter:
     """Collects files in a temporary folder; `commit()` renames it into place."""
@@ -239,7 +262,7 @@ class _FolderWriter:
         self.target = target
         parent = fs.parent(target)
         fs.makedirs(parent)
-        self.tmp = fs.join(parent, f"{_TMP_PREFIX}{fs.basename(target)}-{uuid.uuid4().hex[:12]}")
+        self.tmp = fs.join(parent, f"{_TMP_PREFIX}{fs.basename(target)}-{uuid.uuid4().hex[:12]}{_writer_tag()}")
         fs.makedirs(self.tmp)
         self._dirs = {self.tmp}
 
@@ -280,7 +303,8 @@ class _FolderWriter:
                     fs.sync_dir(fs.parent(self.target))
                 fs.rmtree(self.tmp)
                 return self.target
-            old = fs.join(fs.parent(self.target), f"{_OLD_PREFIX}{fs.basename(self.target)}-{uuid.uuid4().hex[:12]}")
+            old = fs.join(fs.parent(self.target),
+                          f"{_OLD_PREFIX}{fs.basename(self.target)}-{uuid.uuid4().hex[:12]}{_writer_tag()}")
             fs.rename(self.target, old)
         try:
             fs.rename(self.tmp, self.target)
@@ -662,14 +686,15 @@ class Store:
         self.fs.rename(target, old)
         self.fs.rmtree(old)
 
-    def cleanup(self) -> list[str]:
+    def cleanup(self, dead_writers_only: bool = False) -> list[str]:
         """Remove leftovers of interrupted writes (hidden .tmp-/.old- folders of datasets and
-        artifacts); returns their paths relative to the root. Only when no write is running."""
+        artifacts); returns their paths relative to the root. Only when no write is running,
+        or with `dead_writers_only`: then only those of processes of this host that died."""
         gone = []
 
         def sweep(folder: str, rel: str) -> None:
             for n in self.fs.listdir(folder):
-                if n.startswith((_TMP_PREFIX, _OLD_PREFIX)):
+                if n.startswith((_TMP_PREFIX, _OLD_PREFIX)) and (not dead_writers_only or _writer_dead(n)):
                     self.fs.rmtree(self.fs.join(folder, n))
                     gone.append(f"{rel}{n}")
 

@@ -95,6 +95,17 @@ def _heartbeat(ctx: JobContext, stop: threading.Event) -> None:
             log.warning("job %s: heartbeat not written (%s)", ctx.job_id, type(e.orig).__name__)
 
 
+def _sweep_dead_writers(ctx: JobContext) -> None:
+    """A re-run after a lost worker: remove the half-written folders the dead one left."""
+    try:
+        gone = ctx.store.cleanup(dead_writers_only=True)
+    except (OSError, RefpathError) as e:
+        log.warning("job %s: could not sweep leftovers of dead writers: %s", ctx.job_id, e)
+        return
+    if gone:
+        log.warning("job %s: removed leftovers of a dead writer: %s", ctx.job_id, gone)
+
+
 def _finish(sessions, job_id: int, attempt: int, *args) -> None:
     """Write the outcome, waiting out a database outage (up to FINISH_RETRY_S): the work is
     done and must not be lost to a restart of the database."""
@@ -131,6 +142,8 @@ def run_claimed(job_id: int, attempt: int, kind: str, params: dict, db_url: str,
     that attempt number) and write its outcome."""
     sessions = session_factory(get_engine(db_url))
     ctx = JobContext(job_id, attempt, params, db_url, str(data_dir))
+    if attempt > 1:
+        _sweep_dead_writers(ctx)
     stop = threading.Event()
     beat = threading.Thread(target=_heartbeat, args=(ctx, stop), daemon=True, name=f"heartbeat-{job_id}")
     beat.start()

@@ -362,3 +362,71 @@ def test_waiting_for_a_connection_ends_in_503_not_a_hang(client, server_settings
         small.dispose()
     assert r.status_code == 503 and "no free database connection" in r.json()["detail"]
     assert 0.9 < took < 10
+
+
+# --- a worker killed during a store write ------------------------------------------------------
+
+def _dead_pid() -> int:
+    p = subprocess.Popen([sys.executable, "-c", "pass"])
+    p.wait()
+    return p.pid
+
+
+def test_rerun_after_a_lost_worker_sweeps_its_half_written_folders(tmp_path):
+    """A worker killed mid-write leaves a hidden temporary folder (readers never see it).
+    The re-run of its job (attempt 2) removes the folders of writers of this host that are
+    dead, and only those: other writers may be busy."""
+    import socket
+
+    from backend.db import dispose_engines, migrate
+
+    settings = Settings(data_dir=tmp_path, database_url=f"sqlite:///{tmp_path / 'x.db'}")
+    write_small_dataset(settings, "keep", n=20)
+    store = Store(settings.datasets_dir)
+    host, dead = socket.gethostname(), _dead_pid()
+    art = Path(store.path("keep")) / "artifacts" / "mcl"
+    left = {  # name -> removed?
+        Path(store.root) / f".tmp-new-0123456789ab-w{dead}@{host}": True,
+        art / f".tmp-r1-0123456789ab-w{dead}@{host}": True,
+        art / f".old-r0-0123456789ab-w{dead}@{host}": True,
+        Path(store.root) / f".tmp-busy-0123456789ab-w{os.getpid()}@{host}": False,  # a live writer
+        Path(store.root) / f".tmp-far-0123456789ab-w{dead}@{host}x": False,  # another host's
+        Path(store.root) / ".tmp-old-0123456789ab": False,  # no writer named
+    }
+    for p in left:
+        p.mkdir(parents=True)
+    # a write names its writer
+    store.write_artifact("keep", "mcl", "r9", {"a": np.ones(3)})
+    url = settings.effective_database_url
+    migrate.upgrade(url)
+    eng = create_engine(url)
+    try:
+        with session_scope(eng) as db:  # as the scheduler re-runs a task after losing its worker
+            job = Job(kind="selftest", parameters={"seconds": 0.0, "fail": False}, status="running", attempts=1,
+                      max_attempts=2, worker=f"tcp://127.0.0.1:1 pid {dead}")
+            db.add(job)
+            db.flush()
+            jid = job.id
+        assert runner.run_job(jid, url, str(tmp_path)) == "succeeded"
+    finally:
+        eng.dispose()
+        dispose_engines()
+    assert {p: not p.exists() for p in left} == left
+    assert store.read_artifact("keep", "mcl", "r9")[0]["a"].shape == (3,)
+    store.read_dataset("keep").validate()
+
+
+def test_temporary_folders_name_their_writer(tmp_path, monkeypatch):
+    import socket
+
+    seen = []
+    real = os.rename
+
+    def spy(src, dst):
+        seen.append(os.path.basename(src))
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "rename", spy)
+    write_small_dataset(Settings(data_dir=tmp_path, database_url="sqlite://"), "keep", n=5)
+    assert any(re.fullmatch(rf"\.tmp-keep-[0-9a-f]{{12}}-w{os.getpid()}@{re.escape(socket.gethostname())}", n)
+               for n in seen), seen
