@@ -38,7 +38,7 @@ def test_edit_submit_review_release(run):
     assert r.status_code == 409 and r.json()["current"]["id"] == a["id"]
 
     r = c.put(f"/api/annotations/{a['id']}", headers=h["ann"], json={"version": 1, "ranges": [R(1, 45), R(51, 100)]})
-    assert r.status_code == 200 and r.json()["version"] == 2
+    assert r.status_code == 200 and r.json()["version"] == 2, r.text
     # a stale writer (still at version 1) gets 409 and the current state
     r = c.put(f"/api/annotations/{a['id']}", headers=h["ann"], json={"version": 1, "ranges": [R(1, 2)]})
     assert r.status_code == 409

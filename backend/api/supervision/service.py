@@ -98,18 +98,35 @@ def _apply(db: Session, a: Annotation, user: User, expected_version: int, event:
     """Write `values` if the row is still at `expected_version`, append the event; else 409."""
     new_version = expected_version + 1
     now = utcnow()
-    res = db.execute(sa.update(Annotation)
-                     .where(Annotation.id == a.id, Annotation.version == expected_version)
-                     .values(version=new_version, updated_at=now, **values)
-                     .execution_options(synchronize_session=False))
-    if res.rowcount != 1:
+    ev = AnnotationEvent.__table__.c
+    conn = db.connection()  # Core statements: no unit-of-work flush on the hot path
+    upd = (sa.update(Annotation.__table__)
+           .where(Annotation.__table__.c.id == a.id, Annotation.__table__.c.version == expected_version)
+           .values(version=new_version, updated_at=now, **values))
+    if conn.dialect.name == "postgresql":
+        # One statement, one round trip: the event row is inserted from the UPDATE's
+        # RETURNING, so it exists exactly when the conditional UPDATE matched.
+        moved = upd.returning(Annotation.__table__.c.id).cte("moved")
+        row = sa.select(moved.c.id, sa.cast(sa.literal(user.id), ev.user_id.type),
+                        sa.cast(sa.literal(new_version), ev.seq.type), sa.cast(sa.literal(event), ev.type.type),
+                        sa.cast(sa.literal(payload, ev.payload.type), ev.payload.type),
+                        sa.cast(sa.literal(now, ev.created_at.type), ev.created_at.type))
+        # (psycopg reports no rowcount for this form: the RETURNING row is the answer)
+        ok = conn.execute(sa.insert(AnnotationEvent.__table__).from_select(
+            ["annotation_id", "user_id", "seq", "type", "payload", "created_at"], row)
+            .returning(ev.id)).first() is not None
+    else:
+        ok = conn.execute(upd).rowcount == 1
+        if ok:
+            conn.execute(sa.insert(AnnotationEvent.__table__).values(
+                annotation_id=a.id, user_id=user.id, seq=new_version, type=event, payload=payload, created_at=now))
+    if not ok:
         db.rollback()
         db.expire_all()
         current = db.get(Annotation, a.id)
         raise conflict(f"annotation {a.id} changed meanwhile: you sent version {expected_version}, "
                        f"it is at {current.version}; reload and apply your change again",
                        current=to_out(db, current))
-    db.add(AnnotationEvent(annotation_id=a.id, user_id=user.id, seq=new_version, type=event, payload=payload))
     db.commit()
     # The row now holds exactly what was written: mirror it instead of reading it back.
     for k, v in {"version": new_version, "updated_at": now, **values}.items():
