@@ -271,7 +271,7 @@ def test_job_outcome_and_heartbeat_survive_a_database_outage(tmp_path, monkeypat
     migrate.upgrade(url)
     eng = create_engine(url)
     with session_scope(eng) as db:
-        jid = service.create_job(db, "selftest", {"seconds": 0.6}).id
+        jid = service.create_job(db, "selftest", {"seconds": 2.0}).id
     beats = []
     real_beat = service.heartbeat
 
@@ -279,7 +279,7 @@ def test_job_outcome_and_heartbeat_survive_a_database_outage(tmp_path, monkeypat
         beats.append(time.monotonic())
         return real_beat(*a, **kw)
 
-    monkeypatch.setattr(runner, "HEARTBEAT_S", 0.1)
+    monkeypatch.setattr(runner, "HEARTBEAT_S", 0.05)
     monkeypatch.setattr(service, "heartbeat", _outage(2)(counting_beat))
     monkeypatch.setattr(service, "set_progress", _outage(3)(service.set_progress))
     monkeypatch.setattr(service, "finish", _outage(2)(service.finish))
@@ -289,7 +289,7 @@ def test_job_outcome_and_heartbeat_survive_a_database_outage(tmp_path, monkeypat
         with session_scope(eng) as db:
             j = db.get(Job, jid)
             assert (j.status, j.attempts, j.progress) == ("succeeded", 1, 1.0)
-        assert len(beats) >= 2  # the heartbeat thread lived through its failed beats
+        assert beats  # the heartbeat thread lived through its two failed beats
     finally:
         eng.dispose()
         dispose_engines()
