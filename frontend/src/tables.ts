@@ -8,13 +8,27 @@ export interface ScoreRow {
   scores: Record<string, unknown>;
 }
 
-export const COLUMNS: { key: string; head: string; latex: string; digits: number }[] = [
+export interface Column { key: string; head: string; latex: string; digits: number }
+
+export const COLUMNS: Column[] = [
   { key: "rms_pos", head: "σ pos (m)", latex: "$\\sigma_{pos}$ [m]", digits: 3 },
   { key: "max_pos", head: "max pos (m)", latex: "max [m]", digits: 3 },
   { key: "rms_yaw_deg", head: "σ yaw (°)", latex: "$\\sigma_{yaw}$ [deg]", digits: 2 },
   { key: "max_yaw_deg", head: "max yaw (°)", latex: "max [deg]", digits: 2 },
   { key: "coverage", head: "coverage", latex: "coverage", digits: 3 },
   { key: "n", head: "scans", latex: "scans", digits: 0 },
+];
+
+/** The paper's two tables, printed apart as it prints them: Table I the position error
+ * (σ and e_max, metres), Table II the yaw error (σθ and eθ,max, degrees). */
+export interface PaperTable { roman: string; title: string; slug: string; columns: Column[] }
+const col = (key: string) => COLUMNS.find((c) => c.key === key)!;
+export const PAPER_TABLES: PaperTable[] = [
+  { roman: "I", title: "Position errors [m]", slug: "position",
+    columns: [{ ...col("rms_pos"), head: "σ [m]", latex: "$\\sigma$ [m]" }, { ...col("max_pos"), head: "e_max [m]", latex: "$e_{max}$ [m]" }] },
+  { roman: "II", title: "Orientation (yaw) errors [deg]", slug: "yaw",
+    columns: [{ ...col("rms_yaw_deg"), head: "σθ [deg]", latex: "$\\sigma_\\theta$ [deg]" },
+      { ...col("max_yaw_deg"), head: "eθ,max [deg]", latex: "$e_{\\theta,max}$ [deg]" }] },
 ];
 
 export function fmt(v: unknown, digits: number): string {
@@ -26,10 +40,10 @@ function csvCell(s: string): string {
   return /[",\n]/.test(s) ? `"${s.replace(/"/g, '""')}"` : s;
 }
 
-export function toCsv(rows: ScoreRow[]): string {
-  const head = ["rank", "method", "user", ...COLUMNS.map((c) => c.key)];
+export function toCsv(rows: ScoreRow[], columns: Column[] = COLUMNS): string {
+  const head = ["rank", "method", "user", ...columns.map((c) => c.key)];
   const lines = rows.map((r) =>
-    [String(r.rank), r.method, r.user, ...COLUMNS.map((c) => {
+    [String(r.rank), r.method, r.user, ...columns.map((c) => {
       const v = r.scores[c.key];
       return typeof v === "number" ? String(v) : "";
     })].map(csvCell).join(","),
@@ -41,18 +55,19 @@ function latexEscape(s: string): string {
   return s.replace(/([\\&%$#_{}])/g, "\\$1").replace(/~/g, "\\textasciitilde{}");
 }
 
-export function toLatex(rows: ScoreRow[], caption: string): string {
-  const cols = "l" + "r".repeat(COLUMNS.length);
+export function toLatex(rows: ScoreRow[], caption: string, columns: Column[] = COLUMNS, label = ""): string {
+  const cols = "l" + "r".repeat(columns.length);
   const body = rows
-    .map((r) => [latexEscape(r.method), ...COLUMNS.map((c) => fmt(r.scores[c.key], c.digits).replace("–", "--"))].join(" & ") + " \\\\")
+    .map((r) => [latexEscape(r.method), ...columns.map((c) => fmt(r.scores[c.key], c.digits).replace("–", "--"))].join(" & ") + " \\\\")
     .join("\n");
   return [
     "\\begin{table}[t]",
     "\\centering",
     `\\caption{${latexEscape(caption)}}`,
+    ...(label ? [`\\label{${label}}`] : []),
     `\\begin{tabular}{${cols}}`,
     "\\hline",
-    ["method", ...COLUMNS.map((c) => c.latex)].join(" & ") + " \\\\",
+    ["method", ...columns.map((c) => c.latex)].join(" & ") + " \\\\",
     "\\hline",
     body,
     "\\hline",

@@ -24,3 +24,21 @@ describe("score tables", () => {
     expect(fmt(1.23456, 2)).toBe("1.23");
   });
 });
+
+describe("the paper's Tables I and II", () => {
+  it("are position (σ, e_max in m) and yaw (σθ, eθ,max in deg), printed apart", async () => {
+    const { PAPER_TABLES } = await import("../src/tables");
+    expect(PAPER_TABLES.map((t) => [t.roman, t.columns.map((c) => c.key)])).toEqual([
+      ["I", ["rms_pos", "max_pos"]],
+      ["II", ["rms_yaw_deg", "max_yaw_deg"]],
+    ]);
+    const [t1, t2] = PAPER_TABLES;
+    expect(toCsv(rows, t1!.columns).split("\n").slice(0, 2)).toEqual(["rank,method,user,rms_pos,max_pos", '1,"slam_6d, metascan",ann,0.41,1.2']);
+    const tex = toLatex(rows, "Yaw errors", t2!.columns, "tab:yaw-campus");
+    expect(tex).toContain("\\begin{tabular}{lrr}");
+    expect(tex).toContain("method & $\\sigma_\\theta$ [deg] & $e_{\\theta,max}$ [deg] \\\\");
+    expect(tex).toContain("slam\\_6d, metascan & 0.80 & -- \\\\");
+    expect(tex).toContain("\\label{tab:yaw-campus}");
+    expect(tex).not.toContain("0.410");
+  });
+});

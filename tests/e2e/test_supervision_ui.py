@@ -186,6 +186,13 @@ def test_release_then_submission_is_scored(server, browser, artifacts, tmp_path)
     sam.screenshot(path=str(artifacts / "submissions.png"))
     sam.goto(f"{server.url}/?page=results&ds={DS}")
     sam.wait_for_selector("[data-testid=results-table] td:has-text('my-slam')")
+    # Tables I (position, m) and II (yaw, deg) apart, as in the paper, and both error plots
+    t1 = sam.inner_text("[data-testid=table-I]")
+    t2 = sam.inner_text("[data-testid=table-II]")
+    assert "σ [m]" in t1 and "deg" not in t1 and "σθ [deg]" in t2 and "[m]" not in t2
+    assert abs(float(sam.inner_text("[data-testid=table-I] tr:has-text('my-slam') td:nth-child(4)")) - rms) < 1e-3
+    sam.wait_for_selector("[data-plot^=position-] canvas")
+    sam.wait_for_selector("[data-plot^=yaw-] canvas")
     sam.wait_for_selector("[data-testid=results-map]")
     sam.wait_for_timeout(500)
     sam.screenshot(path=str(artifacts / "results.png"), full_page=True)

@@ -1,12 +1,13 @@
-// Results of a dataset: the leaderboard as the paper's tables (CSV / LaTeX download),
-// per-scan position error plots with the invalid scans shaded (PNG / SVG download), and
-// the trajectories over the map.
+// Results of a dataset: the leaderboard as the paper prints it, Table I (position error)
+// and Table II (yaw error) apart (CSV / LaTeX download each), per-scan position and yaw
+// error plots with the invalid scans shaded (PNG / SVG download), and the trajectories
+// over the map.
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
 import { type TrajectoryInfo, type User, get, getArrayOrNull, getOrNull } from "../api";
 import { h } from "../dom";
 import { posesFrom7, rangesWhere } from "../geom";
-import { COLUMNS, type ScoreRow, download, fmt, toCsv, toLatex } from "../tables";
+import { PAPER_TABLES, type PaperTable, type ScoreRow, download, fmt, toCsv, toLatex } from "../tables";
 
 interface Leaderboard {
   dataset: string;
@@ -26,15 +27,16 @@ interface MaskRelease {
 
 const COLS = ["#2058c8", "#e67814", "#14968c", "#9650dc", "#d9463b", "#777"];
 
-function errorPlot(box: HTMLElement, title: string, scans: Float64Array, epos: Float64Array, valid: Float64Array): uPlot {
+function errorPlot(box: HTMLElement, title: string, scans: Float64Array, epos: Float64Array, valid: Float64Array,
+  label = "position error (m)", colour = "#2058c8"): uPlot {
   const invalid = rangesWhere(valid, (v) => v < 0.5).map(([a, b]) => [scans[a - 1]!, scans[b - 1]!] as const);
   const opts: uPlot.Options = {
     title,
     width: Math.min(1100, box.clientWidth || 900),
     height: 200,
     scales: { x: { time: false } },
-    axes: [{ label: "scan" }, { label: "position error (m)" }],
-    series: [{ label: "scan" }, { label: "e_pos", stroke: "#2058c8", width: 1.2 }],
+    axes: [{ label: "scan" }, { label }],
+    series: [{ label: "scan" }, { label: label.split(" (")[0]!, stroke: colour, width: 1.2 }],
     hooks: {
       drawClear: [
         (u) => {
@@ -55,7 +57,7 @@ function errorPlot(box: HTMLElement, title: string, scans: Float64Array, epos: F
   return new uPlot(opts, [Array.from(scans), Array.from(epos)], box);
 }
 
-function plotSvg(scans: Float64Array, epos: Float64Array, valid: Float64Array, title: string): string {
+function plotSvg(scans: Float64Array, epos: Float64Array, valid: Float64Array, title: string, unit = "m", colour = "#2058c8"): string {
   const W = 900;
   const H = 220;
   const m = 40;
@@ -68,7 +70,7 @@ function plotSvg(scans: Float64Array, epos: Float64Array, valid: Float64Array, t
     .map(([a, b]) => `<rect x="${X(scans[a - 1]! - 0.5)}" y="${m}" width="${X(scans[b - 1]! + 0.5) - X(scans[a - 1]! - 0.5)}" height="${H - 2 * m}" fill="#d9463b" fill-opacity="0.15"/>`)
     .join("");
   const pts = Array.from(scans).map((s, i) => `${X(s).toFixed(1)},${Y(epos[i]!).toFixed(1)}`).join(" ");
-  return `<svg xmlns="http://www.w3.org/2000/svg" width="${W}" height="${H}"><text x="${m}" y="20" font-family="sans-serif">${title}</text>${shade}<polyline fill="none" stroke="#2058c8" points="${pts}"/><line x1="${m}" y1="${H - m}" x2="${W - m}" y2="${H - m}" stroke="#333"/><line x1="${m}" y1="${m}" x2="${m}" y2="${H - m}" stroke="#333"/><text x="${W - m}" y="${H - 10}" text-anchor="end" font-family="sans-serif" font-size="12">scan</text><text x="4" y="${m - 6}" font-family="sans-serif" font-size="12">${maxE.toFixed(2)} m</text></svg>`;
+  return `<svg xmlns="http://www.w3.org/2000/svg" width="${W}" height="${H}"><text x="${m}" y="20" font-family="sans-serif">${title}</text>${shade}<polyline fill="none" stroke="${colour}" points="${pts}"/><line x1="${m}" y1="${H - m}" x2="${W - m}" y2="${H - m}" stroke="#333"/><line x1="${m}" y1="${m}" x2="${m}" y2="${H - m}" stroke="#333"/><text x="${W - m}" y="${H - 10}" text-anchor="end" font-family="sans-serif" font-size="12">scan</text><text x="4" y="${m - 6}" font-family="sans-serif" font-size="12">${maxE.toFixed(2)} ${unit}</text></svg>`;
 }
 
 async function mapCanvas(name: string, trajs: TrajectoryInfo[]): Promise<HTMLElement> {
@@ -114,6 +116,20 @@ async function mapCanvas(name: string, trajs: TrajectoryInfo[]): Promise<HTMLEle
   return c;
 }
 
+function paperTable(t: PaperTable, rows: Leaderboard["rows"], name: string): HTMLElement {
+  const caption = `${t.title} on ${name}`;
+  return h("div", { "data-testid": `table-${t.roman}` },
+    h("h3", {}, `Table ${t.roman}: ${t.title}`),
+    h("table", {},
+      h("tr", {}, h("th", {}, "#"), h("th", {}, "method"), h("th", {}, "by"), ...t.columns.map((c) => h("th", {}, c.head))),
+      ...rows.map((r) =>
+        h("tr", {}, h("td", {}, String(r.rank)), h("td", {}, r.method), h("td", {}, r.user),
+          ...t.columns.map((c) => h("td", {}, fmt(r.scores[c.key], c.digits)))))),
+    h("div", { class: "toolbar", style: "padding:8px 0 0" },
+      h("button", { onclick: () => download(`${name}-table-${t.roman}-${t.slug}.csv`, toCsv(rows, t.columns), "text/csv") }, "CSV"),
+      h("button", { onclick: () => download(`${name}-table-${t.roman}-${t.slug}.tex`, toLatex(rows, caption, t.columns, `tab:${t.slug}-${name}`)) }, "LaTeX")));
+}
+
 export async function resultsPage(root: HTMLElement, _user: User, name: string): Promise<void> {
   const enc = encodeURIComponent(name);
   const [board, masks, trajs] = await Promise.all([
@@ -122,7 +138,7 @@ export async function resultsPage(root: HTMLElement, _user: User, name: string):
     get<TrajectoryInfo[]>(`/api/datasets/${enc}/trajectories`),
   ]);
   const tableCard = h("div", { class: "card", "data-testid": "results-table" }, h("h2", {}, `Results: ${name}`));
-  const plotsCard = h("div", { class: "card" }, h("h3", {}, "Per-scan position error (invalid scans shaded)"));
+  const plotsCard = h("div", { class: "card" }, h("h3", {}, "Per-scan position and yaw error (invalid scans shaded)"));
   const mapCard = h("div", { class: "card" }, h("h3", {}, "Trajectories over the map"));
   root.replaceChildren(tableCard, plotsCard, mapCard);
 
@@ -138,16 +154,15 @@ export async function resultsPage(root: HTMLElement, _user: User, name: string):
   } else if (!board.rows.length) {
     tableCard.append(h("p", { class: "muted" }, "Nothing scored yet: upload a submission or run a method."));
   } else {
+    for (const t of PAPER_TABLES) tableCard.append(paperTable(t, board.rows, name));
     tableCard.append(
-      h("table", {},
-        h("tr", {}, h("th", {}, "#"), h("th", {}, "method"), h("th", {}, "by"), ...COLUMNS.map((c) => h("th", {}, c.head))),
-        ...board.rows.map((r) =>
-          h("tr", {}, h("td", {}, String(r.rank)), h("td", {}, r.method), h("td", {}, r.user),
-            ...COLUMNS.map((c) => h("td", {}, fmt(r.scores[c.key], c.digits))))),
-      ),
+      h("h3", {}, "Coverage"),
+      h("table", { "data-testid": "table-coverage" },
+        h("tr", {}, h("th", {}, "#"), h("th", {}, "method"), h("th", {}, "by"), h("th", {}, "scans scored"), h("th", {}, "coverage")),
+        ...board.rows.map((r) => h("tr", {}, h("td", {}, String(r.rank)), h("td", {}, r.method), h("td", {}, r.user),
+          h("td", {}, fmt(r.scores.n, 0)), h("td", {}, fmt(r.scores.coverage, 3))))),
       h("div", { class: "toolbar", style: "padding:8px 0 0" },
-        h("button", { onclick: () => download(`${name}-results.csv`, toCsv(board.rows), "text/csv") }, "CSV"),
-        h("button", { onclick: () => download(`${name}-results.tex`, toLatex(board.rows, `Pose errors on ${name}`)) }, "LaTeX")),
+        h("button", { onclick: () => download(`${name}-results.csv`, toCsv(board.rows), "text/csv") }, "All columns as CSV")),
     );
     for (const r of board.rows.slice(0, 8)) {
       const err = await getArrayOrNull(`/api/scores/${r.score_id}/errors.bin`).catch(() => null);
@@ -155,13 +170,19 @@ export async function resultsPage(root: HTMLElement, _user: User, name: string):
       const k = err.shape[0] ?? 0;
       const col = (j: number) => Float64Array.from({ length: k }, (_, i) => Number(err.data[i * 4 + j]));
       const [scans, epos, valid] = [col(0), col(1), col(3)];
-      const box = h("div", {});
-      plotsCard.append(box);
+      const eyawDeg = Float64Array.from(col(2), (v) => Math.abs(v) * (180 / Math.PI));
       const title = `${r.method} (${r.user})`;
-      const u = errorPlot(box, title, scans, epos, valid);
-      box.append(h("div", { class: "toolbar" },
-        h("button", { onclick: () => u.ctx.canvas.toBlob((b) => b && download(`${name}-${r.method}-errors.png`, b)) }, "PNG"),
-        h("button", { onclick: () => download(`${name}-${r.method}-errors.svg`, plotSvg(scans, epos, valid, title), "image/svg+xml") }, "SVG")));
+      for (const [what, values, label, unit, colour] of [
+        ["position", epos, "position error (m)", "m", "#2058c8"],
+        ["yaw", eyawDeg, "yaw error (deg)", "deg", "#e67814"],
+      ] as const) {
+        const box = h("div", { "data-plot": `${what}-${r.score_id}` });
+        plotsCard.append(box);
+        const u = errorPlot(box, `${title}: ${what}`, scans, values, valid, label, colour);
+        box.append(h("div", { class: "toolbar" },
+          h("button", { onclick: () => u.ctx.canvas.toBlob((b) => b && download(`${name}-${r.method}-${what}-errors.png`, b)) }, "PNG"),
+          h("button", { onclick: () => download(`${name}-${r.method}-${what}-errors.svg`, plotSvg(scans, values, valid, `${title}: ${what}`, unit, colour), "image/svg+xml") }, "SVG")));
+      }
     }
   }
   if (plotsCard.childElementCount === 1) plotsCard.append(h("p", { class: "muted" }, "no per-scan errors to plot"));
