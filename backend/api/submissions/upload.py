@@ -7,8 +7,11 @@ it. Error messages name the uploaded file, not the temporary path.
 
 from __future__ import annotations
 
+import re
+import stat
 import tempfile
 import zipfile
+import zlib
 from pathlib import Path, PurePosixPath
 
 from ...algorithms.trajectory import Trajectory
@@ -16,24 +19,52 @@ from ...errors import FormatError
 
 UPLOAD_FORMATS = ("tum", "kitti", "csv", "frames", "pose")
 MAX_ZIP_MEMBERS = 100_000
+_CHUNK = 1 << 20
+
+
+def _check_members(zf: zipfile.ZipFile, limit_bytes: int) -> list[zipfile.ZipInfo]:
+    """The members to unpack, all checked before any byte is written: no paths out of
+    the archive, no links, no nested archives, no two files of the same (flattened) name,
+    and their declared sizes within `limit_bytes` in sum."""
+    members = zf.infolist()
+    if len(members) > MAX_ZIP_MEMBERS:
+        raise ValueError(f"zip holds {len(members)} files; at most {MAX_ZIP_MEMBERS}")
+    files, seen, declared = [], {}, 0
+    for m in members:
+        # zip tools on Windows write backslashes; they separate folders all the same
+        name = PurePosixPath(m.filename.replace("\\", "/"))
+        if name.is_absolute() or ".." in name.parts or (name.parts and ":" in name.parts[0]):
+            raise ValueError(f"zip member {m.filename!r} points outside the archive")
+        if m.is_dir():
+            continue
+        if stat.S_ISLNK(m.external_attr >> 16):
+            raise ValueError(f"zip member {m.filename!r} is a symbolic link; send the file itself")
+        if name.suffix.lower() in (".zip", ".gz", ".bz2", ".xz", ".7z", ".tar", ".rar"):
+            raise ValueError(f"zip member {m.filename!r} is an archive itself; send one flat zip")
+        if m.flag_bits & 0x1:
+            raise ValueError(f"zip member {m.filename!r} is encrypted")
+        if name.name in seen:
+            raise ValueError(f"zip members {seen[name.name]!r} and {m.filename!r} have the same file name")
+        seen[name.name] = m.filename
+        declared += m.file_size
+        if declared > limit_bytes:
+            raise ValueError(f"zip unpacks to more than {limit_bytes} bytes (its directory says)")
+        files.append(m)
+    return files
 
 
 def _safe_extract(zf: zipfile.ZipFile, target: Path, limit_bytes: int) -> None:
     total = 0
-    members = zf.infolist()
-    if len(members) > MAX_ZIP_MEMBERS:
-        raise ValueError(f"zip holds {len(members)} files; at most {MAX_ZIP_MEMBERS}")
-    for m in members:
-        if m.is_dir():
-            continue
-        name = PurePosixPath(m.filename)
-        if name.is_absolute() or ".." in name.parts:
-            raise ValueError(f"zip member {m.filename!r} points outside the archive")
-        total += m.file_size
-        if total > limit_bytes:
-            raise ValueError(f"zip unpacks to more than {limit_bytes} bytes")
+    for m in _check_members(zf, limit_bytes):
         # flat: the readers want scanNNN.pose / scanNNN.frames in one folder
-        (target / name.name).write_bytes(zf.read(m))
+        out = target / PurePosixPath(m.filename.replace("\\", "/")).name
+        with zf.open(m) as src, open(out, "wb") as dst:
+            # counted as it is inflated: a member may unpack to more than it declares
+            while chunk := src.read(_CHUNK):
+                total += len(chunk)
+                if total > limit_bytes:
+                    raise ValueError(f"zip unpacks to more than {limit_bytes} bytes")
+                dst.write(chunk)
 
 
 def read_upload(data: bytes, file_name: str, fmt: str | None = None, limit_bytes: int = 500 * 1024 * 1024
@@ -52,11 +83,17 @@ def read_upload(data: bytes, file_name: str, fmt: str | None = None, limit_bytes
             try:
                 with zipfile.ZipFile(__import__("io").BytesIO(data)) as zf:
                     _safe_extract(zf, folder, limit_bytes)
-            except zipfile.BadZipFile as e:
-                raise ValueError(f"{base}: not a readable zip file ({e})") from None
+            except (zipfile.BadZipFile, zlib.error, EOFError, NotImplementedError, RuntimeError) as e:
+                # a damaged archive, a compression method zipfile lacks, a password
+                raise ValueError(f"{base}: not a readable zip file ({type(e).__name__}: {e})") from None
+            except ValueError as e:
+                raise ValueError(f"{base}: {e}") from None
             path = folder
         else:
-            path = tmp_path / base
+            # the name only lends its extension to the readers' format detection: "..",
+            # "a\\b" or control characters must not become a path
+            safe = re.sub(r"[^\w.+-]", "_", base, flags=re.ASCII).lstrip(".") or "upload.txt"
+            path = tmp_path / safe
             path.write_bytes(data)
         fmt = fmt or detect_trajectory_format(path)
         if fmt is None or fmt not in UPLOAD_FORMATS:
