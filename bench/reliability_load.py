@@ -56,6 +56,8 @@ async def supervisors(base: str, tokens: list[str], aids: list[int], tabs: int, 
             except httpx.TransportError as e:
                 r, status = None, f"transport:{type(e).__name__}"
             rec = {"aid": aid, "tag": tag, "op": op, "status": status, "t": t0, "dt": time.monotonic() - t0}
+            if r is not None and r.status_code >= 500:
+                rec["detail"] = r.text[:160]
             log.append(rec)  # one event loop: no lock needed
             return r, rec
 
@@ -206,6 +208,7 @@ def main() -> int:
         "write_attempts": len(writes), "acknowledged": len(acked),
         "conflicts_409": sum(1 for x in writes if x["status"] == 409),
         "errors": len(errors), "errors_5xx": len(five), "responses": statuses,
+        "error_details": sorted({str(x.get("detail") or x["status"]) for x in errors})[:5],
         "write_latency": _ms([x["dt"] for x in writes]),
         "acknowledged_write_latency": _ms([x["dt"] for x in acked]),
         "read_latency": _ms([x["dt"] for x in log if x["op"] == "read"]),
