@@ -119,7 +119,7 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     app.state.sessions = session_factory(engine)
     app.state.executor = None
     app.state.store = None
-    app.state.login_limiter = LoginLimiter(config.login_max_failures, config.login_window_s)
+    app.state.login_limiter = LoginLimiter(app.state.sessions, config.login_max_failures, config.login_window_s)
     install_handlers(app)
     install_limits(app, config)
     install_unavailable_handlers(app)

@@ -237,3 +237,15 @@ class Score(Base):
     artifact_path: Mapped[str] = mapped_column(sa.String(1000), default="")
     job_id: Mapped[int | None] = mapped_column(sa.ForeignKey("jobs.id", ondelete="SET NULL"))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class LoginFailure(Base):
+    """A failed (or still running) login attempt, for the login rate limit that every API
+    process shares. `key` is "user:<name>" or "ip:<address>"; rows older than the limit's
+    window are deleted as new attempts arrive."""
+
+    __tablename__ = "login_failures"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    key: Mapped[str] = mapped_column(sa.String(200), index=True)
+    at: Mapped[datetime] = mapped_column(default=utcnow, index=True)

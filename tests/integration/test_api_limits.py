@@ -132,7 +132,10 @@ def test_chunked_upload_refused_while_streaming_on_a_real_socket(world):
         chunk = b"0.0 1 2 3 0 0 0 1\n" * 100  # 1800 bytes
         for _ in range(2):  # 3600 bytes: past the limit; the body has no end yet
             s.sendall(f"{len(chunk):x}\r\n".encode() + chunk + b"\r\n")
-        reply = s.recv(65536).decode(errors="replace")
+        reply = b""
+        while b"max_upload_bytes" not in reply and (part := s.recv(65536)):  # the server closes after it
+            reply += part
+        reply = reply.decode(errors="replace")
         s.close()
     assert reply.startswith("HTTP/1.1 413"), reply[:200]
     assert "max_upload_bytes" in reply
@@ -274,6 +277,19 @@ def test_login_limit_per_username_and_per_address(world):
         assert _login(b, "fay", "right password").status_code == 200  # another address, another user: fine
         time.sleep(1.6)  # the window passes
         assert _login(a, "eve", "right password").status_code == 200
+
+
+def test_login_limit_is_shared_by_every_server_process(world):
+    """Two apps on one database stand for `refpath serve --workers 2`: failures counted by
+    one block logins on the other (they were counted per process before)."""
+    from fastapi.testclient import TestClient
+
+    settings, _ds, _toks = world
+    add_user(settings, "hal", "viewer", "right password")
+    with TestClient(_app(settings, login_max_failures=4)) as one, TestClient(_app(settings, login_max_failures=4)) as two:
+        assert [_login(c, "hal", "wrong").status_code for c in (one, two, one, two)] == [401] * 4
+        assert _login(one, "hal", "right password").status_code == 429
+        assert _login(two, "hal", "right password").status_code == 429
 
 
 def test_login_limit_holds_for_attempts_sent_at_once(server_settings):

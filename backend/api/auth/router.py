@@ -40,7 +40,6 @@ def login(body: LoginIn, request: Request, response: Response, db: Db):
     if user is None:
         db.commit()
         raise ApiError(401, "wrong username or password", "unauthenticated")
-    limiter.succeeded(body.username, client, stamp)
     # Against session fixation: a session the browser brought along ends here; the
     # login always issues a new secret.
     previous = request.cookies.get(SESSION_COOKIE)
@@ -48,6 +47,7 @@ def login(body: LoginIn, request: Request, response: Response, db: Db):
         service.end_session_by_cookie(db, previous)
     sess, secret = service.create_session(db, user)
     db.commit()
+    limiter.succeeded(body.username, client, stamp)
     response.set_cookie(SESSION_COOKIE, secret, max_age=int(service.SESSION_LIFETIME.total_seconds()),
                         **_cookie_flags(request))
     return LoginOut(user=UserOut.model_validate(user), csrf_token=sess.csrf_token, auth="session")

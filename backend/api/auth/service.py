@@ -3,13 +3,9 @@ server-side browser sessions with a CSRF token, and a login rate limit."""
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import re
 import secrets
-import threading
-import time
-from collections import deque
 from datetime import timedelta
 
 import sqlalchemy as sa
@@ -18,7 +14,7 @@ from argon2.exceptions import InvalidHashError, VerificationError
 from sqlalchemy.orm import Session
 
 from ...db.base import utcnow
-from ...db.models import ROLES, ApiToken, User
+from ...db.models import ROLES, ApiToken, LoginFailure, User
 from ...db.models import Session as SessionRow
 
 TOKEN_PREFIX = "rp_"
@@ -152,57 +148,57 @@ def end_session_by_cookie(db: Session, secret: str) -> None:
 
 class LoginLimiter:
     """At most `max_failures` failed logins per `window` seconds per client address and
-    per username (either one exceeding blocks), counted in this process.
+    per username (either one exceeding blocks), counted in the database so that every
+    API process (`refpath serve --workers N`) shares them.
 
     An attempt counts as a failure from the moment it begins (`begin`, before the slow
     password check) until it succeeds: otherwise many attempts sent at once would all
-    pass the check before the first failure is recorded."""
+    pass the check before the first failure is recorded. Check and record run under a
+    lock per key (PostgreSQL advisory locks; SQLite's database write lock)."""
 
-    def __init__(self, max_failures: int = 5, window: float = 60.0):
-        self.max_failures, self.window = max_failures, window
-        self._failures: dict[str, deque[float]] = {}
-        self._lock = threading.Lock()
+    def __init__(self, sessions, max_failures: int = 5, window: float = 60.0):
+        self.sessions, self.max_failures, self.window = sessions, max_failures, window
 
-    def _recent(self, key: str, now: float) -> deque[float]:
-        q = self._failures.setdefault(key, deque())
-        while q and now - q[0] > self.window:
-            q.popleft()
-        return q
+    @staticmethod
+    def _keys(client: str, username: str) -> list[str]:
+        return sorted({f"ip:{client}", f"user:{username}"})  # one order: no deadlock between two logins
 
-    def _sweep(self, now: float) -> None:
-        """Forget keys without recent failures: random usernames must not grow memory forever."""
-        if len(self._failures) > 10_000:
-            for k in [k for k, q in self._failures.items() if not q or now - q[-1] > self.window]:
-                del self._failures[k]
+    @staticmethod
+    def _lock(db: Session, keys: list[str]) -> None:
+        if db.get_bind().dialect.name == "postgresql":
+            for k in keys:
+                db.execute(sa.text("SELECT pg_advisory_xact_lock(hashtext(:k))"), {"k": f"refpath-login:{k}"})
+        # SQLite: the DELETE below is the transaction's first write and takes the write lock
 
-    def _wait(self, keys: tuple[str, ...], now: float) -> float:
-        return max((self.window - (now - q[-self.max_failures]) for k in keys
-                    if len(q := self._recent(k, now)) >= self.max_failures), default=0.0)
-
-    def retry_after(self, client: str, username: str) -> float:
-        """Seconds until another attempt is allowed (0: allowed now)."""
-        with self._lock:
-            return self._wait((f"ip:{client}", f"user:{username}"), time.monotonic())
-
-    def begin(self, client: str, username: str) -> tuple[float, float]:
+    def begin(self, client: str, username: str) -> tuple[float, int | None]:
         """(seconds to wait, 0 if allowed; the attempt's stamp for `succeeded`). An allowed
         attempt is recorded as a failure at once."""
-        now = time.monotonic()
-        keys = (f"ip:{client}", f"user:{username}")
-        with self._lock:
-            wait = self._wait(keys, now)
-            if wait > 0:
-                return wait, now
-            self._sweep(now)
+        now = utcnow()
+        since = now - timedelta(seconds=self.window)
+        keys = self._keys(client, username)
+        with self.sessions() as db:
+            self._lock(db, keys)
+            db.execute(sa.delete(LoginFailure).where(LoginFailure.at < since))
+            wait = 0.0
             for k in keys:
-                self._recent(k, now).append(now)
-        return 0.0, now
+                times = db.scalars(sa.select(LoginFailure.at).where(LoginFailure.key == k, LoginFailure.at >= since)
+                                   .order_by(LoginFailure.at.desc()).limit(self.max_failures)).all()
+                if len(times) >= self.max_failures:
+                    wait = max(wait, self.window - (now - times[-1]).total_seconds(), 0.001)
+            if wait > 0:
+                db.commit()
+                return wait, None
+            rows = [LoginFailure(key=k, at=now) for k in keys]
+            db.add_all(rows)
+            db.flush()
+            stamp = next(r.id for r in rows if r.key.startswith("ip:"))
+            db.commit()
+        return 0.0, stamp
 
-    def succeeded(self, username: str, client: str | None = None, stamp: float | None = None) -> None:
+    def succeeded(self, username: str, client: str | None = None, stamp: int | None = None) -> None:
         """The username's failures are forgotten; the attempt's own mark on the address too."""
-        with self._lock:
-            self._failures.pop(f"user:{username}", None)
-            q = self._failures.get(f"ip:{client}") if client is not None else None
-            if q is not None and stamp is not None:
-                with contextlib.suppress(ValueError):
-                    q.remove(stamp)
+        with self.sessions() as db:
+            db.execute(sa.delete(LoginFailure).where(LoginFailure.key == f"user:{username}"))
+            if stamp is not None:
+                db.execute(sa.delete(LoginFailure).where(LoginFailure.id == stamp))
+            db.commit()
