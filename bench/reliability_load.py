@@ -125,6 +125,10 @@ def submitter(base: str, token: str, ds, idx: int, stop: threading.Event, out: l
                         elif s.json()["status"] in ("scored", "failed"):
                             rec["status"] = s.json()["status"]
                             rec["error"] = s.json().get("error")
+                            if rec["status"] == "failed" and s.json().get("job_id"):
+                                job = c.get(f"/api/jobs/{s.json()['job_id']}", headers=h)
+                                if job.status_code == 200:
+                                    rec["job_error"] = (job.json().get("error") or "")[-1500:]
                             break
                         time.sleep(0.1)
                 else:
@@ -213,7 +217,8 @@ def main() -> int:
         "acknowledged_write_latency": _ms([x["dt"] for x in acked]),
         "read_latency": _ms([x["dt"] for x in log if x["op"] == "read"]),
         "submissions": len(subs), "submissions_scored": len(scored),
-        "submission_failures": [{k: s.get(k) for k in ("upload", "status", "error")} for s in sub_bad][:5],
+        "submission_failures": [{k: s.get(k) for k in ("upload", "status", "error", "job_error")}
+                                for s in sub_bad][:5],
         "submission_latency": _ms([s["dt"] for s in scored]),
         "lost_updates": check["lost"], "lost_examples": check["lost_examples"],
         "event_chain_broken": check["chain_broken"], "replay_mismatch": check["replay_mismatch"],
