@@ -59,6 +59,10 @@ def install_handlers(app: FastAPI) -> None:
         errors = [{"loc": [str(x) for x in err.get("loc", ())], "msg": str(err.get("msg", "")),
                    "type": str(err.get("type", ""))} for err in e.errors()]
         location, field = _where(errors[0]["loc"]) if errors else ("request", "request")
+        if errors and errors[0]["type"] == "json_invalid":  # its loc is ["body", <character position>]
+            location, field = "body", "body"
+            errors[0]["msg"] = f"not a valid JSON document (at character {errors[0]['loc'][-1]})"
+            errors[0]["loc"] = ["body"]
         parts = [f"{'.'.join(err['loc']) or 'request'}: {err['msg']}" for err in errors[:5]]
         more = f" (and {len(errors) - 5} more)" if len(errors) > 5 else ""
         return JSONResponse({"detail": "; ".join(parts) + more, "code": "invalid", "field": field,

@@ -212,3 +212,35 @@ def test_fuzzing_reached_the_endpoints():
     print(f"fuzzing: {total} requests; statuses {sorted(STATUSES.items())}")
     assert ok["admin"] > 0 and ok["submitter"] > 0, f"no authenticated request succeeded: {STATUSES}"
     assert STATUSES["anonymous", 401] > 0, f"anonymous requests were never refused: {STATUSES}"
+
+
+# -- the defects the fuzzing found, as plain requests ------------------------------------
+
+@pytest.mark.parametrize("method,url,body,status,field,location", [
+    ("GET", "/api/jobs?limit=abc", None, 422, "limit", "query"),
+    ("GET", "/api/jobs?limit=-1", None, 422, "limit", "query"),
+    ("GET", "/api/jobs?offset=-5", None, 422, "offset", "query"),
+    ("GET", "/api/trajectories/99999999999999999999/arrays/x.bin", None, 422, "traj_id", "path"),
+    ("GET", "/api/jobs/99999999999999999999/files/log.txt", None, 422, "job_id", "path"),
+    ("POST", "/api/viewers", {"trajectory_id": 10**20, "first": 1, "last": 2}, 422, "trajectory_id", "body"),
+    ("POST", "/api/jobs", b"{not json", 422, "body", "body"),
+    ("POST", "/api/jobs", {"kind": "", "parameters": {}}, 422, "kind", None),
+    ("POST", "/api/admin/users", {"username": "", "role": "viewer"}, 422, "username", None),
+    ("POST", "/api/admin/users", {"username": "admin1", "role": "viewer"}, 422, "username", None),
+    ("GET", "/api/no-such-route", None, 404, None, None),
+])
+def test_bad_requests_name_their_field(fuzz_app, method, url, body, status, field, location):
+    schema, headers, _known = fuzz_app
+    from fastapi.testclient import TestClient
+
+    client = TestClient(schema.app)  # the app is started already (no second lifespan)
+    kw = {"content": body, "headers": {**headers["admin"], "content-type": "application/json"}} \
+        if isinstance(body, bytes) else {"json": body, "headers": headers["admin"]}
+    r = client.request(method, url, **kw)
+    assert r.status_code == status, r.text
+    out = r.json()
+    assert isinstance(out["detail"], str) and out["code"], out
+    if field:
+        assert out.get("field") == field and field in out["detail"], out
+    if location:
+        assert out.get("location") == location, out
