@@ -50,11 +50,14 @@ async def _db_slot(request: Request) -> AsyncIterator[None]:
         yield
         return
     # As long as the pool itself would wait: then 503 (long event streams hold their slot).
-    timeout = getattr(request.app.state.engine.pool, "_timeout", 30.0)
-    try:
-        await asyncio.wait_for(gate.acquire(), timeout)
-    except TimeoutError:
-        raise sa.exc.TimeoutError(f"no free database connection within {timeout} s") from None
+    if not gate.locked():
+        await gate.acquire()  # free: taken at once (no timer, no task on the hot path)
+    else:
+        timeout = getattr(request.app.state.engine.pool, "_timeout", 30.0)
+        try:
+            await asyncio.wait_for(gate.acquire(), timeout)
+        except TimeoutError:
+            raise sa.exc.TimeoutError(f"no free database connection within {timeout} s") from None
     try:
         yield
     finally:
