@@ -116,7 +116,7 @@ def _finish(sessions, job_id: int, attempt: int, *args) -> None:
             with sessions() as db:
                 service.finish(db, job_id, attempt, *args)
             return
-        except sa.exc.DBAPIError as e:
+        except (sa.exc.OperationalError, sa.exc.InterfaceError) as e:  # an outage, not a bad row
             if time.monotonic() + delay > deadline:
                 raise
             log.warning("job %s: outcome not written yet (%s); retrying", job_id, type(e.orig).__name__)
