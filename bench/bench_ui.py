@@ -10,13 +10,18 @@ performance.now() inside the page and read back through Playwright.
   scan's download when prefetching has not got it yet). Two paces: 10 scans/s (play at
   10x) and as fast as keys arrive.
 
-Usage: .venv/bin/python -m bench.bench_ui [--dataset DIR] [--reps 5] [--steps 100] [--out docs/benchmarks-ui.md]
+The reference is a real MCL run of the dataset (virtual 2D scans, particles, signals:
+what the workspace streams), computed once into `--store` with `refpath run mcl` (about
+a minute per 1000 scans) and reused by later runs.
+
+Usage: .venv/bin/python -m bench.bench_ui [--dataset DIR] [--store DIR] [--reps 5] [--steps 100] [--out docs/benchmarks-ui.md]
 The dataset folder is made with `refpath simulate campus --out DIR` (a few minutes).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import subprocess
@@ -24,7 +29,47 @@ import tempfile
 import time
 from pathlib import Path
 
-from tests.e2e.harness import PASSWORD, launch_browser, start_server
+from tests.e2e.harness import PASSWORD, REFPATH, launch_browser, start_server
+
+MCL_RUN = "ui-bench-mcl"
+
+
+def mcl_store(src: Path, store: Path) -> Path:
+    """`store`/datasets/<name>: the dataset's files linked, plus an MCL artifact (made here
+    once: `refpath run mcl`, niced)."""
+    target = store / "datasets" / src.name
+    target.mkdir(parents=True, exist_ok=True)
+    for p in src.iterdir():
+        if p.name != "artifacts" and not (target / p.name).exists():
+            (target / p.name).symlink_to(p.resolve())
+    if not (target / "artifacts" / "mcl" / MCL_RUN / "meta.json").is_file():
+        print(f"computing the MCL reference of {src.name} into {store} (once) ...", flush=True)
+        env = {**os.environ, "REFPATH_DATA_DIR": str(store)}
+        subprocess.run(["nice", "-n", "19", str(REFPATH), "run", "mcl", src.name, "--run-id", MCL_RUN, "--quiet"],
+                       env=env, check=True)
+    _add_poses(store, src.name)
+    return target
+
+
+def _add_poses(store: Path, name: str) -> None:
+    """The CLI stores the filter's (x, y, yaw) estimates; the server's trajectory routes
+    read 6-DoF `poses`: built as the MCL job builds them (z, roll, pitch from odometry)."""
+    import numpy as np
+
+    from backend.store import Store
+
+    st = Store(store / "datasets")
+    arrays, meta = st.read_artifact(name, "mcl", MCL_RUN, mmap=False)
+    if "poses" in arrays:
+        return
+    ds = st.read_dataset(name, parts=["odometry", "odometry_gyro"])
+    est = np.asarray(arrays["estimates"], dtype=np.float64)
+    n = len(est)
+    stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
+    poses = stream.at_times(ds.scan_timestamps[:n]) if stream is not None else np.zeros((n, 6))
+    poses[:, [0, 1, 5]] = est
+    st.write_artifact(name, "mcl", MCL_RUN, {**arrays, "poses": poses, "timestamps": ds.scan_timestamps[:n],
+                                             "indices": np.arange(n)}, meta.get("meta", meta), overwrite=True)
 
 VIEW = {"width": 1400, "height": 850}
 
@@ -53,14 +98,16 @@ def first_frame(browser, url: str, ds: str) -> dict:
     page.goto(url + "/")
     page.fill("input[name=username]", "ann")
     page.fill("input[name=password]", PASSWORD)
-    t_click = time.perf_counter()
+    t_click = time.time()
     page.click("button[type=submit]")
     page.wait_for_selector("[data-testid=whoami]")
-    t_logged = time.perf_counter()
+    t_logged = time.time()
     page.goto(f"{url}/?page=workspace&ds={ds}#scan=400")
     page.wait_for_function("window.__refpath && window.__refpath.ready", timeout=120_000)
-    t_frame = time.perf_counter()
     ms = page.evaluate("window.__refpath.firstFrameMs")
+    # The frame's wall-clock time from the page itself: Playwright's polling of `ready`
+    # lags behind it by seconds while software WebGL keeps the main thread busy.
+    t_frame = (page.evaluate("performance.timeOrigin") + ms) / 1000
     res = page.evaluate("""performance.getEntriesByType('resource').map(e => ({name: e.name.replace(location.origin, ''),
         start: e.startTime, dur: e.duration, size: e.transferSize}))""")
     ctx.close()
@@ -92,7 +139,8 @@ def stepping(browser, url: str, ds: str, steps: int, pace_ms: float | None) -> d
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--dataset", default="/tmp/ui-bench/datasets/campus")
+    ap.add_argument("--dataset", default="/work/sim-data/campus")
+    ap.add_argument("--store", default="/tmp/ui-bench/store", help="where the dataset's MCL run is kept")
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--steps", type=int, default=100)
     ap.add_argument("--out", default="docs/benchmarks-ui.md")
@@ -102,9 +150,10 @@ def main() -> None:
         raise SystemExit(f"{src}: no dataset; make it with `refpath simulate campus --out {src}`")
     from playwright.sync_api import sync_playwright
 
+    linked = mcl_store(src, Path(a.store))
     mach = machine()
     data = Path(tempfile.mkdtemp(prefix="refpath-bench-ui-"))
-    srv = start_server(data, src, {"ann": "supervisor"}, jump=(400, 420), link=True, log=data / "serve.log")
+    srv = start_server(data, linked, {"ann": "supervisor"}, link=True, log=data / "serve.log", reference_run=MCL_RUN)
     try:
         with sync_playwright() as p:
             b = launch_browser(p)
@@ -116,8 +165,10 @@ def main() -> None:
         srv.stop()
     first = [f["in_page_ms"] for f in ff]
     l2f = [f["login_to_frame_ms"] for f in ff]
+    logged = [f["logged_in_ms"] for f in ff]
     rows = [
         ("first full frame, from the workspace URL (ms)", med(first), pct(first, 0.9), 2000),
+        ("login click to the datasets page (argon2 check, me, datasets) (ms)", med(logged), pct(logged, 0.9), None),
         ("login click to first full frame, incl. the datasets page (ms)", med(l2f), pct(l2f, 0.9), None),
         ("step render at 10 scans/s (ms)", med(paced["renders"]), pct(paced["renders"], 0.95), 16),
         ("step to full frame at 10 scans/s (ms)", med(paced["steps"]), pct(paced["steps"], 0.95), None),
@@ -127,8 +178,9 @@ def main() -> None:
     lines = [
         "# UI speed (supervision workspace, in the browser)",
         "",
-        f"Dataset `{src.name}` ({src}), {a.reps} cold-cache page loads, {a.steps} steps per pace.",
-        f"Command: `.venv/bin/python -m bench.bench_ui --dataset {src} --reps {a.reps} --steps {a.steps}`",
+        f"Dataset `{src.name}` ({src}) with a real MCL reference run (`refpath run mcl`, artifact mcl/{MCL_RUN}:",
+        f"virtual 2D scans, particles, signals), {a.reps} cold-cache page loads, {a.steps} steps per pace.",
+        f"Command: `.venv/bin/python -m bench.bench_ui --dataset {src} --store {a.store} --reps {a.reps} --steps {a.steps}`",
         f"Machine: {mach}. Headless Chromium renders WebGL in software (SwiftShader); the machine",
         "is shared with other developers' jobs, so figures are noisy.",
         "",
@@ -146,8 +198,7 @@ def main() -> None:
         "",
         "`render` is the UI's own cost per scan (layers for the scan's points coloured by wall distance,",
         "pose, selection; deck.gl draw); `step to full frame` adds waiting for the scan's points when the",
-        "prefetch (6 scans ahead) has not fetched them yet. The server sends raw 3D scans (32 580 points,",
-        "390 KB each) because it does not expose the MCL run's virtual 2D scans; the browser cuts a wall slice.",
+        "prefetch has not fetched them yet.",
         "No peer UI exists to run side by side; the targets are the issue's (2 s, 16 ms).",
         "",
     ]

@@ -86,9 +86,12 @@ class Server:
 
 
 def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=(50, 60),
-                 link: bool = False, log: Path | None = None, jobs: bool = False) -> Server:
+                 link: bool = False, log: Path | None = None, jobs: bool = False,
+                 reference_run: str | None = None) -> Server:
     """Copy (or symlink, for big benchmark data) the dataset into data_dir, add the reference
-    run and users, start the server and wait for it."""
+    run and users, start the server and wait for it. `reference_run`: register that stored
+    MCL artifact (mcl/<run>, a real run with virtual scans and particles) as the reference
+    instead of the truth-plus-noise stand-in."""
     target = data_dir / "datasets" / dataset_src.name
     target.parent.mkdir(parents=True, exist_ok=True)
     if not target.exists():
@@ -98,7 +101,8 @@ def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=
                 (target / p.name).symlink_to(p.resolve())
         else:
             shutil.copytree(dataset_src, target)
-    add_reference_run(data_dir, dataset_src.name, jump=jump)
+    if reference_run is None:
+        add_reference_run(data_dir, dataset_src.name, jump=jump)
     env = {**os.environ, "REFPATH_DATA_DIR": str(data_dir), "REFPATH_SCHEDULER": ""}
     env.pop("REFPATH_DATABASE_URL", None)
     port = free_port()
@@ -126,7 +130,7 @@ def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=
             proc.kill()
             raise RuntimeError(f"refpath user add failed: {err.decode()[-500:]}")
     db_url = f"sqlite:///{(data_dir / 'refpath.db').resolve()}"
-    traj = register_trajectory(db_url, dataset_src.name)
+    traj = register_trajectory(db_url, dataset_src.name, run_id=reference_run or "ui-ref")
     return Server(url, data_dir, env, proc, traj)
 
 

@@ -121,9 +121,14 @@ class SliceCache {
   }
 }
 
-/** Start fetching the first scan's slice right away (it is ignored if the MCL run has virtual scans). */
-async function mclMissingOrSlice(slices: SliceCache, scan: number): Promise<void> {
-  slices.ensure(scan);
+/** One scan's MCL arrays (virtual 2D scan, particles, covariance), cut out by the server:
+ * the first frame needs a few KB of them, not the whole run's megabytes. */
+interface ScanMcl { scan: number; points: Float32Array; particles: Float32Array | null; cov: ArrayLike<number> | null }
+async function loadScanMcl(base: string, scan: number): Promise<ScanMcl | null> {
+  const one = (a: string, f32 = true) => getArrayOrNull(`${base}/${a}.bin?scan=${scan}${f32 ? "&dtype=float32" : ""}`).catch(() => null);
+  const [v, p, c] = await Promise.all([one("virtual_scans"), one("particles"), one("covariances", false)]);
+  if (!v) return null;
+  return { scan, points: v.data as Float32Array, particles: p ? (p.data as Float32Array) : null, cov: c ? c.data : null };
 }
 
 export async function workspacePage(root: HTMLElement, user: User, name: string): Promise<void> {
@@ -147,12 +152,25 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   const initialP: Promise<Annotation[]> = ref
     ? get<Annotation[]>(`/api/datasets/${enc}/annotations?trajectory_id=${ref.id}`).catch(() => [])
     : Promise.resolve([]);
-  const [mapArr, refArr, mcl] = await Promise.all([
+  // An MCL reference's artifact (mcl/<run_id>): its arrays cut per scan for the first frame.
+  const mclBase = ref && ref.method === "mcl" && ref.run_id
+    ? `/api/datasets/${enc}/artifacts/mcl/${encodeURIComponent(ref.run_id)}` : null;
+  if (!mclBase) slices.ensure(startScan); // no MCL run: the raw scan's wall slice, at once
+  const [mapArr, refArr, firstMcl] = await Promise.all([
     optional(`/api/datasets/${enc}/map.bin`),
     ref ? optional(`/api/trajectories/${ref.id}/poses.bin`) : Promise.resolve(null),
-    ref ? loadMcl(ref.id).catch(() => null) : Promise.resolve(null),
-    mclMissingOrSlice(slices, startScan),
+    mclBase ? loadScanMcl(mclBase, startScan) : Promise.resolve(null),
   ]);
+  // The whole run's arrays (all scans' virtual scans and particles, the signals): after the
+  // first frame when it came per scan; before it only when the per-scan route had nothing.
+  let mcl: McArrays | null = null;
+  const loadAll = (): Promise<McArrays | null> => (ref ? loadMcl(ref.id).catch(() => null) : Promise.resolve(null));
+  let mclAll: Promise<McArrays | null> | null = null;
+  if (!firstMcl && mclBase) {
+    mclAll = loadAll();
+    mcl = await mclAll;
+    if (!mcl?.virtual_points) slices.ensure(startScan);
+  }
   const later = Promise.all([
     optional(`/api/datasets/${enc}/odometry.bin`),
     optional(`/api/datasets/${enc}/odometry_gyro.bin`),
@@ -211,7 +229,8 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   let externalVersion: number | null = null;
   const versions = new Map<number, number>();
 
-  const hasVirtual = !!(mcl?.virtual_points && mcl.virtual_offsets);
+  const hasVirtual = () => !!(mcl?.virtual_points && mcl.virtual_offsets);
+  const mclExpected = () => hasVirtual() || !!firstMcl; // no raw-scan fallback then
 
   const sessionApi = {
     create: (ranges: ScanRange[]) =>
@@ -274,10 +293,13 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     const pose: [number, number, number] = [refPoses.x[i]!, refPoses.y[i]!, refPoses.yaw[i]!];
     f.pose = pose;
     let local: Float32Array | null = null;
-    if (hasVirtual) {
+    const first = firstMcl && firstMcl.scan === s && !hasVirtual() ? firstMcl : null;
+    if (hasVirtual()) {
       const off = mcl!.virtual_offsets!.data;
       local = (mcl!.virtual_points!.data as Float32Array).subarray(2 * off[i]!, 2 * off[i + 1]!);
-    } else {
+    } else if (first) {
+      local = first.points;
+    } else if (!mclExpected()) {
       local = slices.get(s);
       // Neighbours only after the first frame: on two cores they would slow the first scan.
       if (perf.ready) slices.prefetch(s);
@@ -293,17 +315,18 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
       f.points = pts;
       f.colours = col;
     }
-    if (mcl?.particles && mcl.particle_offsets) {
-      const off = mcl.particle_offsets.data;
-      const p = mcl.particles.data.subarray(3 * off[i]!, 3 * off[i + 1]!);
+    const allParticles = mcl?.particles && mcl.particle_offsets ? mcl : null;
+    if (allParticles || first?.particles) {
+      const off = allParticles ? allParticles.particle_offsets!.data : null;
+      const p = off ? allParticles!.particles!.data.subarray(3 * off[i]!, 3 * off[i + 1]!) : first!.particles!;
       const xy = new Float32Array((p.length / 3) * 2);
       for (let k = 0; k < p.length / 3; k++) {
         xy[2 * k] = p[3 * k]!;
         xy[2 * k + 1] = p[3 * k + 1]!;
       }
       f.particles = xy;
-      if (!mcl.covariances) {
-        const w = mcl.weights ? mcl.weights.data.subarray(off[i]!, off[i + 1]!) : null;
+      if (!mcl?.covariances && !first?.cov) {
+        const w = off && mcl?.weights ? mcl.weights.data.subarray(off[i]!, off[i + 1]!) : null;
         const [mx, my, sxx, sxy, syy] = particleSpread(p, w);
         if (Number.isFinite(mx)) f.ellipse = covarianceEllipse(mx!, my!, sxx!, sxy!, syy!);
       }
@@ -311,6 +334,9 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     if (mcl?.covariances) {
       const c = mcl.covariances.data;
       f.ellipse = covarianceEllipse(pose[0], pose[1], c[i * 9]!, c[i * 9 + 1]!, c[i * 9 + 4]!);
+    } else if (first?.cov && first.cov.length >= 9) {
+      const c = first.cov;
+      f.ellipse = covarianceEllipse(pose[0], pose[1], c[0]!, c[1]!, c[4]!);
     }
     if (sel) {
       const [a, b] = normalise(sel.first, sel.last);
@@ -342,8 +368,19 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
       perf.firstFrameMs = performance.now();
       perf.ready = true;
       performance.mark("refpath-first-frame");
-      if (!hasVirtual) slices.prefetch(scan);
+      if (!mclExpected()) slices.prefetch(scan);
     }
+  };
+  // Redraws for data that arrived (not for a step): at most one per animation frame, as
+  // each costs a full WebGL frame (and, in software rendering, a read-back).
+  let redrawQueued = false;
+  const redraw = () => {
+    if (redrawQueued) return;
+    redrawQueued = true;
+    requestAnimationFrame(() => {
+      redrawQueued = false;
+      void draw();
+    });
   };
   slices.onLoaded = (s) => {
     if (s === scan) void draw();
@@ -613,7 +650,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     );
     legend.replaceChildren(
       h("div", {}, h("span", { style: "color:#28c83c" }, "●"), " on a wall ", h("span", { style: "color:#ffc828" }, "●"), " 0.5 m ", h("span", { style: "color:#ff1e28" }, "●"), " ≥ 1 m from a wall"),
-      h("div", {}, hasVirtual ? "virtual 2D scan of the MCL run" : "wall slice (0.8–3 m) of the raw scan"),
+      h("div", {}, mclExpected() ? "virtual 2D scan of the MCL run" : "wall slice (0.8–3 m) of the raw scan"),
       mcl?.particles ? h("div", {}, h("span", { style: "color:#9650dc" }, "●"), " particles, 2σ ellipse") : h("div", { class: "muted" }, "no particles (MCL arrays not on the server)"),
     );
   }
@@ -704,8 +741,20 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   refreshTracks();
   await draw();
   live?.start(); // after the first frame: the stream must not queue ahead of the frame's arrays
-  // After the first frame: the other paths, and the signals that need the odometry.
-  void later.then(([odoArr, gyroArr, truthArr, others]) => {
+  // After the first frame: the whole MCL run (every scan's virtual scan and particles, the
+  // signals), the other paths, and the signals that need the odometry.
+  if (!mcl) {
+    mclAll ??= loadAll();
+    void mclAll.then((all) => {
+      if (!all) return;
+      mcl = all;
+      computeSignals(null);
+      refreshTracks();
+      renderSide();
+      redraw();
+    });
+  }
+  void Promise.all([later, mclAll ?? Promise.resolve(null)]).then(([[odoArr, gyroArr, truthArr, others]]) => {
     streamPath("odometry", odoArr, [120, 120, 120]);
     streamPath("odometry_gyro", gyroArr, [160, 140, 90]);
     streamPath("truth", truthArr, [20, 160, 60]);
@@ -714,7 +763,7 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
     computeSignals(odoArr ? posesFrom7(odoArr.data, odoArr.shape[0] ?? 0) : null);
     refreshTracks();
     renderSide();
-    void draw();
+    redraw();
   });
   console.info(`workspace ready in ${(performance.now() - t0).toFixed(0)} ms`);
 }
