@@ -35,6 +35,7 @@ _GERMANY = (5.8, 47.2, 15.1, 55.1)
 # (a local map spans far less than 100 km, projected eastings/northings exceed it).
 _ABSOLUTE = 1e5
 METRES_PER_LEVEL = 3.0  # OSM building:levels -> height when no height tag is given
+MAX_COORDINATE_M = 1e9  # |coordinate| beyond this is a broken file (Earth's radius is 6.4e6 m)
 _JOIN_TOL = 0.01  # m: endpoints closer than this belong to the same building outline
 
 
@@ -339,6 +340,9 @@ def _assemble(path, parts, xy_crs: str | None, crs, offset, fmt, meta, heights=N
         meta["source_crs"] = xy_crs
     if not np.all(np.isfinite(seg)):
         raise FormatError(path, "coordinates did not convert to finite map coordinates (wrong CRS?)")
+    if len(seg) and np.abs(seg).max() > MAX_COORDINATE_M:
+        # 1e300 is finite, but would wrap the building grouping's integer keys
+        raise FormatError(path, f"map coordinate {np.abs(seg).max():g} m beyond ±{MAX_COORDINATE_M:g} m")
     bh = None
     if heights and any(h is not None for h in heights.values()):
         bh = np.full(len(keys), np.nan)
@@ -720,6 +724,8 @@ def _parse_numeric_rows(path: Path, rows, ncols: tuple[int, ...], what: str):
             raise FormatError(path, f"not a number: {bad!r}", line=lineno) from None
         if not all(math.isfinite(v) for v in vals):
             raise FormatError(path, "non-finite value (NaN or inf)", line=lineno)
+        if any(abs(v) > MAX_COORDINATE_M for v in vals):
+            raise FormatError(path, f"value beyond ±{MAX_COORDINATE_M:g} (no map is that large)", line=lineno)
         out.append(vals + [math.nan] * (width - len(vals)))
     return np.array(out, float).reshape(-1, width)
 

@@ -232,6 +232,9 @@ def read_rts_odometry(path, time_scale: float = 1.0) -> Trajectory:
     rpos_cm = np.stack([t[:, 2], t[:, 3], t[:, 1]], axis=1) / 10.0
     theta = np.stack([t[:, 4], t[:, 6], t[:, 5]], axis=1)
     poses = uos_frame.uos_pose_to_pose(rpos_cm, theta)
+    from .trajectories import _check_positions  # (trajectories imports this module)
+
+    _check_positions(path, poses[:, :3], lambda: data_line_numbers(path))
     return Trajectory(t[:, 0] * time_scale, poses, np.arange(len(t)), name=path.stem,
                       meta={"source_format": "rts"})
 

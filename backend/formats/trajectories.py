@@ -109,6 +109,21 @@ def _check_rotations(path, R, line_numbers, what="rotation"):
                                 f"det = {np.linalg.det(R[k]):.3g})", line=int(line_numbers[k]))
 
 
+MAX_POSITION_M = 1e9  # beyond any recording (Earth's radius is 6.4e6 m): a broken file
+
+
+def _check_positions(path, positions, line_numbers=None, files=None):
+    """No position beyond ±MAX_POSITION_M (finite, but absurd: metrics would overflow).
+    Names the line (line_numbers[k]) or, for folders, the file (files[k])."""
+    bad = np.flatnonzero((np.abs(np.asarray(positions, np.float64)) > MAX_POSITION_M).any(axis=1))
+    if len(bad):
+        k = int(bad[0])
+        where = Path(files[k]) if files is not None else path
+        line = int(line_numbers()[k]) if line_numbers is not None else None
+        raise FormatError(where, f"position {np.array2string(np.asarray(positions[k]), precision=3)} beyond "
+                                 f"±{MAX_POSITION_M:g} m", line=line)
+
+
 def read_tum(path) -> Trajectory:
     path = Path(path)
     t = read_numeric_table(path, 8, what="pose")
@@ -121,6 +136,7 @@ def read_tum(path) -> Trajectory:
     R = geometry.rot_from_quat(q)
     r, p, y = geometry.euler_from_rot(R)
     poses = np.column_stack([t[:, 1:4], r, p, y])
+    _check_positions(path, t[:, 1:4], lambda: data_line_numbers(path))
     return Trajectory(t[:, 0], poses, None, name=path.stem, meta={"source_format": "tum"})
 
 
@@ -131,6 +147,7 @@ def read_kitti(path, times=None) -> Trajectory:
     T[:, :3, :] = t.reshape(-1, 3, 4)
     T[:, 3, 3] = 1.0
     _check_rotations(path, T[:, :3, :3], data_line_numbers(path))
+    _check_positions(path, T[:, :3, 3], lambda: data_line_numbers(path))
     if times is not None:
         ts = read_numeric_table(times, 1, what="timestamp")[:, 0]
         if len(ts) != len(t):
@@ -170,6 +187,7 @@ def read_csv_trajectory(path) -> Trajectory:
         return np.radians(t[:, k]) if deg else t[:, k]
 
     poses = np.column_stack([get(k) for k in ("x", "y", "z", "roll", "pitch", "yaw")])
+    _check_positions(path, poses[:, :3], lambda: data_line_numbers(path, skip_lines=header_no))
     indices = None
     if "index" in col:
         raw = t[:, col["index"][0]]
@@ -240,6 +258,7 @@ def read_frames_folder(path, history: bool = False) -> Trajectory:
     frames = [read_frames_file(p, idx) for idx, p in files]
     idx = np.array([f.index for f in frames], dtype=np.int64)
     T = np.stack([f.final for f in frames])
+    _check_positions(path, T[:, :3, 3], files=[p for _, p in files])
     meta = {"source_format": "frames", "timestamps_from": "index",
             "final_types": np.array([int(f.types[-1]) for f in frames])}
     if history:
@@ -258,6 +277,7 @@ def read_pose_folder(path) -> Trajectory:
         files = _folder_files(path, "pose")
     idx = np.array([i for i, _ in files], dtype=np.int64)
     poses = np.stack([read_uos_pose(p) for _, p in files])
+    _check_positions(path, poses[:, :3], files=[p for _, p in files])
     return Trajectory(idx.astype(np.float64), poses, idx, name=path.stem,
                       meta={"source_format": "pose", "timestamps_from": "index"})
 

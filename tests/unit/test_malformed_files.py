@@ -24,6 +24,7 @@ import pytest
 from backend.errors import RefpathError
 
 HUGE_LINE = 10 * 1024 * 1024
+MAX_COORDINATE_M = 1e9  # what the readers call absurd (Earth's radius is 6.4e6 m)
 
 
 # ---------------------------------------------------------------- valid samples
@@ -195,6 +196,18 @@ def _finite_cloud(c):
     return [c.points] + ([c.intensity] if c.intensity is not None else []) + ([c.pose] if c.pose is not None else [])
 
 
+def _cloud_positions(c):
+    return [c.absolute_points()]
+
+
+def _traj_positions(t):
+    return [t.poses[:, :3]]
+
+
+def _map_positions(mf):
+    return [mf.map.segments]
+
+
 def _finite_traj(t):
     return [t.timestamps, t.poses]
 
@@ -228,31 +241,33 @@ class Fmt:
     kind: str = "text"  # text | binary
     member: str | None = None  # folders: the file inside that the cases break
     counts: bool = False  # its header gives a point/element count
+    positions: Callable | None = None  # the output -> coordinates in metres (none beyond ±1e9 m)
 
 
 FORMATS: dict[str, Fmt] = {
-    "uos.3d": Fmt(make_uos, _read("pointclouds.read_uos"), _finite_cloud),
+    "uos.3d": Fmt(make_uos, _read("pointclouds.read_uos"), _finite_cloud, positions=_cloud_positions),
     "uos.pose": Fmt(make_uos_pose, _read("pointclouds.read_uos_pose"), lambda p: [p]),
-    "rts.3d": Fmt(make_rts_scan, _read("pointclouds.read_rts_scan"), _finite_cloud),
-    "rts.odometry": Fmt(make_rts_odometry, _read("pointclouds.read_rts_odometry"), _finite_traj),
-    "xyz": Fmt(_cloud_maker("xyz"), _read("pointclouds.read_xyz"), _finite_cloud),
-    "ply-ascii": Fmt(make_ply_ascii, _read("pointclouds.read_ply"), _finite_cloud, counts=True),
-    "ply-binary": Fmt(_cloud_maker("ply"), _read("pointclouds.read_ply"), _finite_cloud, kind="binary", counts=True),
-    "pcd-ascii": Fmt(make_pcd_ascii, _read("pointclouds.read_pcd"), _finite_cloud, counts=True),
-    "pcd-binary": Fmt(_cloud_maker("pcd"), _read("pointclouds.read_pcd"), _finite_cloud, kind="binary", counts=True),
-    "las": Fmt(_cloud_maker("las"), _read("pointclouds.read_las"), _finite_cloud, kind="binary"),
-    "tum": Fmt(_traj_maker("tum", "t.tum"), _read("trajectories.read_tum"), _finite_traj),
-    "kitti": Fmt(_traj_maker("kitti", "t.kitti"), _read("trajectories.read_kitti"), _finite_traj),
-    "csv-trajectory": Fmt(_traj_maker("csv", "t.csv"), _read("trajectories.read_csv_trajectory"), _finite_traj),
-    "pose-folder": Fmt(make_pose_folder, _read("trajectories.read_pose_folder"), _finite_traj,
+    "rts.3d": Fmt(make_rts_scan, _read("pointclouds.read_rts_scan"), _finite_cloud, positions=_cloud_positions),
+    "rts.odometry": Fmt(make_rts_odometry, _read("pointclouds.read_rts_odometry"), _finite_traj,
+                         positions=_traj_positions),
+    "xyz": Fmt(_cloud_maker("xyz"), _read("pointclouds.read_xyz"), _finite_cloud, positions=_cloud_positions),
+    "ply-ascii": Fmt(make_ply_ascii, _read("pointclouds.read_ply"), _finite_cloud, counts=True, positions=_cloud_positions),
+    "ply-binary": Fmt(_cloud_maker("ply"), _read("pointclouds.read_ply"), _finite_cloud, kind="binary", counts=True, positions=_cloud_positions),
+    "pcd-ascii": Fmt(make_pcd_ascii, _read("pointclouds.read_pcd"), _finite_cloud, counts=True, positions=_cloud_positions),
+    "pcd-binary": Fmt(_cloud_maker("pcd"), _read("pointclouds.read_pcd"), _finite_cloud, kind="binary", counts=True, positions=_cloud_positions),
+    "las": Fmt(_cloud_maker("las"), _read("pointclouds.read_las"), _finite_cloud, kind="binary", positions=_cloud_positions),
+    "tum": Fmt(_traj_maker("tum", "t.tum"), _read("trajectories.read_tum"), _finite_traj, positions=_traj_positions),
+    "kitti": Fmt(_traj_maker("kitti", "t.kitti"), _read("trajectories.read_kitti"), _finite_traj, positions=_traj_positions),
+    "csv-trajectory": Fmt(_traj_maker("csv", "t.csv"), _read("trajectories.read_csv_trajectory"), _finite_traj, positions=_traj_positions),
+    "pose-folder": Fmt(make_pose_folder, _read("trajectories.read_pose_folder"), _finite_traj, positions=_traj_positions,
                        member="scan001.pose"),
-    "frames-folder": Fmt(make_frames_folder, _read("trajectories.read_frames_folder"), _finite_traj,
+    "frames-folder": Fmt(make_frames_folder, _read("trajectories.read_frames_folder"), _finite_traj, positions=_traj_positions,
                          member="scan001.frames"),
-    "osm": Fmt(make_osm, _read("maps.read_map"), _finite_map),
-    "geojson": Fmt(_map_maker("geojson", "map.geojson"), _read("maps.read_map"), _finite_map),
-    "dxf": Fmt(make_dxf, _read("maps.read_map"), _finite_map),
-    "segments": Fmt(_map_maker("segments", "map.txt"), _read("maps.read_map"), _finite_map),
-    "csv-map": Fmt(_map_maker("csv", "map.csv"), _read("maps.read_map", fmt="csv"), _finite_map),
+    "osm": Fmt(make_osm, _read("maps.read_map"), _finite_map, positions=_map_positions),
+    "geojson": Fmt(_map_maker("geojson", "map.geojson"), _read("maps.read_map"), _finite_map, positions=_map_positions),
+    "dxf": Fmt(make_dxf, _read("maps.read_map"), _finite_map, positions=_map_positions),
+    "segments": Fmt(_map_maker("segments", "map.txt"), _read("maps.read_map"), _finite_map, positions=_map_positions),
+    "csv-map": Fmt(_map_maker("csv", "map.csv"), _read("maps.read_map", fmt="csv"), _finite_map, positions=_map_positions),
     "carmen": Fmt(make_carmen, _read("carmen.read_carmen"),
                   lambda log: [log.odom_timestamps, log.odom_poses, log.laser_timestamps, log.laser_poses], counts=True),
     "relations": Fmt(make_relations, _read("carmen.read_relations"), lambda r: [r.t1, r.t2, r.rel]),
@@ -386,6 +401,21 @@ def _billion_laughs(_data: bytes) -> bytes:
             b"<osm version='0.6'><node id='1' lat='52.38' lon='9.71'><tag k='n' v='&l9;'/></node></osm>\n")
 
 
+def _sub_field(k: int, value: bytes):
+    """Field k (0-based) of a data line -> value (the generic cases hit the first number,
+    which is a timestamp in TUM and CSV)."""
+    def edit(data: bytes) -> bytes:
+        def one(line: bytes) -> bytes:
+            sep = b"," if b"," in line else None
+            parts = line.split(sep) if sep else line.split()
+            parts[k] = value
+            return (sep or b" ").join(parts)
+
+        return _edit_line(data, one)
+
+    return edit
+
+
 # Format-specific structure damage (beyond what the generic cases reach).
 SPECIAL_CASES: dict[tuple[str, str], Callable[[bytes], bytes]] = {
     ("geojson", "nested-100000-deep"):
@@ -401,6 +431,11 @@ SPECIAL_CASES: dict[tuple[str, str], Callable[[bytes], bytes]] = {
     ("geojson", "coordinates-strings"):
         lambda d: b'{"type": "Feature", "properties": {}, "geometry": {"type": "LineString", '
                   b'"coordinates": [["a", "b"], ["c", "d"]]}}',
+    ("tum", "position-1e300"): _sub_field(1, b"1e300"),
+    ("kitti", "translation-1e300"): _sub_field(3, b"1e300"),
+    ("csv-trajectory", "position-1e300"): _sub_field(2, b"1e300"),
+    ("frames-folder", "translation-1e300"): _sub_field(12, b"1e300"),
+    ("rts.odometry", "position-1e300"): _sub_field(1, b"1e300"),
     ("osm", "billion-laughs"): _billion_laughs,
     ("osm", "way-refers-to-missing-node"): lambda d: d.replace(b"<nd ref='3'/>", b"<nd ref='999'/>"),
     ("osm", "unclosed-tag"): lambda d: d.replace(b"</way>", b""),
@@ -455,6 +490,9 @@ def check_reader(spec: Fmt, target: Path, named: Path):
     for a in spec.finite(out):
         a = np.asarray(a, float)
         assert np.isfinite(a).all(), f"read without error but gave non-finite values: {a[~np.isfinite(a)][:5]}"
+    for a in spec.positions(out) if spec.positions else []:
+        a = np.asarray(a, float)
+        assert not (np.abs(a) > MAX_COORDINATE_M).any(), f"read without error an absurd coordinate {np.abs(a).max():g}"
     return None
 
 
