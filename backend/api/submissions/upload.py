@@ -1,8 +1,9 @@
 """An uploaded trajectory file -> Trajectory, through the format readers.
 
 Readers take paths, so the bytes go to a private temporary folder first; a zip (of
-3DTK .pose/.frames files) is unpacked there with every member checked to stay inside
-it. Error messages name the uploaded file, not the temporary path.
+3DTK .pose/.frames files) is unpacked there, flat, after every member has been checked
+(paths, links, nested archives, duplicates, declared sizes) and with the inflated bytes
+counted. Error messages name the uploaded file, not the temporary path.
 """
 
 from __future__ import annotations
