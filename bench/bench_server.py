@@ -1,16 +1,30 @@
 """Server load: annotation writes with 50 concurrent clients, and a submission scored end
 to end, on PostgreSQL (issue targets: writes p95 <= 20 ms, submission <= 1 s).
 
-Side by side: the same annotation write done directly in SQL (one UPDATE of the row
-with its version check plus one event INSERT, per request, from 50 threads through
-psycopg), which is the floor the API adds its overhead to; and the score computed
-in-process (paper_scores on the same trajectories), the floor of the submission path.
+Load model: 50 clients, each one supervisor with one annotation, each doing `--writes`
+PUTs in a row with a think time of `--think` x U(0.5, 1.5) s between them (a person
+marking ranges; the UI saves after each marking) -- a closed loop per client, `--think 0`
+is saturation. The submissions (one submitter, one after the other) run *during* that
+load, in a thread of the generator process.
 
-Runs `refpath serve` (with its LocalCluster of 2 workers) on 127.0.0.1 against a
-throwaway database `refpath_bench_<random>` that it drops afterwards. Every loop is
-bounded in count.
+Side by side, in the same run and the same database:
+- *SQL floor, paced*: the same write without the API (conditional UPDATE on the version
+  + event INSERT, one transaction) from 50 psycopg threads with the same think model --
+  the API's overhead is its ratio to this;
+- *SQL floor, closed loop*: the same, without think time (what the database does flat out);
+- *score in process*: `paper_scores` on the same trajectory read from the same file.
+
+The load generator is a separate process from the server (`refpath serve --workers N`,
+its LocalCluster of 2 Dask workers) but shares the machine's 2 cores: the output gives
+the CPU seconds the server's process tree and the generator used during the write phase,
+the server's CPU per write, and the load average before and after.
+
+Runs against a throwaway PostgreSQL database `refpath_bench_<random>` that it drops
+afterwards; checks at the end that no write was lost (each annotation's version and its
+event count). Every loop is bounded in count.
 
     .venv/bin/python -m bench.bench_server [--clients 50] [--writes 20] [--submissions 10] [--think 0.5]
+                                           [--workers 1]
 """
 
 from __future__ import annotations
@@ -142,35 +156,42 @@ async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int
     return lat
 
 
-def sql_floor(url: str, n_clients: int, writes: int) -> list[float]:
-    """The same write straight in SQL: conditional UPDATE + event INSERT, one transaction each."""
+def sql_floor(url: str, n_clients: int, writes: int, think: float, table: str) -> list[float]:
+    """The same write straight in SQL: conditional UPDATE + event INSERT, one transaction
+    each, 50 threads, with the clients' think model (think=0: closed loop)."""
     import psycopg
 
     conninfo = url.replace("postgresql+psycopg://", "postgresql://")
     with psycopg.connect(conninfo, autocommit=True) as c:
-        c.execute("CREATE TABLE bench_ann (id serial primary key, version int not null, ranges json not null)")
-        c.execute("CREATE TABLE bench_ev (id serial primary key, ann int not null, seq int not null, payload json,"
-                  " unique (ann, seq))")
+        c.execute(f"CREATE TABLE {table}_ann (id serial primary key, version int not null, ranges json not null)")
+        c.execute(f"CREATE TABLE {table}_ev (id serial primary key, ann int not null, seq int not null,"
+                  " payload json, unique (ann, seq))")
         for _ in range(n_clients):
-            c.execute("INSERT INTO bench_ann (version, ranges) VALUES (1, '[]')")
+            c.execute(f"INSERT INTO {table}_ann (version, ranges) VALUES (1, '[]')")
     lat: list[float] = []
     lock = threading.Lock()
 
     def worker(aid: int):
+        import random
+
+        rnd = random.Random(aid)
         with psycopg.connect(conninfo) as c:
             v = 1
             for k in range(writes):
                 ranges = json.dumps([{"first": 1, "last": 100 + k, "label": "valid", "comment": ""}])
                 t0 = time.perf_counter()
                 with c.transaction():
-                    cur = c.execute("UPDATE bench_ann SET version = version + 1, ranges = %s WHERE id = %s AND "
+                    cur = c.execute(f"UPDATE {table}_ann SET version = version + 1, ranges = %s WHERE id = %s AND "
                                     "version = %s", (ranges, aid, v))
                     assert cur.rowcount == 1
-                    c.execute("INSERT INTO bench_ev (ann, seq, payload) VALUES (%s, %s, %s)", (aid, v + 1, ranges))
+                    c.execute(f"INSERT INTO {table}_ev (ann, seq, payload) VALUES (%s, %s, %s)",
+                              (aid, v + 1, ranges))
                 dt = time.perf_counter() - t0
                 v += 1
                 with lock:
                     lat.append(dt)
+                if think:
+                    time.sleep(think * rnd.uniform(0.5, 1.5))
 
     threads = [threading.Thread(target=worker, args=(i + 1,)) for i in range(n_clients)]
     for t in threads:
@@ -180,40 +201,86 @@ def sql_floor(url: str, n_clients: int, writes: int) -> list[float]:
     return lat
 
 
-def submissions(base: str, token: str, ds, n: int) -> tuple[list[float], list[float]]:
+def submissions(base: str, token: str, ds, n: int, out: dict) -> None:
+    """`n` uploads one after the other; each timed from the request until its score is
+    there (in the upload's response, or by polling). Results into `out`."""
     import httpx
 
-    from backend.algorithms.metrics import paper_scores
-    from backend.algorithms.ranges import mask_from_ranges
-    from backend.algorithms.trajectory import Trajectory
-    from backend.formats.trajectories import read_trajectory, write_trajectory
+    from backend.formats.trajectories import write_trajectory
 
     rng = np.random.default_rng(0)
     h = {"Authorization": f"Bearer {token}", "Content-Type": "application/octet-stream"}
-    e2e, floor = [], []
-    mask = mask_from_ranges([(1, 197), (242, 924)], N_SCANS)
-    with tempfile.TemporaryDirectory() as tmp, httpx.Client(base_url=base, timeout=60) as c:
+    e2e, polls, paths = [], 0, []
+    with httpx.Client(base_url=base, timeout=60) as c:
         for i in range(n):
             poses = ds.truth.poses.copy()
             poses[:, :2] += np.cumsum(rng.normal(0, 0.05, (N_SCANS, 2)), axis=0)
-            path = write_trajectory(Trajectory(ds.truth.timestamps, poses), Path(tmp) / f"run{i}.tum", fmt="tum")
+            from backend.algorithms.trajectory import Trajectory
+
+            path = write_trajectory(Trajectory(ds.truth.timestamps, poses), Path(out["tmp"]) / f"run{i}.tum",
+                                    fmt="tum")
+            paths.append(path)
             data = path.read_bytes()
             t0 = time.perf_counter()
             r = c.post("/api/datasets/bench/submissions", headers=h, content=data,
                        params={"method": f"m{i}", "filename": path.name})
             r.raise_for_status()
-            sid = r.json()["id"]
+            s = r.json()
             for _ in range(6000):  # at most 60 s
-                s = c.get(f"/api/submissions/{sid}", headers=h).json()
                 if s["status"] in ("scored", "failed"):
                     break
                 time.sleep(0.01)
+                polls += 1
+                s = c.get(f"/api/submissions/{s['id']}", headers=h).json()
             e2e.append(time.perf_counter() - t0)
             assert s["status"] == "scored", s
-            t0 = time.perf_counter()
-            paper_scores(ds.truth, read_trajectory(path, "tum"), valid_mask=mask, by="time")
-            floor.append(time.perf_counter() - t0)
-    return e2e, floor
+    out.update(e2e=e2e, polls=polls, paths=paths)
+
+
+def score_floor(ds, paths) -> list[float]:
+    from backend.algorithms.metrics import paper_scores
+    from backend.algorithms.ranges import mask_from_ranges
+    from backend.formats.trajectories import read_trajectory
+
+    mask = mask_from_ranges([(1, 197), (242, 924)], N_SCANS)
+    floor = []
+    for path in paths:
+        t0 = time.perf_counter()
+        paper_scores(ds.truth, read_trajectory(path, "tum"), valid_mask=mask, by="time")
+        floor.append(time.perf_counter() - t0)
+    return floor
+
+
+def tree_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process and its live children."""
+    import psutil
+
+    total = 0.0
+    p = psutil.Process(pid)
+    for q in [p, *p.children(recursive=True)]:
+        try:
+            t = q.cpu_times()
+            total += t.user + t.system
+        except psutil.NoSuchProcess:
+            pass
+    return total
+
+
+PROBE_WRITES = 100
+
+
+def check_no_lost_writes(url: str, n_clients: int, writes: int) -> dict:
+    """Every annotation is at version 1 + its writes, with exactly that many events (the
+    load's clients sup0.. made `writes` each, the sequential probe sup<n_clients> PROBE_WRITES)."""
+    import psycopg
+
+    with psycopg.connect(url.replace("postgresql+psycopg://", "postgresql://")) as c:
+        rows = c.execute("SELECT u.username, a.version, count(e.id) FROM annotations a JOIN users u ON u.id = a.user_id"
+                         " JOIN annotation_events e ON e.annotation_id = a.id GROUP BY u.username, a.version").fetchall()
+    want = {f"sup{i}": 1 + writes for i in range(n_clients)} | {f"sup{n_clients}": 1 + PROBE_WRITES}
+    bad = [r for r in rows if not (r[1] == r[2] == want.get(r[0]))]
+    assert len(rows) == len(want) and not bad, f"lost or extra writes: {bad[:5]} of {len(rows)} annotations"
+    return {"annotations": len(rows), "version_each": 1 + writes, "events_each": 1 + writes}
 
 
 def main() -> int:
@@ -223,7 +290,10 @@ def main() -> int:
     ap.add_argument("--submissions", type=int, default=10)
     ap.add_argument("--think", type=float, default=0.5,
                     help="seconds each client waits between its writes (0: closed loop, saturation)")
+    ap.add_argument("--workers", type=int, default=1, help="API processes (refpath serve --workers)")
     args = ap.parse_args()
+
+    import resource
 
     import sqlalchemy as sa
     from sqlalchemy.engine import make_url
@@ -234,14 +304,17 @@ def main() -> int:
         c.execute(sa.text(f'CREATE DATABASE "{name}"'))
     url = make_url(PG).set(database=name).render_as_string(hide_password=False)
     proc = None
+    load_before = os.getloadavg()
     try:
         with tempfile.TemporaryDirectory(prefix="refpath-bench-") as tmp:
             data_dir = Path(tmp)
-            tokens, sub_token, ref_id, ds = setup(url, data_dir, args.clients)
+            tokens, sub_token, ref_id, ds = setup(url, data_dir, args.clients + 1)
+            probe_token, tokens = tokens[-1], tokens[:-1]
             port = free_port()
             env = {**os.environ, "REFPATH_DATABASE_URL": url, "REFPATH_DATA_DIR": str(data_dir)}
+            workers = ["--workers", str(args.workers)] if args.workers != 1 else []  # 1: older servers too
             proc = subprocess.Popen([str(Path(sys.executable).parent / "refpath"), "serve", "--port", str(port),
-                                     "--log-level", "warning"], env=env)
+                                     *workers, "--log-level", "warning"], env=env)
             base = f"http://127.0.0.1:{port}"
             import httpx
 
@@ -252,24 +325,55 @@ def main() -> int:
                 except (httpx.TransportError, KeyError, ValueError):
                     pass
                 time.sleep(0.2)
-            api = summary(asyncio.run(annotation_load(base, tokens, ref_id, args.writes, args.think)))
-            sql = summary(sql_floor(url, args.clients, args.writes))
-            e2e, floor = submissions(base, sub_token, ds, args.submissions)
-            sub = summary(e2e)
-            fl = summary(floor)
+            time.sleep(1.0)  # let the start-up settle before the clock starts
+            idle0 = tree_cpu_s(proc.pid)
+            time.sleep(3.0)  # the idle server's own CPU (Dask heartbeats, job watchdog), subtracted below
+            idle_rate = (tree_cpu_s(proc.pid) - idle0) / 3.0
+            # One client alone, before the load: the request's own latency (round trips, no queueing).
+            seq = summary(asyncio.run(annotation_load(base, [probe_token], ref_id, PROBE_WRITES, 0.0)))
+            sub_out: dict = {"tmp": tmp}
+            sub_thread = threading.Thread(target=submissions, args=(base, sub_token, ds, args.submissions, sub_out))
+            srv0, gen0, t0 = tree_cpu_s(proc.pid), resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+            sub_thread.start()  # during the annotation load
+            lat = asyncio.run(annotation_load(base, tokens, ref_id, args.writes, args.think))
+            sub_thread.join()
+            wall = time.perf_counter() - t0
+            srv1, gen1 = tree_cpu_s(proc.pid), resource.getrusage(resource.RUSAGE_SELF)
+            api = summary(lat)
+            gen_cpu = (gen1.ru_utime + gen1.ru_stime) - (gen0.ru_utime + gen0.ru_stime)
+            n_req = len(lat) + sub_out.get("polls", 0) + args.submissions
+            cpu = {"phase_wall_s": round(wall, 2), "server_tree_cpu_s": round(srv1 - srv0, 2),
+                   "server_idle_cpu_s_per_s": round(idle_rate, 3), "generator_cpu_s": round(gen_cpu, 2),
+                   "generator_share_of_2_cores": round(gen_cpu / (wall * (os.cpu_count() or 2)), 3),
+                   "server_share_of_2_cores": round((srv1 - srv0) / (wall * (os.cpu_count() or 2)), 3),
+                   "server_cpu_ms_per_request_net_of_idle": round(
+                       1000 * (srv1 - srv0 - idle_rate * wall) / n_req, 2)}
+            lost = check_no_lost_writes(url, args.clients, args.writes)
+            paced = summary(sql_floor(url, args.clients, args.writes, args.think, "floor_paced"))
+            closed = summary(sql_floor(url, args.clients, args.writes, 0.0, "floor_closed"))
+            sub = summary(sub_out["e2e"])
+            fl = summary(score_floor(ds, sub_out["paths"]))
     finally:
         if proc is not None:
             proc.terminate()
-            proc.wait(30)
+            proc.wait(60)
         with admin.connect() as c:
             c.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
         admin.dispose()
     out = {
-        "annotation_write_api": api, "annotation_write_sql_floor": sql,
-        "ratio_p95_api_to_sql": round(api["p95_ms"] / sql["p95_ms"], 2),
-        "submission_end_to_end": sub, "score_in_process_floor": fl,
+        "annotation_write_api": api, "annotation_write_sequential_one_client": seq,
+        "annotation_write_sql_floor_paced": paced,
+        "annotation_write_sql_floor_closed_loop": closed,
+        "ratio_p95_api_to_paced_floor": round(api["p95_ms"] / paced["p95_ms"], 2),
+        "ratio_median_api_to_paced_floor": round(api["median_ms"] / paced["median_ms"], 2),
+        "submission_end_to_end_during_load": sub, "submission_polls": sub_out["polls"],
+        "score_in_process_floor": fl,
         "ratio_median_submission_to_floor": round(sub["median_ms"] / fl["median_ms"], 2),
-        "annotation_write_retries": RETRIES[0], "clients": args.clients, "think_s": args.think, "writes_per_client": args.writes, "n_scans": N_SCANS,
+        "cpu": cpu, "no_lost_writes": lost,
+        "annotation_write_retries": RETRIES[0], "clients": args.clients, "think_s": args.think,
+        "writes_per_client": args.writes, "server_workers": args.workers, "n_scans": N_SCANS,
+        "load_average_before": [round(x, 2) for x in load_before],
+        "load_average_after": [round(x, 2) for x in os.getloadavg()],
     }
     print(json.dumps(out, indent=2))
     return 0
