@@ -8,19 +8,17 @@ import pytest
 
 from .harness import CHROMIUM, ROOT, launch_browser, start_server
 
-CAMPUS_MINI = Path("/work/sim-data/campus-mini")
 ARTIFACTS = ROOT / "test-artifacts" / "e2e"
 
 
 def _dataset_source(tmp_path_factory) -> Path:
-    if (CAMPUS_MINI / "manifest.json").is_file():
-        return CAMPUS_MINI
+    """A fresh simulated campus-mini (120 scans, about 10 s): tests make their own data."""
     import subprocess
 
     from .harness import REFPATH
 
     out = tmp_path_factory.mktemp("sim") / "campus-mini"
-    subprocess.run([str(REFPATH), "simulate", "campus-mini", "--out", str(out), "--scans", "40", "--quiet"],
+    subprocess.run([str(REFPATH), "simulate", "campus-mini", "--out", str(out), "--scans", "120", "--quiet"],
                    check=True, capture_output=True)
     return out
 
