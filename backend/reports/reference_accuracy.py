@@ -104,8 +104,9 @@ def to_json(result: dict) -> dict:
 def markdown(result: dict) -> str:
     """The comparison as a Markdown table with the verdict under it."""
     ref = result["reference"]
-    lines = [f"Reference {ref['name']} against the truth over its {ref['valid_scans']} valid scans: "
-             f"sigma {ref['rms_pos']:.3f} m, sigma_theta {ref['rms_yaw_deg']:.3f} deg", "",
+    head = (f"Reference {ref['name']} against the truth over its {ref['valid_scans']} valid scans: "
+            f"sigma {ref['rms_pos']:.3f} m, sigma_theta {ref['rms_yaw_deg']:.3f} deg")
+    lines = [head, "",
              "| method | kind | sigma [m] | sigma / reference | sigma_theta [deg] | sigma_theta / reference | coverage |",
              "|---|---|---|---|---|---|---|"]
     for name, s in sorted(result["methods"].items(), key=lambda kv: (kv[1]["kind"] != "strategy", kv[1]["rms_pos"])):

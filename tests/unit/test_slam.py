@@ -95,7 +95,7 @@ def test_unknown_strategy_is_refused():
 def test_point_to_plane_lum_closes_the_loop_too(run):
     """With point-to-plane ICP, LUM's edges are point-to-plane as well (lum_method 'auto'), or
     the paper's point pairs when asked."""
-    P, O, scans, res = run
+    P, O, scans, _ = run
     errs = {}
     for lm in ("auto", "point"):
         cfg = slam.SlamConfig(loop_min_gap=8, lum_voxel=0.25, method="plane", lum_method=lm)
