@@ -29,9 +29,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from tests.e2e.harness import PASSWORD, REFPATH, launch_browser, start_server
+from tests.e2e.harness import PASSWORD, REFPATH, add_mcl_poses, launch_browser, start_server
 
 MCL_RUN = "ui-bench-mcl"
+VIEW = {"width": 1400, "height": 850}
 
 
 def mcl_store(src: Path, store: Path) -> Path:
@@ -47,31 +48,8 @@ def mcl_store(src: Path, store: Path) -> Path:
         env = {**os.environ, "REFPATH_DATA_DIR": str(store)}
         subprocess.run(["nice", "-n", "19", str(REFPATH), "run", "mcl", src.name, "--run-id", MCL_RUN, "--quiet"],
                        env=env, check=True)
-    _add_poses(store, src.name)
+    add_mcl_poses(store, src.name, MCL_RUN)
     return target
-
-
-def _add_poses(store: Path, name: str) -> None:
-    """The CLI stores the filter's (x, y, yaw) estimates; the server's trajectory routes
-    read 6-DoF `poses`: built as the MCL job builds them (z, roll, pitch from odometry)."""
-    import numpy as np
-
-    from backend.store import Store
-
-    st = Store(store / "datasets")
-    arrays, meta = st.read_artifact(name, "mcl", MCL_RUN, mmap=False)
-    if "poses" in arrays:
-        return
-    ds = st.read_dataset(name, parts=["odometry", "odometry_gyro"])
-    est = np.asarray(arrays["estimates"], dtype=np.float64)
-    n = len(est)
-    stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
-    poses = stream.at_times(ds.scan_timestamps[:n]) if stream is not None else np.zeros((n, 6))
-    poses[:, [0, 1, 5]] = est
-    st.write_artifact(name, "mcl", MCL_RUN, {**arrays, "poses": poses, "timestamps": ds.scan_timestamps[:n],
-                                             "indices": np.arange(n)}, meta.get("meta", meta), overwrite=True)
-
-VIEW = {"width": 1400, "height": 850}
 
 
 def med(xs):

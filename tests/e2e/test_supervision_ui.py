@@ -275,3 +275,29 @@ def test_admin_adds_and_disables_a_user(server, browser, artifacts):
     page.screenshot(path=str(artifacts / "admin.png"), full_page=True)
     assert not errors, errors
     ctx.close()
+
+
+def test_workspace_streams_a_real_mcl_run(server, browser):
+    """With a real MCL reference (virtual 2D scans, particles), the first frame fetches only
+    the current scan's arrays (no raw 3D scan), and the whole run follows for stepping."""
+    from .harness import register_trajectory, run_mcl
+
+    run_mcl(server.env, server.data_dir, DS, "e2e-mcl", scans=40)  # 40 of the 120 scans: quicker
+    traj = register_trajectory(f"sqlite:///{(server.data_dir / 'refpath.db').resolve()}", DS, run_id="e2e-mcl")
+    ctx, page, errors = _open(browser, server, "ann", f"&traj={traj}#scan=30")
+    page.wait_for_selector(".legend:has-text('virtual 2D scan of the MCL run')")
+    page.wait_for_selector(".legend:has-text('particles, 2σ ellipse')")
+    urls = page.evaluate("performance.getEntriesByType('resource').map(e => e.name)")
+    assert any("/artifacts/mcl/e2e-mcl/virtual_scans.bin?scan=30" in u for u in urls), urls
+    assert not any("/scans/30.bin" in u for u in urls), "fetched the raw 3D scan although the MCL run has virtual scans"
+    # the whole run arrives after the frame: the timeline gets MCL's signals, stepping draws full frames
+    page.wait_for_function("performance.getEntriesByType('resource').some(e => e.name.includes('virtual_points.bin'))",
+                           timeout=30_000)
+    page.wait_for_timeout(500)
+    before = page.evaluate("window.__refpath.renders.length")
+    for _ in range(3):
+        page.keyboard.press("ArrowRight")
+    page.wait_for_function(f"window.__refpath.scan === 33 && window.__refpath.renders.length >= {before + 3}",
+                           timeout=10_000)
+    assert errors == [], errors
+    ctx.close()
