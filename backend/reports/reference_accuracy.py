@@ -19,6 +19,7 @@ from ..algorithms.trajectory import Trajectory
 from .dataset_report import Reference, Runs, frame_alignment
 
 FACTOR = 10.0
+MIN_COVERAGE = 0.95  # a run over a part of the scans is shown but does not compete for "best"
 SLAM_KINDS = ("slam",)  # artifact kinds that count as strategies under test
 
 
@@ -35,12 +36,15 @@ def _ratio(a: float, b: float) -> float:
 
 
 def compare(truth: Trajectory, reference: Reference, strategies: Mapping[str, Trajectory],
-            others: Mapping[str, Trajectory] | None = None, factor: float = FACTOR, wrap_yaw: bool = True) -> dict:
+            others: Mapping[str, Trajectory] | None = None, factor: float = FACTOR, wrap_yaw: bool = True,
+            min_coverage: float = MIN_COVERAGE) -> dict:
     """Reference and strategies against the truth over the reference's valid scans.
 
     `reference.valid` is over the reference's poses; it is carried to the truth by scan
     index. `others` (e.g. the odometry baselines) are scored for context only; the verdict
-    is on the best of `strategies` (lowest sigma; position and yaw each on their own best).
+    is on the best of `strategies` (lowest sigma; position and yaw each on their own best)
+    among those that cover at least `min_coverage` of the valid scans (a run over the first
+    150 scans is not comparable with the reference over all of them).
     """
     if not strategies:
         raise ValueError("no SLAM run to compare with: store one with `refpath run slam DATASET --strategy ...`")
@@ -60,20 +64,25 @@ def compare(truth: Trajectory, reference: Reference, strategies: Mapping[str, Tr
             s.update(kind=kind, ratio_pos=_ratio(s["rms_pos"], ref["rms_pos"]),
                      ratio_yaw=_ratio(s["rms_yaw_deg"], ref["rms_yaw_deg"]))
             rows[name] = s
-    strat = {k: v for k, v in rows.items() if v["kind"] == "strategy"}
+    for v in rows.values():
+        v["partial"] = bool(v["coverage"] < min_coverage)
+    strat = {k: v for k, v in rows.items() if v["kind"] == "strategy" and not v["partial"]}
+    if not strat:
+        raise ValueError(f"no SLAM run covers {min_coverage:.0%} of the reference's valid scans "
+                         f"(runs: {', '.join(strategies)}); run one over the whole dataset")
     best_pos = min(strat, key=lambda k: strat[k]["rms_pos"])
     best_yaw = min(strat, key=lambda k: strat[k]["rms_yaw_deg"])
     ratio_pos, ratio_yaw = strat[best_pos]["ratio_pos"], strat[best_yaw]["ratio_yaw"]
     return {
         "reference": {"name": reference.name, **ref, "valid_scans": int(mask.sum())},
-        "methods": rows, "factor": factor,
+        "methods": rows, "factor": factor, "min_coverage": min_coverage,
         "best_position": best_pos, "ratio_position": ratio_pos, "met_position": bool(ratio_pos >= factor),
         "best_yaw": best_yaw, "ratio_yaw": ratio_yaw, "met_yaw": bool(ratio_yaw >= factor),
         "met": bool(ratio_pos >= factor and ratio_yaw >= factor),
     }
 
 
-def compare_runs(runs: Runs, factor: float = FACTOR, wrap_yaw: bool = True) -> dict:
+def compare_runs(runs: Runs, factor: float = FACTOR, wrap_yaw: bool = True, min_coverage: float = MIN_COVERAGE) -> dict:
     """`compare` on a dataset's stored runs (dataset_report.load_runs): MCL against its SLAM runs."""
     by_name = {r.name: r for r in runs.refs}
     if "truth" not in by_name:
@@ -82,7 +91,7 @@ def compare_runs(runs: Runs, factor: float = FACTOR, wrap_yaw: bool = True) -> d
         raise ValueError(f"dataset {runs.dataset}: no MCL run: store one with `refpath run mcl {runs.dataset}`")
     strategies = {k: t for k, t in runs.methods.items() if runs.kinds.get(k) in SLAM_KINDS}
     others = {k: t for k, t in runs.methods.items() if runs.kinds.get(k) == "baseline"}
-    out = compare(by_name["truth"].trajectory, by_name["MCL"], strategies, others, factor, wrap_yaw)
+    out = compare(by_name["truth"].trajectory, by_name["MCL"], strategies, others, factor, wrap_yaw, min_coverage)
     out["dataset"] = runs.dataset
     out["reference"]["invalid_ranges"] = [list(r) for r in by_name["MCL"].invalid_ranges]
     out["notes"] = list(runs.notes)
@@ -110,7 +119,8 @@ def markdown(result: dict) -> str:
              "| method | kind | sigma [m] | sigma / reference | sigma_theta [deg] | sigma_theta / reference | coverage |",
              "|---|---|---|---|---|---|---|"]
     for name, s in sorted(result["methods"].items(), key=lambda kv: (kv[1]["kind"] != "strategy", kv[1]["rms_pos"])):
-        lines.append(f"| {name} | {s['kind']} | {s['rms_pos']:.3f} | {s['ratio_pos']:.1f} | {s['rms_yaw_deg']:.3f} | "
+        kind = s["kind"] + (" (partial, not compared)" if s["partial"] else "")
+        lines.append(f"| {name} | {kind} | {s['rms_pos']:.3f} | {s['ratio_pos']:.1f} | {s['rms_yaw_deg']:.3f} | "
                      f"{s['ratio_yaw']:.1f} | {s['coverage']:.2f} |")
     f = result["factor"]
 

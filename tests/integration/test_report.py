@@ -198,6 +198,9 @@ def test_compare_prints_the_reference_accuracy_ratio_and_verdict(tmp_path):
 
     slam_with_error(1.0, 2.0, "far")
     slam_with_error(0.5, 1.0, "near")
+    # a run over the first 30 scans only, exact: shown, but it does not compete for best
+    part = g.matrix_to_pose(own[:30])
+    st.write_artifact("loop", "slam", "part", {"poses": part, "indices": np.arange(30)}, {"strategy": "part"})
 
     def compare(*extra, code=0):
         r = CliRunner().invoke(app, ["compare", str(st.path("loop")), *extra])
@@ -214,10 +217,14 @@ def test_compare_prints_the_reference_accuracy_ratio_and_verdict(tmp_path):
     # the offset is rotated by the start pose: its 2D length stays 0.5 m on every valid scan but the first
     assert near["rms_pos"] == pytest.approx(0.5 * np.sqrt((n - 11) / (n - 10)), rel=1e-6)
     assert near["kind"] == "strategy" and d["methods"]["Odometry"]["kind"] == "baseline"
+    assert d["methods"]["part (part)"]["partial"] and d["methods"]["part (part)"]["rms_pos"] < 1e-9
     assert d["best_position"] == "near (near)" and d["ratio_position"] == pytest.approx(near["rms_pos"] / exp)
     assert d["ratio_position"] > 10 and d["ratio_yaw"] > 10 and d["met"] is True
     text = compare().stdout
     assert "| near (near) | strategy |" in text and "more accurate than the best SLAM strategy: yes" in text
+    assert "| part (part) | strategy (partial, not compared) |" in text
+    r = compare("--min-coverage", "1.01", code=2)
+    assert "no SLAM run covers" in r.output
     # a stricter factor than the data support: NOT met, and --check fails
     d = json.loads(compare("--json", "--factor", "1000").stdout)
     assert d["met"] is False and d["met_position"] is False
