@@ -99,12 +99,20 @@ def optional_user(request: Request, db: Db) -> User | None:
     return None
 
 
+def authorize(user: User | None, *roles: str) -> User:
+    """The caller, if logged in with one of `roles` (admin always passes); else 401/403."""
+    if user is None:
+        raise ApiError(401, "log in or send an API token", "unauthenticated", headers={"WWW-Authenticate": "Bearer"})
+    allowed = set(roles) | {"admin"}
+    if roles and user.role not in allowed:
+        raise forbidden(f"needs role {' or '.join(sorted(allowed))}; you are {user.role}")
+    return user
+
+
 # The two checks below do no I/O: async, so they run on the event loop instead of
 # costing a thread-pool hop each.
 async def current_user(user: Annotated[User | None, Depends(optional_user)]) -> User:
-    if user is None:
-        raise ApiError(401, "log in or send an API token", "unauthenticated", headers={"WWW-Authenticate": "Bearer"})
-    return user
+    return authorize(user)
 
 
 CurrentUser = Annotated[User, Depends(current_user)]
@@ -112,12 +120,9 @@ CurrentUser = Annotated[User, Depends(current_user)]
 
 def require(*roles: str):
     """A dependency that admits only users with one of `roles` (admin always passes)."""
-    allowed = set(roles) | {"admin"}
 
     async def dep(user: CurrentUser) -> User:
-        if user.role not in allowed:
-            raise forbidden(f"needs role {' or '.join(sorted(allowed))}; you are {user.role}")
-        return user
+        return authorize(user, *roles)
 
     return dep
 

@@ -71,3 +71,23 @@ def test_stream_is_for_readers_of_an_existing_run(run, tokens):
     assert c.get("/api/datasets/campus-mini/annotations/stream?trajectory_id=999",
                  headers=viewer).status_code == 404
     assert c.get("/api/datasets/nope/annotations/stream?trajectory_id=1", headers=viewer).status_code == 404
+
+
+def test_an_open_stream_holds_no_database_slot(run, monkeypatch):
+    """A stream takes the database only for its ticks: open tabs must not starve the API.
+    With one slot for the whole app, a request made while a stream is open still gets in."""
+    from backend.api import deps
+
+    c, _ann, viewer, traj = run
+    monkeypatch.setattr(deps, "DB_GATE_RESERVE", 10**6)  # the gate admits one request at a time
+    c.app.state.__dict__.get("_state", {}).pop("db_gate", None)
+    monkeypatch.setattr(c.app.state.engine.pool, "_timeout", 3.0)
+    t = threading.Thread(target=lambda: c.get(f"/api/datasets/campus-mini/annotations/stream?trajectory_id={traj}",
+                                              headers=viewer))
+    t.start()
+    time.sleep(0.6)
+    t0 = time.monotonic()
+    r = c.get("/api/auth/me", headers=viewer)
+    waited = time.monotonic() - t0
+    t.join()
+    assert r.status_code == 200 and waited < 2.0, (r.status_code, waited)
