@@ -60,6 +60,8 @@ def pct(xs, q):
 
 def summary(xs_s) -> dict:
     ms = [x * 1000 for x in xs_s]
+    if not ms:
+        return {"n": 0}
     return {"n": len(ms), "median_ms": round(statistics.median(ms), 2), "p95_ms": round(pct(ms, 95), 2),
             "p99_ms": round(pct(ms, 99), 2), "max_ms": round(max(ms), 2)}
 
@@ -368,7 +370,7 @@ def main() -> int:
         "ratio_median_api_to_paced_floor": round(api["median_ms"] / paced["median_ms"], 2),
         "submission_end_to_end_during_load": sub, "submission_polls": sub_out["polls"],
         "score_in_process_floor": fl,
-        "ratio_median_submission_to_floor": round(sub["median_ms"] / fl["median_ms"], 2),
+        "ratio_median_submission_to_floor": round(sub["median_ms"] / fl["median_ms"], 2) if sub["n"] else None,
         "cpu": cpu, "no_lost_writes": lost,
         "annotation_write_retries": RETRIES[0], "clients": args.clients, "think_s": args.think,
         "writes_per_client": args.writes, "server_workers": args.workers, "n_scans": N_SCANS,
