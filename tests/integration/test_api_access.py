@@ -328,6 +328,28 @@ def test_session_fixation(site):
     assert row.revoked_at is not None
 
 
+def test_password_change_ends_every_session_of_the_user(site):
+    """Whoever had the old password (and a session from it) is out; the API tokens stay."""
+    c, tok = site["c"], site["tok"]
+    body = {"username": "viewer2", "password": PASSWORD}
+    cookies = []
+    for _ in range(2):
+        cookies.append(_session_of(c.post("/api/auth/login", json=body)))
+        c.cookies.clear()
+    other = _session_of(c.post("/api/auth/login", json={"username": "viewer1", "password": PASSWORD}))
+    c.cookies.clear()
+    r = c.patch("/api/admin/users/viewer2", headers=bearer(tok["admin"]), json={"password": "a new long password"})
+    assert r.status_code == 200, r.text
+    for cookie in cookies:
+        assert c.get("/api/auth/me", headers=_cookie(cookie)).status_code == 401
+    assert c.get("/api/auth/me", headers=_cookie(other)).status_code == 200  # other users untouched
+    assert c.get("/api/auth/me", headers=bearer(tok["viewer2"])).status_code == 200
+    assert c.post("/api/auth/login", json=body).status_code == 401
+    c.cookies.clear()
+    assert c.post("/api/auth/login", json={**body, "password": "a new long password"}).status_code == 200
+    c.cookies.clear()
+
+
 def test_csrf_on_every_state_changing_route(site):
     """Cookie-authenticated (as admin, so only CSRF can refuse): no header, a wrong one
     and another session's token are all refused with 403 csrf, on every route."""

@@ -60,6 +60,7 @@ def change_user(username: str, body: UserPatch, _: Admin, db: Db):
             user.role = auth.check_role(body.role)
         if body.password is not None:
             user.password_hash = auth.hash_password(body.password)
+            auth.end_sessions_of(db, user)
     except ValueError as e:
         raise bad_request(str(e)) from None
     if body.active is not None:

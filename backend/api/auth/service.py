@@ -139,6 +139,13 @@ def end_session(db: Session, row: SessionRow) -> None:
     row.revoked_at = utcnow()
 
 
+def end_sessions_of(db: Session, user: User) -> None:
+    """Log the user out everywhere (a new password must shut out whoever had the old one).
+    API tokens stay: they are credentials of their own, listed and revoked one by one."""
+    db.execute(sa.update(SessionRow).where(SessionRow.user_id == user.id, SessionRow.revoked_at.is_(None))
+               .values(revoked_at=utcnow()))
+
+
 def end_session_by_cookie(db: Session, secret: str) -> None:
     db.execute(sa.update(SessionRow).where(SessionRow.token_hash == sha256(secret), SessionRow.revoked_at.is_(None))
                .values(revoked_at=utcnow()))
