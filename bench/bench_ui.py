@@ -29,7 +29,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from tests.e2e.harness import PASSWORD, REFPATH, add_mcl_poses, launch_browser, start_server
+from tests.e2e.harness import PASSWORD, REFPATH, launch_browser, start_server
 
 MCL_RUN = "ui-bench-mcl"
 VIEW = {"width": 1400, "height": 850}
@@ -48,7 +48,6 @@ def mcl_store(src: Path, store: Path) -> Path:
         env = {**os.environ, "REFPATH_DATA_DIR": str(store)}
         subprocess.run(["nice", "-n", "19", str(REFPATH), "run", "mcl", src.name, "--run-id", MCL_RUN, "--quiet"],
                        env=env, check=True)
-    add_mcl_poses(store, src.name, MCL_RUN)
     return target
 
 

@@ -10,9 +10,11 @@ import typer
 from ..pipelines.reference import (
     MAP_ICP_VARIANTS,
     artifact_arrays,
+    reference_trajectory,
     run_map_icp_on_dataset,
     run_mcl_on_dataset,
     start_pose,
+    trajectory_arrays,
     truth_scores,
 )
 from ._common import err_console, fail, print_json, progress_bar, run_app, user_errors
@@ -91,7 +93,9 @@ def register(app: typer.Typer) -> None:
                         "mcl_config": out["result"].config, "virtual_scan_config": vcfg.to_json(),
                         "supervision_config": scfg.to_json(), "signal_names": list(out["signals"])}
                 summary["run_id"] = rid
-                summary["artifact"] = str(store.write_artifact(name, "mcl", rid, artifact_arrays(out), meta))
+                # with the poses, as the MCL job stores it: the server can show the run as a trajectory
+                arrays = {**trajectory_arrays(reference_trajectory(ds, out["result"].estimates)), **artifact_arrays(out)}
+                summary["artifact"] = str(store.write_artifact(name, "mcl", rid, arrays, meta))
         if json_out:
             print_json(summary)
         else:

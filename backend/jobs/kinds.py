@@ -163,12 +163,10 @@ class MclParams(BaseModel):
 @job_kind("mcl", MclParams)
 def mcl(ctx, p: MclParams) -> dict:
     """The reference path: MCL of virtual 2D scans against the map, with supervision signals."""
-    import numpy as np
 
     from ..algorithms import mcl as mcl_alg
     from ..algorithms import supervision, virtual_scan
-    from ..algorithms.trajectory import Trajectory
-    from ..pipelines.reference import artifact_arrays, run_mcl_on_dataset, start_pose
+    from ..pipelines.reference import artifact_arrays, reference_trajectory, run_mcl_on_dataset, start_pose
 
     ds = ctx.store.read_dataset(p.dataset, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
     init, init_src = start_pose(ds, None, p.global_start)
@@ -184,11 +182,7 @@ def mcl(ctx, p: MclParams) -> dict:
         ctx.progress(0.02 + 0.93 * done[0] / (2 * n), f"virtual scans + MCL {done[0]}/{2 * n}")
 
     out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=advance, n_scans=n)
-    est = np.asarray(out["result"].estimates)  # (n, 3) x, y, yaw
-    stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
-    poses = stream.at_times(ds.scan_timestamps[:n]) if stream is not None else np.zeros((n, 6))
-    poses[:, [0, 1, 5]] = est  # 2D reference; z, roll, pitch from the robot's own estimate
-    traj = Trajectory(ds.scan_timestamps[:n], poses, indices=np.arange(n), name="mcl")
+    traj = reference_trajectory(ds, out["result"].estimates)
     run_id = p.run_id or f"mcl-job{ctx.job_id}"
     suggested = [list(r) for r in out["suggested"]]
     meta = {"method": "mcl", "start": init_src, "suggested_invalid": suggested, "mcl_config": out["result"].config,

@@ -54,9 +54,9 @@ def save_trajectory(db: Session, store, ds_row: DatasetRow, kind: str, method: s
                     traj: Trajectory, arrays: dict | None = None, meta: dict | None = None,
                     job_id: int | None = None) -> TrajectoryRow:
     """Write the poses (plus any extra `arrays`) as artifact `<kind>/<run_id>` and add its row."""
-    data = {"poses": traj.poses, "timestamps": traj.timestamps,
-            "indices": traj.indices if traj.indices is not None else np.arange(len(traj))}
-    data.update(arrays or {})
+    from ..pipelines.reference import trajectory_arrays
+
+    data = {**trajectory_arrays(traj), **(arrays or {})}
     store.write_artifact(ds_row.name, kind, run_id, data, meta or {}, overwrite=True)
     row = TrajectoryRow(dataset_id=ds_row.id, kind=kind, method=method, run_id=run_id, job_id=job_id,
                         artifact_path=f"{kind}/{run_id}", n_poses=len(traj), meta=meta or {})

@@ -100,6 +100,25 @@ def truth_scores(ds, estimates: np.ndarray, valid_mask: np.ndarray) -> dict:
     return out
 
 
+def reference_trajectory(ds, estimates: np.ndarray):
+    """The MCL estimates (x, y, yaw) of the first scans as a 6-DoF trajectory: the reference
+    is 2D, so z, roll and pitch come from the robot's own estimate (odometry+gyro)."""
+    from ..algorithms.trajectory import Trajectory
+
+    est = np.asarray(estimates, dtype=np.float64)
+    n = len(est)
+    stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
+    poses = stream.at_times(ds.scan_timestamps[:n]) if stream is not None else np.zeros((n, 6))
+    poses[:, [0, 1, 5]] = est
+    return Trajectory(ds.scan_timestamps[:n], poses, indices=np.arange(n), name="mcl")
+
+
+def trajectory_arrays(traj) -> dict:
+    """What the trajectory routes read from an artifact: poses, timestamps, indices."""
+    return {"poses": traj.poses, "timestamps": traj.timestamps,
+            "indices": traj.indices if traj.indices is not None else np.arange(len(traj))}
+
+
 def artifact_arrays(out: dict) -> dict:
     res, vs, sig = out["result"], out["virtual_scans"], out["signals"]
     from ..algorithms.ranges import mask_from_ranges

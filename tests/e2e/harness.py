@@ -48,32 +48,11 @@ def add_reference_run(data_dir: Path, dataset: str, run_id: str = "ui-ref", jump
                          overwrite=True)
 
 
-def add_mcl_poses(data_dir: Path, dataset: str, run_id: str) -> None:
-    """`refpath run mcl` stores the filter's (x, y, yaw) estimates; the server's trajectory
-    routes read 6-DoF `poses`: added as the MCL job builds them (z, roll, pitch from the
-    odometry)."""
-    from backend.store import Store
-
-    st = Store(data_dir / "datasets")
-    arrays, meta = st.read_artifact(dataset, "mcl", run_id, mmap=False)
-    if "poses" in arrays:
-        return
-    ds = st.read_dataset(dataset, parts=["odometry", "odometry_gyro"])
-    est = np.asarray(arrays["estimates"], dtype=np.float64)
-    n = len(est)
-    stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
-    poses = stream.at_times(ds.scan_timestamps[:n]) if stream is not None else np.zeros((n, 6))
-    poses[:, [0, 1, 5]] = est
-    st.write_artifact(dataset, "mcl", run_id, {**arrays, "poses": poses, "timestamps": ds.scan_timestamps[:n],
-                                               "indices": np.arange(n)}, meta, overwrite=True)
-
-
 def run_mcl(env: dict, data_dir: Path, dataset: str, run_id: str, scans: int | None = None) -> None:
     """A real MCL run (virtual 2D scans, particles, signals) stored as mcl/<run_id>
     (of the first `scans` scans only, when given)."""
     subprocess.run([str(REFPATH), "run", "mcl", dataset, "--run-id", run_id, "--quiet",
                     *(["--scans", str(scans)] if scans else [])], env=env, check=True, capture_output=True)
-    add_mcl_poses(data_dir, dataset, run_id)
 
 
 def register_trajectory(db_url: str, dataset: str, run_id: str = "ui-ref", kind: str = "reference",

@@ -80,6 +80,10 @@ def test_run_mcl_json_and_artifact(store_with_dataset):
     assert np.diff(vo).max() == 100  # the default virtual-scan size
     assert arrays["signal_landmarks"].shape == (N_SCANS,) and arrays["suggested_invalid"].dtype == bool
     assert meta["mcl_config"]["n_particles"] == 200 and meta["suggested_invalid"] == []
+    # stored as the MCL job stores it: a 6-DoF trajectory the server can show
+    assert arrays["poses"].shape == (N_SCANS, 6) and np.array_equal(arrays["indices"], np.arange(N_SCANS))
+    assert np.array_equal(arrays["poses"][:, [0, 1, 5]], arrays["estimates"])
+    assert len(arrays["timestamps"]) == N_SCANS
 
 
 def test_run_mcl_rejects_bad_options(store_with_dataset):
