@@ -13,12 +13,14 @@ import asyncio
 import json
 import time
 from collections.abc import AsyncIterator
+from typing import Annotated
+
 import sqlalchemy as sa
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Depends, Query, Request
 from fastapi.responses import StreamingResponse
 from starlette.concurrency import run_in_threadpool
 
-from ...db.models import Annotation, DatasetRow
+from ...db.models import Annotation, DatasetRow, User
 from ..datasets.service import get_dataset
 from ..deps import authorize, optional_user
 from ..errors import ApiError
@@ -26,7 +28,19 @@ from . import service
 from .schemas import AnnotationOut, ConsensusOut
 
 router = APIRouter(prefix="/api", tags=["supervision"])
-READERS = ("supervisor", "viewer")
+
+
+async def stream_reader(request: Request) -> User:
+    """The caller, authenticated in a short session of its own rather than through the Db
+    dependency: a dependency's session (and its database slot) lives as long as the
+    response, and a stream would hold it for its whole life (a few dozen open tabs would
+    take the pool). A dependency still, so that 401/403 come before parameter errors."""
+
+    def check() -> User:
+        with request.app.state.sessions() as db:
+            return authorize(optional_user(request, db), "supervisor", "viewer")
+
+    return await run_in_threadpool(check)
 
 POLL_S = 0.5
 HEARTBEAT_S = 15.0
@@ -64,18 +78,15 @@ def sse(event: str, data: dict, event_id: str | None = None) -> bytes:
 @router.get("/datasets/{name}/annotations/stream", response_class=StreamingResponse,
             responses={200: {"content": {"text/event-stream": {}},
                              "description": "`snapshot` events {annotations, consensus}; `: ping` comments"}})
-async def annotation_stream(name: str, request: Request, trajectory_id: int = Query(...)):
+async def annotation_stream(name: str, request: Request, _user: Annotated[User, Depends(stream_reader)],
+                            trajectory_id: int = Query(...)):
     """Server-sent events: a `snapshot` at once and after every change of the run's
     annotations (a `retry` hint of 2 s for reconnects)."""
-    # Authenticated here, in a short session, not through the Db dependency: a dependency's
-    # session lives as long as the response, and a stream would hold a pooled connection
-    # for its whole life (a few dozen open tabs would take the pool).
     sessions = request.app.state.sessions
     quorum = request.app.state.config.quorum
 
     def open_run():
         with sessions() as db:
-            authorize(optional_user(request, db), *READERS)
             ds = get_dataset(db, name)
             service.reference_run(db, ds, trajectory_id)
             return ds.id
