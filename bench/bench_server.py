@@ -3,8 +3,10 @@ to end, on PostgreSQL (issue targets: writes p95 <= 20 ms, submission <= 1 s).
 
 Load model: 50 clients, each one supervisor with one annotation, each doing `--writes`
 PUTs in a row with a think time of `--think` x U(0.5, 1.5) s between them (a person
-marking ranges; the UI saves after each marking) -- a closed loop per client, `--think 0`
-is saturation. The submissions (one submitter, one after the other) run *during* that
+marking ranges; the UI saves after each marking), the first after `--think` x U(0, 1.5) s
+(people do not all click in the same millisecond), each client on its own kept-alive
+connection opened before the clock starts -- a closed loop per client, `--think 0` is
+saturation (all clients at once). The submissions (one submitter, one after the other) run *during* that
 load, in a thread of the generator process.
 
 Side by side, in the same run and the same database:
@@ -123,15 +125,20 @@ async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int
     import httpx
 
     lat: list[float] = []
-    limits = httpx.Limits(max_connections=len(tokens) + 5)
+    # every client keeps its connection alive between writes, as a browser does (httpx's
+    # default keeps only 20 idle ones: the others would reconnect inside the timing)
+    limits = httpx.Limits(max_connections=len(tokens) + 5, max_keepalive_connections=len(tokens) + 5)
     retries = RETRIES
     async with httpx.AsyncClient(base_url=base, timeout=30, limits=limits) as c:
-        ids = []
-        for tok in tokens:  # one annotation per supervisor (created outside the timing)
+        async def create(tok: str) -> int:  # one annotation per supervisor, outside the timing
             r = await c.post("/api/datasets/bench/annotations", headers={"Authorization": f"Bearer {tok}"},
                              json={"trajectory_id": ref_id, "ranges": []})
             r.raise_for_status()
-            ids.append(r.json()["id"])
+            return r.json()["id"]
+
+        ids = []
+        for k in range(0, len(tokens), 10):  # ten at a time: the clients' connections are open before the clock
+            ids += await asyncio.gather(*(create(t) for t in tokens[k:k + 10]))
 
         async def client(tok: str, aid: int):
             import random
@@ -139,6 +146,8 @@ async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int
             version = 1
             rnd = random.Random(aid)
             h = {"Authorization": f"Bearer {tok}"}
+            if think:  # people do not all click in the same millisecond: the first write is paced too
+                await asyncio.sleep(think * rnd.uniform(0, 1.5))
             for k in range(writes):
                 ranges = [{"first": 1, "last": 100 + k, "label": "valid", "comment": ""},
                           {"first": 200 + k, "last": 300, "label": "invalid", "comment": "bench"}]
@@ -179,6 +188,8 @@ def sql_floor(url: str, n_clients: int, writes: int, think: float, table: str) -
         rnd = random.Random(aid)
         with psycopg.connect(conninfo) as c:
             v = 1
+            if think:  # the same start as the API's clients
+                time.sleep(think * rnd.uniform(0, 1.5))
             for k in range(writes):
                 ranges = json.dumps([{"first": 1, "last": 100 + k, "label": "valid", "comment": ""}])
                 t0 = time.perf_counter()
