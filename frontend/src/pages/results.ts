@@ -35,7 +35,8 @@ function errorPlot(box: HTMLElement, title: string, scans: Float64Array, epos: F
     width: Math.min(1100, box.clientWidth || 900),
     height: 200,
     scales: { x: { time: false } },
-    axes: [{ label: "scan" }, { label }],
+    // three significant digits: uPlot's own labels round millidegree errors to "0"
+    axes: [{ label: "scan" }, { label, values: (_u, ticks) => ticks.map((v) => String(Number(v.toPrecision(3)))) }],
     series: [{ label: "scan" }, { label: label.split(" (")[0]!, stroke: colour, width: 1.2 }],
     hooks: {
       drawClear: [
