@@ -28,7 +28,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import geometry, lum
-from .icp import build_tree, estimate_normals, icp, voxel_keys, voxel_reduce
+from .icp import build_tree, estimate_normals, icp, voxel_reduce
+from .voxel_map import VoxelMap
 
 STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
 
@@ -78,8 +79,10 @@ class SlamConfig:
             base.update(kw)
             return cls(**base)
         # 3D: point-to-plane, since point-to-point is biased by the scanner's sampling
-        # (docs/benchmarks-slam.md); method="point" is the paper's variant.
-        base = dict(method="plane", voxel=0.5)
+        # (docs/benchmarks-slam.md); method="point" is the paper's variant. The map keeps
+        # 2 points per 0.2 m voxel: over the first 100 campus scans within 6 mm / 0.02 deg
+        # of the exact metascan at a quarter of its points (0.1 m / 20 kept them all).
+        base = dict(method="plane", voxel=0.5, map_voxel=0.2, max_per_voxel=2)
         base.update(kw)
         return cls(**base)
 
@@ -103,55 +106,6 @@ class SlamResult:
     relaxations: list = field(default_factory=list)  # per relaxation: step, iterations, seconds, ...
     config: dict = field(default_factory=dict)
     nodes: np.ndarray | None = None  # scan indices that are graph nodes (all, unless min_move > 0)
-
-
-# ---------------------------------------------------------------- the metascan model
-
-class VoxelMap:
-    """Registered points in the map frame, tiled, with a cap of points per voxel."""
-
-    def __init__(self, voxel: float, max_per_voxel: int, tile: float):
-        self.voxel, self.cap, self.tile = voxel, max_per_voxel, tile
-        self.tiles: dict[tuple[int, int, int], tuple] = {}  # -> (points, keys, normals or None)
-
-    def add(self, points: np.ndarray, normals: np.ndarray | None = None) -> None:
-        pts = np.asarray(points, dtype=np.float64)
-        tk = np.floor(pts / self.tile).astype(np.int64)
-        order = np.lexsort((tk[:, 2], tk[:, 1], tk[:, 0]))
-        pts, tk = pts[order], tk[order]
-        nrm = None if normals is None else np.asarray(normals, dtype=np.float64)[order]
-        cut = np.flatnonzero(np.any(np.diff(tk, axis=0) != 0, axis=1)) + 1
-        for lo, hi in zip(np.r_[0, cut], np.r_[cut, len(pts)]):
-            key = tuple(int(v) for v in tk[lo])
-            new = pts[lo:hi]
-            nn = None if nrm is None else nrm[lo:hi]
-            nk = voxel_keys(new, self.voxel)
-            if key in self.tiles:
-                old, ok, on = self.tiles[key]
-                new, nk = np.vstack([old, new]), np.concatenate([ok, nk])
-                nn = None if (nn is None or on is None) else np.vstack([on, nn])
-            # Keep the first `cap` points of every voxel (old points first: stable sort).
-            o = np.argsort(nk, kind="stable")
-            sk = nk[o]
-            start = np.r_[0, np.flatnonzero(np.diff(sk)) + 1]
-            rank = np.arange(len(sk)) - np.repeat(start, np.diff(np.r_[start, len(sk)]))
-            keep = np.sort(o[rank < self.cap])
-            self.tiles[key] = (new[keep], nk[keep], None if nn is None else nn[keep])
-
-    def points_near(self, lo: np.ndarray, hi: np.ndarray, with_normals: bool = False):
-        """All map points of tiles overlapping the box [lo, hi] (and their normals)."""
-        a = np.floor(lo / self.tile).astype(int)
-        b = np.floor(hi / self.tile).astype(int)
-        sel = [v for (i, j, k), v in self.tiles.items()
-               if a[0] <= i <= b[0] and a[1] <= j <= b[1] and a[2] <= k <= b[2]]
-        pts = np.vstack([v[0] for v in sel]) if sel else np.zeros((0, 3))
-        if not with_normals:
-            return pts
-        nrm = np.vstack([v[2] for v in sel]) if sel and all(v[2] is not None for v in sel) else None
-        return pts, nrm
-
-    def __len__(self) -> int:
-        return sum(len(v[0]) for v in self.tiles.values())
 
 
 # ---------------------------------------------------------------- helpers
@@ -237,7 +191,9 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         tree = build_tree(mp) if (not metascan or use_lum or cfg.method == "plane") else None
         model_trees.append(tree)
         need_nrm = cfg.method == "plane" or (use_lum and _lum_method(cfg) == "plane")
-        nrm = estimate_normals(mp, tree=tree) if need_nrm else None
+        # metascan ICP needs normals only where the capped map keeps a point (LUM needs all).
+        lazy = need_nrm and vmap is not None and not use_lum
+        nrm = estimate_normals(mp, tree=tree) if need_nrm and not lazy else None
         model_normals.append(nrm)
         if use_lum:
             lp = voxel_reduce(scans[i], cfg.lum_voxel)
@@ -246,11 +202,13 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             lum_pts.append(lp)
         if metascan:
             g = _moved(T[i], mp)
-            gn = None if nrm is None else nrm @ T[i][:3, :3].T
-            if vmap is not None:
-                vmap.add(g, gn)
+            R = T[i][:3, :3]
+            if lazy:
+                vmap.add(g, lambda at: estimate_normals(mp, tree=tree, at=at) @ R.T)
+            elif vmap is not None:
+                vmap.add(g, None if nrm is None else nrm @ R.T)
             else:
-                exact_all.append((g, gn))
+                exact_all.append((g, None if nrm is None else nrm @ R.T))
 
     def relax_now(step: int):
         nonlocal T
@@ -369,8 +327,10 @@ def _rebuild_map(vmap, exact_all, Tn, model_pts, model_normals, cfg):
         return None if model_normals[k] is None else model_normals[k] @ Tn[k][:3, :3].T
 
     if vmap is not None:
-        vmap.tiles.clear()
-        for k in range(len(Tn)):
-            vmap.add(_moved(Tn[k], model_pts[k]), nrm(k))
+        # One batch in node order keeps the same points as adding the nodes one by one.
+        vmap.clear()
+        normals = [nrm(k) for k in range(len(Tn))]
+        vmap.add(np.vstack([_moved(Tn[k], model_pts[k]) for k in range(len(Tn))]),
+                 None if any(v is None for v in normals) else np.vstack(normals))
     else:
         exact_all[:] = [(_moved(Tn[k], model_pts[k]), nrm(k)) for k in range(len(Tn))]

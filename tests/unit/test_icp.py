@@ -69,3 +69,28 @@ def test_icp_without_pairs_reports_not_converged():
 
 # The real-scan check (uos/scan000.3d, known transform within 1 cm / 0.1 deg) runs through the
 # CLI in tests/integration/test_slam_cli.py.
+
+
+def test_smallest_eigenvector_matches_eigh():
+    rng = np.random.default_rng(3)
+    # Flat, elongated and round neighbourhoods, plus an isotropic and a zero matrix.
+    X = rng.normal(size=(500, 10, 3)) * rng.choice([[1, 1, 0.01], [1, 0.05, 0.01], [1, 1, 1]], size=500)[:, None, :]
+    X = X - X.mean(axis=1, keepdims=True)
+    C = np.concatenate([np.einsum("nki,nkj->nij", X, X), [np.eye(3), np.zeros((3, 3))]])
+    v = icp.smallest_eigenvector(C)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-12)
+    w, V = np.linalg.eigh(C[:500])
+    separated = (w[:, 1] - w[:, 0]) > 1e-6 * w[:, 2]
+    dots = np.abs(np.einsum("ij,ij->i", v[:500], V[:, :, 0]))
+    assert separated.sum() > 400 and dots[separated].min() > 1 - 1e-9
+    # Wherever it is not unique, it is still an eigenvector of the smallest eigenvalue.
+    r = np.einsum("nij,nj->ni", C[:500], v[:500]) - w[:, :1] * v[:500]
+    assert np.abs(r).max() < 1e-6 * np.abs(w).max()
+
+
+def test_normals_at_some_points_equal_those_of_all():
+    rng = np.random.default_rng(4)
+    P = rng.uniform(-5, 5, (400, 3)) * [1, 1, 0.02]
+    at = np.array([3, 10, 11, 200, 399])
+    np.testing.assert_array_equal(icp.estimate_normals(P, at=at), icp.estimate_normals(P)[at])
+    assert np.abs(icp.estimate_normals(P, at=at)[:, 2]).min() > 0.99

@@ -106,3 +106,33 @@ def test_point_to_plane_lum_closes_the_loop_too(run):
     assert errs["auto"] != errs["point"]  # a different edge model was used
     with pytest.raises(ValueError, match="lum_method"):
         slam.run_strategy(scans[:3], O[:3], "pairwise-lum", slam.SlamConfig(lum_method="line"))
+
+
+def test_voxel_map_keeps_the_first_arrivals_batch_by_batch():
+    """Adding in batches keeps the first max_per_voxel points of every voxel in arrival
+    order, as one sort of all points would; normals are asked for the kept points only."""
+    rng = np.random.default_rng(5)
+    batches = [rng.uniform(0, 30, (2000, 3)) * [1, 1, 0.1] for _ in range(4)]
+    m = slam.VoxelMap(voxel=1.0, max_per_voxel=4, tile=10.0)
+    asked = []
+
+    def normals(at):
+        asked.append(at)
+        return np.tile([0, 0, 1.0], (len(at), 1))
+
+    kept_all = [m.add(b, normals) for b in batches]
+    for at, kept in zip(asked, kept_all):
+        np.testing.assert_array_equal(np.sort(at), kept)
+    allp = np.vstack(batches)
+    keys = np.floor(allp).astype(int)
+    seen: dict = {}
+    want = []
+    for p, k in zip(allp, map(tuple, keys)):
+        if seen.get(k, 0) < 4:
+            seen[k] = seen.get(k, 0) + 1
+            want.append(p)
+    got, nrm = m.points_near(np.array([-1.0, -1, -1]), np.array([40.0, 40, 40]), with_normals=True)
+    assert len(m) == len(want) == len(got) == sum(len(k) for k in kept_all)
+    order = lambda a: a[np.lexsort(a.T)]  # noqa: E731 - tiles come out in their own order
+    np.testing.assert_array_equal(order(got), order(np.array(want)))
+    assert np.all(nrm == [0, 0, 1.0])
