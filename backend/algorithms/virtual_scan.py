@@ -57,13 +57,11 @@ def thin_2d(xy, cell: float, rng: np.random.Generator) -> np.ndarray:
     return np.sort(order[first])
 
 
-def virtual_scan(points, roll: float, pitch: float, cfg: VirtualScanConfig | None = None, classes=None,
-                 index: int = 0):
-    """(K, 2) float32 virtual 2D scan of one 3D scan, and the number of wall points found.
-
-    classes: the stored per-point classes, used only with cfg.use_true_classes.
-    index: the scan index, which (with cfg.seed) seeds the downsampling.
-    """
+def levelled_wall_points(points, roll: float, pitch: float, cfg: VirtualScanConfig | None = None,
+                         classes=None) -> np.ndarray:
+    """(K, 3) wall points of one 3D scan in the levelled robot frame (steps 1-2 and the
+    height and range limits), before projection: the virtual scan is their x, y; the
+    heights serve the map registration, which estimates the levelling error from them."""
     cfg = cfg or VirtualScanConfig()
     p = level_points(points, roll, pitch)
     if cfg.use_true_classes:
@@ -77,9 +75,51 @@ def virtual_scan(points, roll: float, pitch: float, cfg: VirtualScanConfig | Non
         w = w[w[:, 2] >= cfg.min_height]
     if cfg.max_height is not None:
         w = w[w[:, 2] <= cfg.max_height]
-    xy = w[:, :2]
     if cfg.max_range is not None:
-        xy = xy[np.hypot(xy[:, 0], xy[:, 1]) <= cfg.max_range]
+        w = w[np.hypot(w[:, 0], w[:, 1]) <= cfg.max_range]
+    return w
+
+
+def thin_3d(points, cell: float, rng: np.random.Generator) -> np.ndarray:
+    """Indices of one random point per occupied cubic cell."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(p) == 0 or cell <= 0:
+        return np.arange(len(p))
+    ijk = np.floor(p / cell).astype(np.int64)
+    ijk -= ijk.min(axis=0)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    order = rng.permutation(len(key))
+    _, first = np.unique(key[order], return_index=True)
+    return np.sort(order[first])
+
+
+def wall_sample(walls, cell: float = 0.2, cap: int = 1500, seed: int = 0, index: int = 0) -> np.ndarray:
+    """(K, 3) float32 of levelled wall points: one per `cell` voxel, at most `cap` (random).
+
+    What the map registration (map_registration) refines a pose with: more points than the
+    virtual scan, spread over the walls' heights so that the levelling error shows."""
+    w = np.asarray(walls, dtype=np.float64).reshape(-1, 3)
+    rng = np.random.default_rng([int(seed), int(index), 3])
+    w = w[thin_3d(w, cell, rng)]
+    if cap and len(w) > cap:
+        w = w[np.sort(rng.choice(len(w), cap, replace=False))]
+    return w.astype(np.float32)
+
+
+def virtual_scan(points, roll: float, pitch: float, cfg: VirtualScanConfig | None = None, classes=None,
+                 index: int = 0):
+    """(K, 2) float32 virtual 2D scan of one 3D scan, and the number of wall points found.
+
+    classes: the stored per-point classes, used only with cfg.use_true_classes.
+    index: the scan index, which (with cfg.seed) seeds the downsampling.
+    """
+    return _project(levelled_wall_points(points, roll, pitch, cfg, classes), cfg or VirtualScanConfig(), index)
+
+
+def _project(w: np.ndarray, cfg: VirtualScanConfig, index: int):
+    """Steps 3-4: the virtual scan and the wall-point count of levelled wall points."""
+    xy = w[:, :2]
     n_wall = len(xy)
     rng = np.random.default_rng([int(cfg.seed), int(index)])
     xy = xy[thin_2d(xy, cfg.thin_cell, rng)]
@@ -94,6 +134,7 @@ class VirtualScans:
     n_wall_points: np.ndarray  # (n,) wall points before thinning and downsampling
     seconds: float = 0.0
     config: dict = field(default_factory=dict)
+    wall_points: list[np.ndarray] | None = None  # per scan (K_i, 3) wall_sample, when asked for
 
     def __len__(self) -> int:
         return len(self.scans)
@@ -107,10 +148,13 @@ class VirtualScans:
 
 
 def extract_virtual_scans(scans, attitudes, cfg: VirtualScanConfig | None = None,
-                          progress: Callable[[int], None] | None = None) -> VirtualScans:
+                          progress: Callable[[int], None] | None = None,
+                          wall_points: tuple[float, int] | None = None) -> VirtualScans:
     """Virtual scans of every scan of a `Scans` collection.
 
     attitudes: (n, 2) roll, pitch per scan (the gyro attitude at the scan times).
+    wall_points: (cell, cap) to keep a wall_sample of every scan too (one classification
+    serves both); the virtual scans are the same either way.
     """
     cfg = cfg or VirtualScanConfig()
     att = np.asarray(attitudes, dtype=np.float64).reshape(-1, 2)
@@ -118,10 +162,14 @@ def extract_virtual_scans(scans, attitudes, cfg: VirtualScanConfig | None = None
         raise ValueError(f"virtual scans: {len(att)} attitudes for {len(scans)} scans")
     t0 = time.perf_counter()
     out, counts = [], np.zeros(len(scans), dtype=np.int64)
+    walls = [] if wall_points is not None else None
     for i in range(len(scans)):
         cls = scans.classes_of(i) if cfg.use_true_classes else None
-        vs, counts[i] = virtual_scan(scans[i], att[i, 0], att[i, 1], cfg, classes=cls, index=i)
+        w = levelled_wall_points(scans[i], att[i, 0], att[i, 1], cfg, classes=cls)
+        vs, counts[i] = _project(w, cfg, i)
         out.append(vs)
+        if walls is not None:
+            walls.append(wall_sample(w, wall_points[0], wall_points[1], cfg.seed, i))
         if progress is not None:
             progress(1)
-    return VirtualScans(out, counts, time.perf_counter() - t0, cfg.to_json())
+    return VirtualScans(out, counts, time.perf_counter() - t0, cfg.to_json(), walls)

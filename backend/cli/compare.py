@@ -18,6 +18,8 @@ def register(app: typer.Typer) -> None:
         factor: Annotated[float, typer.Option("--factor", help="required accuracy ratio (the paper: 10)")] = 10.0,
         min_coverage: Annotated[float, typer.Option("--min-coverage", help="a SLAM run must cover this share of "
                                                     "the valid scans to compete for best")] = 0.95,
+        reference: Annotated[str, typer.Option("--reference", help="the reference path: mcl (the MCL estimates) "
+                                               "or refined (of `refpath run mcl --refine`)")] = "mcl",
         check: Annotated[bool, typer.Option("--check", help="exit 1 when the requirement is not met")] = False,
         as_json: Annotated[bool, typer.Option("--json", help="print the comparison as one JSON object")] = False,
     ) -> None:
@@ -36,8 +38,11 @@ def register(app: typer.Typer) -> None:
 
                 st, name = resolve_dataset(dataset)
                 mask = mask_from_ranges(parse_ranges(valid), st.read_manifest(name).n_scans)
-            runs = load_runs(dataset, progress=lambda msg: err_console.print(msg, highlight=False), valid=mask)
+            runs = load_runs(dataset, progress=lambda msg: err_console.print(msg, highlight=False), valid=mask,
+                             reference=reference)
             result = compare_runs(runs, factor, min_coverage=min_coverage)
+            if reference == "refined":
+                result["reference"]["name"] = "MCL refined"
         if as_json:
             print_json(to_json(result))
         else:

@@ -11,6 +11,8 @@ from ..pipelines.reference import (
     MAP_ICP_VARIANTS,
     artifact_arrays,
     reference_trajectory,
+    refine_reference,
+    refined_arrays,
     run_map_icp_on_dataset,
     run_mcl_on_dataset,
     start_pose,
@@ -37,6 +39,10 @@ def register(app: typer.Typer) -> None:
                                           "classes instead of classifying (an upper bound)."),
         scans: int = typer.Option(None, "--scans", help="Only the first N scans."),
         no_particles: bool = typer.Option(False, "--no-particles", help="Do not keep the particle sets."),
+        refine: bool = typer.Option(False, "--refine", help="Also refine the reference: every scan's wall points "
+                                    "registered against the map from its MCL estimate (with the levelling error), "
+                                    "smoothed with the OdometryGyro; stored beside the MCL poses as refined_poses "
+                                    "(`refpath compare --reference refined`)."),
         run_id: str = typer.Option(None, "--run-id", help="Artifact name (default: mcl, seed and UTC time)."),
         no_store: bool = typer.Option(False, "--no-store", help="Do not store the run as an artifact."),
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -63,8 +69,11 @@ def register(app: typer.Typer) -> None:
             vcfg = virtual_scan.VirtualScanConfig(n_points=points, seed=seed, use_true_classes=true_classes)
             scfg = supervision.SupervisionConfig()
             n = ds.manifest.n_scans if scans is None else min(scans, ds.manifest.n_scans)
-            with progress_bar(f"virtual scans + MCL on {name}", 2 * n, enabled=not quiet) as advance:
-                out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=advance, n_scans=n)
+            steps = (3 if refine else 2) * n
+            with progress_bar(f"virtual scans + MCL{' + refinement' if refine else ''} on {name}", steps,
+                              enabled=not quiet) as advance:
+                out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=advance, n_scans=n, keep_wall_points=refine)
+                refined = refine_reference(ds, out, progress=advance) if refine else None
             sugg = out["suggested"]
             inval = mask_from_ranges(sugg, n)
             summary = {
@@ -87,6 +96,15 @@ def register(app: typer.Typer) -> None:
                         sc2 = truth_scores(ds, out["result"].estimates, ~designed)
                         summary["position_rms_m_outside_designed"] = sc2.get("position_rms_m")
                         summary["yaw_rms_deg_outside_designed"] = sc2.get("yaw_rms_deg")
+            if refined is not None:
+                reg = refined["registrations"]
+                r = {"registered_scans": int(reg.ok.sum()),
+                     "timings": {k: round(v, 3) for k, v in refined["timings"].items()}}
+                if ds.truth is not None:  # the same scans as the MCL figures: outside the suggested ranges
+                    for key, est in (("", refined["smoothed"].poses), ("registered_", reg.poses)):
+                        sc = truth_scores(ds, est, ~inval)
+                        r.update({f"{key}{k}": v for k, v in sc.items() if not k.startswith("_")})
+                summary["refined"] = r
             if not no_store:
                 rid = run_id or f"mcl-s{seed}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S')}"
                 meta = {**summary, "created": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -95,6 +113,9 @@ def register(app: typer.Typer) -> None:
                 summary["run_id"] = rid
                 # with the poses, as the MCL job stores it: the server can show the run as a trajectory
                 arrays = {**trajectory_arrays(reference_trajectory(ds, out["result"].estimates)), **artifact_arrays(out)}
+                if refined is not None:
+                    arrays.update(refined_arrays(ds, refined))
+                    meta["refine_config"] = refined["config"]
                 summary["artifact"] = str(store.write_artifact(name, "mcl", rid, arrays, meta))
         if json_out:
             print_json(summary)
@@ -102,6 +123,9 @@ def register(app: typer.Typer) -> None:
             msg = f"MCL on {name}: {n} scans, suggested invalid {sugg or 'none'}"
             if "position_rms_m" in summary:
                 msg += f"; vs truth outside them: {summary['position_rms_m']:.3f} m, {summary['yaw_rms_deg']:.2f} deg"
+            if "refined" in summary and "position_rms_m" in summary["refined"]:
+                msg += (f"; refined: {summary['refined']['position_rms_m']:.3f} m, "
+                        f"{summary['refined']['yaw_rms_deg']:.3f} deg")
             if "run_id" in summary:
                 msg += f"; stored as {summary['run_id']}"
             err_console.print(msg)

@@ -342,9 +342,12 @@ WORLD_SEED = 6  # the built-in campus is one fixed world; a simulation's seed dr
 
 
 @functools.lru_cache(maxsize=2)
-def campus_world(seed: int = WORLD_SEED) -> tuple[World, CampusLayout]:
+def campus_world(seed: int = WORLD_SEED, survey_noise: float = 0.04) -> tuple[World, CampusLayout]:
+    """The built-in campus. survey_noise: the map's corner error bound (the paper's <= 4 cm);
+    0 gives the exact outlines. The map is drawn last, so the scans do not depend on it."""
     layout = campus_layout(seed)
     rng = np.random.default_rng([seed, 1002])
     clutter = street_clutter([layout.path, mini_path()], layout.buildings, layout.terrain, rng, corridor=layout.corridor)
-    world = build_world(layout.buildings, layout.terrain, np.random.default_rng([seed, 1003]), clutter=clutter)
+    world = build_world(layout.buildings, layout.terrain, np.random.default_rng([seed, 1003]), clutter=clutter,
+                        survey_noise=survey_noise)
     return world, layout

@@ -33,8 +33,11 @@ def start_pose(ds, start: str | None, global_start: bool):
     return None, "global (no start pose known)"
 
 
-def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int | None = None):
-    """Virtual scans, MCL, signals and suggestions of a Dataset; returns a dict of results."""
+def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int | None = None,
+                       keep_wall_points: bool = False):
+    """Virtual scans, MCL, signals and suggestions of a Dataset; returns a dict of results.
+
+    keep_wall_points: keep each scan's 3D wall sample too (for refine_reference)."""
     from ..algorithms import mcl, refmap, supervision, virtual_scan
 
     if ds.scans is None or ds.map is None:
@@ -61,7 +64,8 @@ def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int
 
     t0 = time.perf_counter()
     vs = virtual_scan.extract_virtual_scans(_Sub(ds.scans), poses[:, 3:5], vs_cfg,
-                                            progress=(lambda k=1: progress(k)) if progress else None)
+                                            progress=(lambda k=1: progress(k)) if progress else None,
+                                            wall_points=WALL_SAMPLE if keep_wall_points else None)
     t_vs = time.perf_counter() - t0
     t0 = time.perf_counter()
     field = refmap.distance_field(ds.map.segments, building_ids=ds.map.building_ids)
@@ -74,6 +78,50 @@ def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int
     return {"n": n, "virtual_scans": vs, "result": res, "signals": signals, "bad": bad, "suggested": suggested,
             "field": field, "timings": {"virtual_scans_s": t_vs, "distance_field_s": t_field,
                                         "filter_s": res.filter_seconds}}
+
+
+WALL_SAMPLE = (0.2, 1500)  # m voxel, points at most: the wall points a scan's registration uses
+
+
+def refine_reference(ds, out: dict, reg_cfg=None, noise=None, progress=None) -> dict:
+    """The refined reference after MCL (`out` of run_mcl_on_dataset with keep_wall_points):
+    every scan's wall points registered against the map from its MCL estimate (levelling
+    error estimated too), then smoothed with the OdometryGyro increments (pose graph).
+    Scans whose registration fails keep no absolute measurement: the smoother bridges them."""
+    from ..algorithms import map_registration, mcl, pose_smoother
+
+    vs = out["virtual_scans"]
+    if vs.wall_points is None:
+        raise ValueError("refine: the MCL run kept no wall points (run_mcl_on_dataset(keep_wall_points=True))")
+    res, n = out["result"], out["n"]
+    t0 = time.perf_counter()
+    reg = map_registration.register_scans(vs.wall_points, res.estimates, ds.map.segments, reg_cfg,
+                                          progress=progress)
+    t_reg = time.perf_counter() - t0
+    stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
+    inc = mcl.odometry_increments(stream.at_times(ds.scan_timestamps[:n])[:, [0, 1, 5]])
+    t0 = time.perf_counter()
+    if reg.ok.any():
+        sm = pose_smoother.smooth(reg.poses, reg.covariances, inc, pose_smoother.odometry_covariances(inc, noise),
+                                  ok=reg.ok, noise=noise, full=True)
+    else:  # nothing registered: smooth the MCL estimates instead
+        sm = pose_smoother.smooth(res.estimates, res.covariances, inc, pose_smoother.odometry_covariances(inc, noise),
+                                  noise=noise, full=True)
+    return {"registrations": reg, "smoothed": sm,
+            "timings": {"registration_s": t_reg, "smoother_s": time.perf_counter() - t0},
+            "config": {"registration": reg.config, "odometry_noise": (noise or pose_smoother.OdometryNoise()).to_json(),
+                       "wall_sample": list(WALL_SAMPLE)}}
+
+
+def refined_arrays(ds, refined: dict) -> dict:
+    """What an MCL artifact stores of a refinement, beside (not instead of) the MCL arrays:
+    `refined_poses` (6-DoF, as `poses`) is what `refpath compare --reference refined` reads."""
+    reg, sm = refined["registrations"], refined["smoothed"]
+    return {"refined_poses": reference_trajectory(ds, sm.poses).poses, "refined_estimates": sm.poses,
+            "refined_covariances": sm.covariances, "refined_gyro_bias": sm.bias,
+            "registered_estimates": reg.poses, "registered_covariances": reg.covariances, "registered_ok": reg.ok,
+            "registered_inliers": reg.n_inliers, "registered_residual_rms": reg.residual_rms,
+            "registered_tilts": reg.tilts}
 
 
 def truth_scores(ds, estimates: np.ndarray, valid_mask: np.ndarray) -> dict:

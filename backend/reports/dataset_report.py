@@ -219,11 +219,18 @@ class Runs:
     notes: list[str]
 
 
+REFERENCE_POSES = {"mcl": None, "refined": "refined_poses"}  # --reference: the MCL run's array to take
+
+
 def load_runs(dataset_arg, progress: Callable[[str], None] | None = None, store=None,
-              valid: np.ndarray | None = None) -> Runs:
+              valid: np.ndarray | None = None, reference: str = "mcl") -> Runs:
     """Load a dataset (store name or folder) with its references and runs (no scoring).
 
-    valid: optional (n_scans,) bool mask of the supervised scans for the MCL reference."""
+    valid: optional (n_scans,) bool mask of the supervised scans for the MCL reference.
+    reference: "mcl" (the MCL estimates) or "refined" (the run's `refined_poses` from
+    `refpath run mcl --refine`) as the "MCL" reference path."""
+    if reference not in REFERENCE_POSES:
+        raise ValueError(f"reference {reference!r}: choose from {', '.join(REFERENCE_POSES)}")
     from ..store import resolve_dataset
 
     say = progress or (lambda msg: None)
@@ -261,10 +268,17 @@ def load_runs(dataset_arg, progress: Callable[[str], None] | None = None, store=
                 validation[label] = t
             continue
         pk = _pose_key(a["arrays"])
+        if a["kind"] in REFERENCE_KINDS and REFERENCE_POSES[reference] is not None:
+            pk = REFERENCE_POSES[reference]
+            if pk not in a["arrays"]:
+                say(f"run {a['kind']}/{a['run_id']}: no {pk} (not refined), skipped")
+                continue
         if pk is None or (pk == "estimates" and a["kind"] not in REFERENCE_KINDS):
             continue
         keys = [k for k in (pk, "indices", "timestamps", "valid", "suggested_invalid") if k in a["arrays"]]
         arrays, meta = st.read_artifact(name, a["kind"], a["run_id"], keys=keys)
+        if pk not in POSE_KEYS:  # the refined reference: read as the run's poses
+            arrays = {**{k: v for k, v in arrays.items() if k != pk}, "poses": arrays[pk]}
         if a["kind"] in REFERENCE_KINDS:
             meta = {"frame": "map", **meta}
         label = _method_name(a["kind"], a["run_id"], meta)

@@ -113,3 +113,36 @@ def test_run_map_icp_after_mcl(store_with_dataset):
         assert e["covered"] >= 2 and e["vs_truth"]["sigma_m"] < 0.1 and e["vs_mcl"]["sigma_m"] < 0.2
     arrays, _ = store_with_dataset.read_artifact("synth3d", "map-icp", "i1")
     assert arrays["map_poses"].shape == (3, 6) and arrays["scan_index"].tolist() == [0, 10, 20]
+
+
+def test_run_mcl_refine_stores_the_refined_reference_beside_mcl(store_with_dataset):
+    from backend.cli import app
+    from backend.reports.dataset_report import load_runs
+
+    assert CliRunner().invoke(app, ["run", "mcl", "synth3d", "--quiet", "--run-id", "plain"]).exit_code == 0
+    res = CliRunner().invoke(app, ["run", "mcl", "synth3d", "--json", "--quiet", "--refine", "--run-id", "r1"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    ref = out["refined"]
+    assert ref["registered_scans"] >= N_SCANS - 2
+    # the walls pin the pose down far better than the particle mean
+    assert ref["position_rms_m"] < 0.5 * out["position_rms_m"] and ref["position_rms_m"] < 0.02
+    assert ref["yaw_rms_deg"] < out["yaw_rms_deg"]
+    plain, _ = store_with_dataset.read_artifact("synth3d", "mcl", "plain")
+    arrays, meta = store_with_dataset.read_artifact("synth3d", "mcl", "r1")
+    # the MCL outputs are those of a run without --refine; the refinement comes beside them
+    for k in ("estimates", "poses", "virtual_scans", "particles", "suggested_invalid"):
+        assert np.array_equal(arrays[k], plain[k]), k
+    assert "refined_poses" not in plain
+    assert arrays["refined_poses"].shape == (N_SCANS, 6) and arrays["registered_ok"].dtype == bool
+    assert np.array_equal(arrays["refined_poses"][:, [0, 1, 5]], arrays["refined_estimates"])
+    assert meta["refine_config"]["registration"]["estimate_tilt"] is True
+    # `refpath compare --reference refined` takes them as the reference path
+    runs = load_runs("synth3d", store=store_with_dataset, reference="refined")
+    mcl_ref = next(r for r in runs.refs if r.name == "MCL")
+    assert np.allclose(mcl_ref.trajectory.poses, arrays["refined_poses"])
+    runs = load_runs("synth3d", store=store_with_dataset)
+    assert not np.allclose(next(r for r in runs.refs if r.name == "MCL").trajectory.poses[:, :2],
+                           arrays["refined_poses"][:, :2])
+    with pytest.raises(ValueError):
+        load_runs("synth3d", store=store_with_dataset, reference="nonsense")
