@@ -29,7 +29,7 @@ from scipy.spatial import cKDTree
 
 from . import geometry, lum
 from .icp import build_tree, estimate_normals, icp, voxel_reduce
-from .voxel_map import VoxelMap
+from .voxel_map import LocalModel, VoxelMap
 
 STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
 
@@ -50,6 +50,7 @@ class SlamConfig:
     max_per_voxel: int = 20
     tile: float = 10.0  # map tile size, m
     margin: float = 2.0  # extra search range around the scan's box (motion during ICP), m
+    model_refresh: int = 10  # rebuild the large k-d tree of the map near the scan every N scans (1 = every scan)
     # loop closing and LUM
     loop_dist: float = 5.0
     loop_2d: bool = False
@@ -180,6 +181,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     seq_edges: set = set()
     relaxations = []
     vmap = VoxelMap(cfg.map_voxel, cfg.max_per_voxel, cfg.tile) if metascan and not cfg.exact_metascan else None
+    local_model = LocalModel(vmap, cfg.model_refresh) if vmap is not None else None
     exact_all: list[np.ndarray] = []
     last_relax = -10 ** 9
     loop_open = False
@@ -234,13 +236,13 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             g = _moved(pred, src)
             grow = max_dl + cfg.margin
             if vmap is not None:
-                local, lnrm = vmap.points_near(g.min(axis=0) - grow, g.max(axis=0) + grow, with_normals=True)
+                tree, lnrm = local_model.around(g.min(axis=0) - grow, g.max(axis=0) + grow)
             else:
-                local = np.vstack([e[0] for e in exact_all])
+                tree = build_tree(np.vstack([e[0] for e in exact_all]))
                 lnrm = np.vstack([e[1] for e in exact_all]) if cfg.method == "plane" else None
             res = None
-            if len(local) >= cfg.min_pairs:
-                res, _ = _register(src, build_tree(local), pred, cfg, lnrm)
+            if tree is not None and tree.n >= cfg.min_pairs:
+                res, _ = _register(src, tree, pred, cfg, lnrm)
             Ti = res.transform if res is not None else pred
         else:
             rel0 = np.linalg.solve(T[kf], pred)

@@ -14,7 +14,9 @@ from typing import Callable
 
 import numpy as np
 
-from .icp import voxel_keys
+from scipy.spatial import cKDTree
+
+from .icp import build_tree, voxel_keys
 
 
 class _Tile:
@@ -58,6 +60,12 @@ class VoxelMap:
         self.tiles: dict[tuple[int, int, int], _Tile] = {}
         self._keys = np.empty(0, np.int64)  # sorted occupied voxel keys
         self._counts = np.empty(0, np.int64)  # points kept per voxel
+        self.recent: list[tuple] = []  # (points, normals) kept since the last mark()
+        self.generation = getattr(self, "generation", -1) + 1  # bumped by every clear
+
+    def mark(self) -> None:
+        """Forget `recent`: start collecting the points added from now on."""
+        self.recent = []
 
     def add(self, points: np.ndarray,
             normals: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
@@ -89,6 +97,7 @@ class VoxelMap:
             if t is None:
                 t = self.tiles[key] = _Tile(normals is not None)
             t.append(kp[sel], None if nrm is None else nrm[sel])
+        self.recent.append((kp, nrm))
         return kept
 
     def _admit(self, nk: np.ndarray) -> np.ndarray:
@@ -129,3 +138,65 @@ class VoxelMap:
 
     def __len__(self) -> int:
         return sum(t.n for t in self.tiles.values())
+
+
+class TreeUnion:
+    """Two k-d trees queried as one over their concatenated points (cKDTree's query API)."""
+
+    def __init__(self, a: cKDTree, b: cKDTree):
+        self.a, self.b = a, b
+        self.n = a.n + b.n
+        self.data = np.concatenate([a.data, b.data])
+
+    def query(self, q, k: int = 1, distance_upper_bound: float = np.inf, workers: int = 1):
+        da, ia = self.a.query(q, k=k, distance_upper_bound=distance_upper_bound, workers=workers)
+        db, ib = self.b.query(q, k=k, distance_upper_bound=distance_upper_bound, workers=workers)
+        ia = np.where(ia >= self.a.n, self.n, ia)  # "none" is n, as cKDTree's
+        ib = np.where(ib >= self.b.n, self.n, ib + self.a.n)
+        if k == 1:
+            take = db < da
+            return np.where(take, db, da), np.where(take, ib, ia)
+        d, i = np.concatenate([da, db], axis=1), np.concatenate([ia, ib], axis=1)
+        o = np.argsort(d, axis=1, kind="stable")[:, :k]
+        return np.take_along_axis(d, o, axis=1), np.take_along_axis(i, o, axis=1)
+
+
+class LocalModel:
+    """The metascan model near the current scan as k-d trees, rebuilt only now and then.
+
+    A large tree covers the map's tiles overlapping the scan's search box grown by one
+    tile, as of its last rebuild; a small tree holds the points added since. While the
+    search box stays inside the large tree's box, the two together hold every point the
+    freshly cropped map would (points are never removed but by `VoxelMap.clear`, which
+    forces a rebuild), so ICP finds the same closest points while the large tree is built
+    every `refresh` scans instead of every scan (it was 40 % of the time per scan).
+    """
+
+    def __init__(self, vmap: VoxelMap, refresh: int):
+        self.vmap, self.refresh = vmap, refresh
+        self.box = None
+        self.base = self.base_nrm = None
+        self.age = 0
+        self.generation = None
+
+    def around(self, lo: np.ndarray, hi: np.ndarray, with_normals: bool = True):
+        """(tree or None, normals or None) over every map point of the tiles near [lo, hi]."""
+        fresh = (self.box is not None and self.generation == self.vmap.generation and self.age < self.refresh
+                 and np.all(lo >= self.box[0]) and np.all(hi <= self.box[1]))
+        if not fresh:
+            grow = self.vmap.tile if self.refresh > 1 else 0.0
+            self.box = (lo - grow, hi + grow)
+            pts, self.base_nrm = self.vmap.points_near(*self.box, with_normals=True)
+            self.base = build_tree(pts) if len(pts) else None
+            self.vmap.mark()
+            self.generation, self.age = self.vmap.generation, 0
+        self.age += 1
+        recent = [r for r in self.vmap.recent if len(r[0])]
+        nrm = self.base_nrm if with_normals else None
+        if not recent:
+            return self.base, nrm
+        rp = np.concatenate([r[0] for r in recent])
+        rn = None if (nrm is None or any(r[1] is None for r in recent)) else np.concatenate([r[1] for r in recent])
+        if self.base is None:
+            return build_tree(rp), rn
+        return TreeUnion(self.base, build_tree(rp)), None if rn is None else np.concatenate([nrm, rn])

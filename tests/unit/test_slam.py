@@ -136,3 +136,37 @@ def test_voxel_map_keeps_the_first_arrivals_batch_by_batch():
     order = lambda a: a[np.lexsort(a.T)]  # noqa: E731 - tiles come out in their own order
     np.testing.assert_array_equal(order(got), order(np.array(want)))
     assert np.all(nrm == [0, 0, 1.0])
+
+
+def test_tree_union_answers_as_one_tree():
+    from scipy.spatial import cKDTree
+
+    from backend.algorithms.voxel_map import TreeUnion
+    rng = np.random.default_rng(6)
+    A, B, q = rng.uniform(0, 10, (3000, 3)), rng.uniform(0, 10, (500, 3)), rng.uniform(-1, 11, (400, 3))
+    one, two = cKDTree(np.vstack([A, B])), TreeUnion(cKDTree(A), cKDTree(B))
+    for k, bound in ((1, 0.3), (6, 0.6)):
+        d1, i1 = one.query(q, k=k, distance_upper_bound=bound)
+        d2, i2 = two.query(q, k=k, distance_upper_bound=bound)
+        np.testing.assert_array_equal(d1, d2)
+        np.testing.assert_array_equal(np.where(np.isinf(d1), -1, i1), np.where(np.isinf(d2), -1, i2))
+
+
+def test_local_model_holds_every_point_a_fresh_crop_would():
+    from backend.algorithms.voxel_map import LocalModel
+    rng = np.random.default_rng(7)
+    m = slam.VoxelMap(voxel=0.5, max_per_voxel=2, tile=5.0)
+    local = LocalModel(m, refresh=4)
+    for step in range(9):
+        m.add(rng.uniform(0, 20, (300, 3)) + [step, 0, 0], np.tile([0, 0, 1.0], (300, 1)))
+        lo, hi = np.array([step + 2.0, 2, 2]), np.array([step + 8.0, 8, 8])
+        tree, nrm = local.around(lo, hi)
+        want = m.points_near(lo, hi)
+        assert len(nrm) == tree.n
+        d, _ = tree.query(want, k=1)
+        assert np.all(d == 0)  # every point of the crop is in the model
+        if step == 8:  # rebuilt after the last clear, and the old points are gone
+            m.clear()
+            m.add(want[:5])
+            tree, nrm = local.around(lo, hi)
+            assert tree.n == 5 and nrm is None
