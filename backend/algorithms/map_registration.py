@@ -73,9 +73,43 @@ def corner_ids(segments: np.ndarray, decimals: int = 6) -> np.ndarray:
     return np.column_stack([inv[: len(s)], inv[len(s):]])
 
 
-def _associate(q, segs, end_margin):
-    """Nearest segment of each world point: distance, index, unit normal, signed line distance, fraction."""
-    d, j = point_segment_distance(q, segs)
+def _candidates(q, segs, radius: float, k: int = 4) -> np.ndarray:
+    """(K, k) indices of the k nearest segments of each point (-1 beyond radius): the
+    registration moves a scan by centimetres, so associations are re-made among these."""
+    out = np.full((len(q), k), -1, dtype=np.int64)
+    if len(segs) == 0:
+        return out
+    a, ab = segs[:, :2], segs[:, 2:] - segs[:, :2]
+    ab2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    step = max(1, 262144 // len(segs))
+    kk = min(k, len(segs))
+    for i0 in range(0, len(q), step):
+        ap = q[i0:i0 + step, None, :] - a[None]
+        t = np.clip(np.einsum("nsk,sk->ns", ap, ab) / ab2, 0.0, 1.0)
+        d2 = np.einsum("nsk,nsk->ns", ap - t[..., None] * ab[None], ap - t[..., None] * ab[None])
+        j = np.argpartition(d2, kk - 1, axis=1)[:, :kk] if kk < len(segs) else np.tile(np.arange(kk), (len(d2), 1))
+        far = np.take_along_axis(d2, j, axis=1) > radius ** 2
+        out[i0:i0 + step, :kk] = np.where(far, -1, j)
+    return out
+
+
+def _associate(q, segs, end_margin, cand=None):
+    """Nearest segment of each world point: distance, index, unit normal, signed line distance, fraction.
+
+    cand: (K, k) candidate segments per point (-1: none; _candidates); None: all segments."""
+    if cand is None:
+        d, j = point_segment_distance(q, segs)
+    else:
+        valid = cand >= 0
+        c = np.where(valid, cand, 0)
+        a, ab = segs[c, :2], segs[c, 2:] - segs[c, :2]  # (K, k, 2)
+        ap = q[:, None, :] - a
+        t = np.clip(np.einsum("nkc,nkc->nk", ap, ab) / np.maximum(np.einsum("nkc,nkc->nk", ab, ab), 1e-300), 0, 1)
+        dv = ap - t[..., None] * ab
+        d2 = np.where(valid, np.einsum("nkc,nkc->nk", dv, dv), np.inf)
+        best = np.argmin(d2, axis=1)
+        j = np.where(valid[np.arange(len(q)), best], c[np.arange(len(q)), best], 0)
+        d = np.sqrt(d2[np.arange(len(q)), best])
     a, b = segs[j, :2], segs[j, 2:]
     ab = b - a
     L = np.maximum(np.hypot(ab[:, 0], ab[:, 1]), 1e-12)
@@ -142,11 +176,13 @@ def register_scan(points, start, segments, cfg: RegistrationConfig | None = None
     if len(keep) == 0:
         return fail(0, np.nan, 0)
     segs_k = segs[keep]
+    # candidate walls per point, found once at the start (the pose moves by at most max_step)
+    cand = _candidates(_world(p, x), segs_k, cfg.max_distance + cfg.max_step)
     k = len(x)
     it = 0
     for it in range(1, cfg.iterations + 1):
         q = _world(p, x)
-        d, _, nrm, r, _, inside = _associate(q, segs_k, cfg.end_margin)
+        d, _, nrm, r, _, inside = _associate(q, segs_k, cfg.end_margin, cand)
         use = (d <= cfg.max_distance) & inside
         if use.sum() < cfg.min_points:
             return fail(int(use.sum()), np.nan, it)
@@ -168,7 +204,7 @@ def register_scan(points, start, segments, cfg: RegistrationConfig | None = None
             break
     # Final association and the covariance at the solution.
     q = _world(p, x)
-    d, j, nrm, r, frac, inside = _associate(q, segs_k, cfg.end_margin)
+    d, j, nrm, r, frac, inside = _associate(q, segs_k, cfg.end_margin, cand)
     use = (d <= cfg.max_distance) & inside
     w = use / (1.0 + (r / cfg.kernel_scales[-1]) ** 2)
     J = _jacobian(p, x, q, nrm)
