@@ -33,6 +33,7 @@ class IcpResult:
     converged: bool
     fitness: float = 0.0  # pairs / number of source points
     stages: list = field(default_factory=list)  # per coarse-to-fine stage: dicts of the above
+    degenerate: int = 0  # directions held at the initial pose in the last iteration (solution remapping)
 
     def to_json(self) -> dict:
         return {"transform": np.asarray(self.transform).tolist(), "iterations": int(self.iterations),
@@ -155,16 +156,43 @@ def horn(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
-def _point_to_plane_step(src: np.ndarray, dst: np.ndarray, nrm: np.ndarray) -> np.ndarray:
-    """Linearised point-to-plane least squares (small-angle), as a 4x4 increment."""
+def _point_to_plane_step(src: np.ndarray, dst: np.ndarray, nrm: np.ndarray,
+                         degeneracy: float = 0.0) -> tuple[np.ndarray, int]:
+    """Linearised point-to-plane least squares (small-angle), as a 4x4 increment.
+
+    `degeneracy` > 0: solution remapping (Zhang, Kaess & Singh 2016). The normal equations
+    are eigen-decomposed and the update is kept only along eigenvectors whose eigenvalue
+    per pair is at least `degeneracy`; along the others (the axis of a corridor) the
+    increment is zero, so the pose keeps its initial value there (the odometry
+    prediction). To compare rotations and translations, the rotation is measured as arc
+    length at the pairs' RMS distance from the origin L (omega * L), so every eigenvalue
+    per pair is a dimensionless fraction: for unit normals the translational ones sum to 1
+    (a square room: 1/2 per axis in 2D; a clean corridor: ~0 along it). Returns the
+    increment and the number of directions held.
+    """
     c = np.cross(src, nrm)
     A = np.hstack([c, nrm])  # (n, 6): d(residual)/d(omega, t)
     b = np.einsum("ij,ij->i", dst - src, nrm)
-    x = np.linalg.lstsq(A.T @ A, A.T @ b, rcond=None)[0]
+    held = 0
+    if degeneracy > 0:
+        L = max(float(np.sqrt(np.mean(np.einsum("ij,ij->i", src, src)))), 1e-6)
+        s = np.array([1 / L] * 3 + [1.0] * 3)  # omega = s * (omega L, t)
+        As = A * s
+        H = As.T @ As / len(As)
+        w, V = np.linalg.eigh(H)
+        # Directions no pair sees at all (z, roll, pitch of a 2D scan) are not "degenerate".
+        seen = w > 1e-9 * max(w[-1], 1e-300)
+        keep = w >= degeneracy
+        held = int(np.count_nonzero(seen & ~keep))
+        g = As.T @ b / len(As)
+        y = V[:, keep] @ ((V[:, keep].T @ g) / w[keep])
+        x = s * y
+    else:
+        x = np.linalg.lstsq(A.T @ A, A.T @ b, rcond=None)[0]
     T = np.eye(4)
     T[:3, :3] = _rodrigues(x[:3])
     T[:3, 3] = x[3:]
-    return T
+    return T, held
 
 
 def _rodrigues(w: np.ndarray) -> np.ndarray:
@@ -249,7 +277,8 @@ class ClosestPoints:
 def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray | None = None,
         max_dist: float = 0.5, max_iter: int = 50, tol: float = 1e-6, min_pairs: int = 6,
         method: str = "point", tree: cKDTree | None = None, target_normals: np.ndarray | None = None,
-        workers: int | None = None, cache_k: int = 6, rel_tol: float = 1e-6) -> IcpResult:
+        workers: int | None = None, cache_k: int = 6, rel_tol: float = 1e-6,
+        degeneracy: float = 0.0) -> IcpResult:
     """Register `source` (N, 3) to `target` (M, 3); returns the transform source -> target.
 
     `tree`: a prebuilt cKDTree over `target` (then `target` may be None), so that a
@@ -257,6 +286,8 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
     between iterations (see ClosestPoints; 0 = a full k-d tree search every iteration,
     same result either way). `method`: "point" (point-to-point with
     Horn's closed form, the paper's) or "plane" (needs `target_normals` or computes them).
+    `degeneracy` (plane only): eigenvalue per pair below which a direction keeps `init`
+    (solution remapping, see `_point_to_plane_step`); 0 = off.
     """
     if method not in ("point", "plane"):
         raise ValueError(f"method: {method!r}, expected 'point' or 'plane'")
@@ -276,6 +307,7 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         workers = -1 if len(src) >= PARALLEL_MIN_POINTS else 1
     converged = False
     it = 0
+    held = 0
     d_ok = np.zeros(0)
     search = ClosestPoints(tree, max_dist, workers, cache_k)
     prev = None
@@ -296,7 +328,7 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         if method == "point":
             dT = horn(moved[ok], model[idx[ok]])
         else:
-            dT = _point_to_plane_step(moved[ok], model[idx[ok]], target_normals[idx[ok]])
+            dT, held = _point_to_plane_step(moved[ok], model[idx[ok]], target_normals[idx[ok]], degeneracy)
         T = dT @ T
         if transform_change(dT) < tol:
             converged = True
@@ -306,7 +338,7 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
     pairs = len(d_ok)
     rmse = float(np.sqrt(np.mean(d_ok ** 2))) if pairs else float("inf")
     mean = float(np.mean(d_ok)) if pairs else float("inf")
-    return IcpResult(T, it, pairs, rmse, mean, converged, pairs / len(src))
+    return IcpResult(T, it, pairs, rmse, mean, converged, pairs / len(src), degenerate=held)
 
 
 # Coarse-to-fine schedule for scans of unknown origin: (voxel m, distance limit m, iterations).

@@ -44,6 +44,11 @@ class SlamConfig:
     stages: tuple = ((0.5, 50),)  # ICP (distance limit m, iteration cap), coarse to fine
     tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
     method: str = "point"  # "point" (paper) or "plane"
+    degeneracy: float = 0.0  # plane ICP: eigenvalue per pair below which a direction keeps the odometry (0 = off)
+    yaw_seeds: tuple = ()  # extra ICP starts turned by these angles (deg) from the odometry; () = none
+    yaw_seed_margin: float = 0.05  # a turned start must find this many more pairs (relative) to win
+    yaw_seed_max_dist: float = 1.0  # distance limit that pulls each seed in before it is scored, m
+    yaw_seed_min_turn: float = 2.0  # seeds only when the odometry turned this much since the last scan, deg
     # metascan model
     exact_metascan: bool = False
     map_voxel: float = 0.1  # cell of the capped voxel hash map, m
@@ -115,13 +120,42 @@ def _moved(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
-def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None):
-    T = init
+def _yaw_seeded(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None) -> np.ndarray:
+    """The start of ICP among init turned by each of cfg.yaw_seeds (deg, about the scan's origin).
+
+    Odometry heading can be tens of degrees off in a fast turn (Intel), beyond what a
+    0.3 m distance limit can pull back. Each seed is pulled in with the wider limit
+    `yaw_seed_max_dist` (seeds 10 deg apart leave at most 5 deg, 0.5 m at 6 m range), then
+    scored by its pairs within the first stage's limit; the best wins, and a turned seed
+    must beat the unturned one by `yaw_seed_margin` (relative), so that ties and noise
+    keep the odometry. Returns the start for the regular stages (the seed's wide result).
+    """
+    dl, n = cfg.stages[0]
+    kw = dict(tol=cfg.tol, method=cfg.method, min_pairs=cfg.min_pairs, target_normals=normals,
+              degeneracy=cfg.degeneracy)
+    best, best_pairs, base_pairs = init, -1, 0
+    for deg in (0.0, *[d for d in cfg.yaw_seeds if d != 0]):
+        Ti = init @ geometry.pose_to_matrix([0, 0, 0, 0, 0, np.radians(deg)])
+        wide = icp(src, tree=tree, init=Ti, max_dist=cfg.yaw_seed_max_dist, max_iter=n, **kw)
+        r = icp(src, tree=tree, init=wide.transform, max_dist=dl, max_iter=n, **kw)
+        if deg == 0.0:
+            base_pairs = best_pairs = r.pairs
+            continue
+        if r.pairs > best_pairs and r.pairs > (1 + cfg.yaw_seed_margin) * base_pairs:
+            best, best_pairs = wide.transform, r.pairs
+    return best
+
+
+def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None,
+              odo_turn: float = 0.0):
+    """ICP through cfg.stages from init; yaw seeds only where the odometry turned (`odo_turn`, rad)."""
+    seeded = cfg.yaw_seeds and odo_turn >= np.radians(cfg.yaw_seed_min_turn)
+    T = _yaw_seeded(src, tree, init, cfg, normals) if seeded else init
     its = 0
     res = None
     for dl, n in cfg.stages:
         res = icp(src, tree=tree, init=T, max_dist=dl, max_iter=n, tol=cfg.tol, method=cfg.method,
-                  min_pairs=cfg.min_pairs, target_normals=normals)
+                  min_pairs=cfg.min_pairs, target_normals=normals, degeneracy=cfg.degeneracy)
         if res.pairs < cfg.min_pairs:
             return None, its
         T = res.transform
@@ -166,7 +200,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     hist: list[tuple[int, int, np.ndarray, int]] = [(0, 0, T[0].copy(), FRAME_ICP)]
     t_icp, t_lum, t_tot = np.zeros(n), np.zeros(n), np.zeros(n)
     stats = {"iterations": np.zeros(n, np.int32), "pairs": np.zeros(n, np.int64),
-             "rmse": np.full(n, np.nan), "converged": np.zeros(n, bool), "fallback": np.zeros(n, bool)}
+             "rmse": np.full(n, np.nan), "converged": np.zeros(n, bool), "fallback": np.zeros(n, bool),
+             "degenerate": np.zeros(n, np.int8)}
     max_dl = max(dl for dl, _ in cfg.stages)
     # Graph nodes: scans that moved at least min_move / min_turn from the last node (all
     # scans by default, as in the paper). Other scans are registered against the last node
@@ -229,7 +264,9 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         progress(1)
     for i in range(1, n):
         t_start = time.perf_counter()
-        pred = T[i - 1] @ np.linalg.solve(O[i - 1], O[i])
+        odo_inc = np.linalg.solve(O[i - 1], O[i])
+        pred = T[i - 1] @ odo_inc
+        odo_turn = geometry.rotation_angle(odo_inc[:3, :3])  # odometry heading fails in turns
         src = voxel_reduce(scans[i], cfg.voxel)
         kf = nodes[-1]
         if metascan:
@@ -242,16 +279,17 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
                 lnrm = np.vstack([e[1] for e in exact_all]) if cfg.method == "plane" else None
             res = None
             if tree is not None and tree.n >= cfg.min_pairs:
-                res, _ = _register(src, tree, pred, cfg, lnrm)
+                res, _ = _register(src, tree, pred, cfg, lnrm, odo_turn)
             Ti = res.transform if res is not None else pred
         else:
             rel0 = np.linalg.solve(T[kf], pred)
-            res, _ = _register(src, model_trees[-1], rel0, cfg, model_normals[-1])
+            res, _ = _register(src, model_trees[-1], rel0, cfg, model_normals[-1], odo_turn)
             Ti = T[kf] @ res.transform if res is not None else pred
         T[i] = Ti
         if res is not None:
             stats["iterations"][i], stats["pairs"][i] = res.iterations, res.pairs
             stats["rmse"][i], stats["converged"][i] = res.rmse, res.converged
+            stats["degenerate"][i] = res.degenerate
         else:
             stats["fallback"][i] = True
         hist.append((i, i, Ti.copy(), FRAME_ICP))
