@@ -1,12 +1,14 @@
-"""Per-scan least-squares registration of a virtual 2D scan against the map's wall segments.
+"""Per-scan least-squares registration of a scan's wall points against the map's wall segments.
 
-A refinement of the MCL reference: MCL's estimate is a particle mean whose noise comes
-from the particle set (a few centimetres with 200 particles); the wall points of a scan
-pin the pose down more finely than that. Starting from the MCL estimate, Gauss-Newton on
-(x, y, yaw) minimises the robust (Cauchy) sum of point-to-line distances, each point
-associated with its nearest mapped segment (exact point-to-segment distance) and
-re-associated every iteration; the kernel's scale shrinks over the first iterations so
-that a start a decimetre off still converges.
+A refinement of the MCL reference. MCL's estimate is a particle mean over 100 projected
+points; on the simulated campus it is limited to ~4 cm not by the map but by the levelling:
+the gyro's roll and pitch are off by a few tenths of a degree, so a wall point 10 m up
+projects centimetres to the side. Starting from the MCL estimate, Gauss-Newton on
+(x, y, yaw), and with the points' heights also on the two tilts of the levelling error,
+minimises the robust (Cauchy) sum of point-to-line distances, each point associated with
+its nearest mapped segment (exact point-to-segment distance among a few candidates found
+once) and re-associated every iteration; the kernel's scale shrinks over the first
+iterations so that a start a decimetre off still converges.
 
 The covariance is what a supervisor (and the smoother) needs: not the textbook
 sigma^2 H^-1 of independent points, which a few hundred points on the same few walls
