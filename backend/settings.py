@@ -35,6 +35,11 @@ class Settings(BaseSettings):
     login_max_failures: int = Field(default=5, ge=1,
                                     description="Failed logins per username and per client address in the window")
     login_window_s: float = Field(default=60.0, gt=0, description="The login rate limit's window")
+    auth_cache_s: float = Field(default=5.0, ge=0, description="How long an API process trusts a looked-up "
+                                "token or session: a revocation in another process takes effect within it (0: off)")
+    gc_freeze: bool = Field(default=True, description="`refpath serve`: freeze the objects of start-up out of the "
+                            "garbage collector's full collections (shorter pauses under load)")
+    server_timing: bool = Field(default=False, description="Send Server-Timing (app time per request; benchmarks)")
 
     @property
     def datasets_dir(self) -> Path:

@@ -19,14 +19,22 @@ Side by side, in the same run and the same database:
 The load generator is a separate process from the server (`refpath serve --workers N`,
 its LocalCluster of 2 Dask workers) but shares the machine's 2 cores: the output gives
 the CPU seconds the server's process tree and the generator used during the write phase,
-the server's CPU per write, and the load average before and after.
+the server's CPU per write, and the load average before and after. Its HTTP client is by
+default a minimal one on asyncio streams (`--client raw`, tens of microseconds per
+request); `--client httpx` is the CPU-heavy one of the earlier runs.
+
+Where a write's time goes: the server runs with REFPATH_SERVER_TIMING=1, so each answer
+carries the app's own time (`Server-Timing: app;dur=`, from the request reaching the app
+to its response starting); the output gives it next to the client's latency, their
+difference per request (uvicorn's event-loop queue, the network, the generator) and the
+generator's own event-loop lag (how late a 5 ms sleep wakes in the generator process).
 
 Runs against a throwaway PostgreSQL database `refpath_bench_<random>` that it drops
 afterwards; checks at the end that no write was lost (each annotation's version and its
 event count). Every loop is bounded in count.
 
     .venv/bin/python -m bench.bench_server [--clients 50] [--writes 20] [--submissions 10] [--think 0.5]
-                                           [--workers 1]
+                                           [--workers 1] [--client raw|httpx]
 """
 
 from __future__ import annotations
@@ -121,14 +129,85 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int, think: float) -> list[float]:
+class RawHttp:
+    """A minimal HTTP/1.1 keep-alive client on asyncio streams: a request costs the
+    generator a few tens of microseconds of CPU instead of httpx's milliseconds, so the
+    generator's own event loop does not queue the answers it times (on 2 shared cores
+    it competes with the server). Enough for JSON requests to our own server: a
+    Content-Length body, no chunked encoding; reconnects when the server closes."""
+
+    def __init__(self, host: str, port: int):
+        self.host, self.port = host, port
+        self.reader = self.writer = None
+
+    async def connect(self) -> None:
+        self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
+
+    async def request(self, method: str, path: str, headers: dict, body: bytes = b"") -> tuple[int, dict, bytes]:
+        head = f"{method} {path} HTTP/1.1\r\nHost: {self.host}\r\nContent-Length: {len(body)}\r\n"
+        head += "".join(f"{k}: {v}\r\n" for k, v in headers.items()) + "\r\n"
+        for attempt in range(2):  # a kept-alive connection the server closed: once more
+            if self.writer is None:
+                await self.connect()
+            try:
+                self.writer.write(head.encode() + body)
+                raw = await self.reader.readuntil(b"\r\n\r\n")
+                break
+            except (ConnectionError, asyncio.IncompleteReadError):
+                if attempt:
+                    raise
+                RETRIES[0] += 1
+                self.writer.close()
+                self.writer = None
+        lines = raw.decode("latin-1").split("\r\n")
+        status = int(lines[0].split(" ", 2)[1])
+        hdrs = {}
+        for line in lines[1:]:
+            if line:
+                k, _, v = line.partition(":")
+                hdrs[k.strip().lower()] = v.strip()
+        data = await self.reader.readexactly(int(hdrs.get("content-length", "0")))
+        if hdrs.get("connection", "").lower() == "close":
+            self.writer.close()
+            self.writer = None
+        return status, hdrs, data
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def server_ms(headers) -> float | None:
+    """The app's own time from `Server-Timing: app;dur=<ms>` (REFPATH_SERVER_TIMING=1)."""
+    v = headers.get("server-timing", "")
+    return float(v.split("dur=", 1)[1].split(";")[0].split(",")[0]) if "dur=" in v else None
+
+
+async def loop_lag(stop: asyncio.Event, out: list[float]) -> None:
+    """How late the generator's own event loop wakes from a 5 ms sleep: its own queueing,
+    which inflates every latency it measures."""
+    loop = asyncio.get_running_loop()
+    for _ in range(1_000_000):
+        if stop.is_set():
+            return
+        t = loop.time()
+        await asyncio.sleep(0.005)
+        out.append(loop.time() - t - 0.005)
+
+
+async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int, think: float,
+                          client_kind: str = "raw") -> dict:
+    """Each write's client-side latency (`lat`), the app's own time for it (`app`, when the
+    server sends Server-Timing) and the generator's event-loop lag (`lag`)."""
     import httpx
 
     lat: list[float] = []
+    app: list[float] = []
+    lag: list[float] = []
+    host, port = base.split("://", 1)[1].split(":")
     # every client keeps its connection alive between writes, as a browser does (httpx's
     # default keeps only 20 idle ones: the others would reconnect inside the timing)
     limits = httpx.Limits(max_connections=len(tokens) + 5, max_keepalive_connections=len(tokens) + 5)
-    retries = RETRIES
     async with httpx.AsyncClient(base_url=base, timeout=30, limits=limits) as c:
         async def create(tok: str) -> int:  # one annotation per supervisor, outside the timing
             r = await c.post("/api/datasets/bench/annotations", headers={"Authorization": f"Bearer {tok}"},
@@ -137,34 +216,53 @@ async def annotation_load(base: str, tokens: list[str], ref_id: int, writes: int
             return r.json()["id"]
 
         ids = []
-        for k in range(0, len(tokens), 10):  # ten at a time: the clients' connections are open before the clock
+        for k in range(0, len(tokens), 10):  # ten at a time
             ids += await asyncio.gather(*(create(t) for t in tokens[k:k + 10]))
+        raws = [RawHttp(host, int(port)) for _ in tokens] if client_kind == "raw" else []
+        for r in raws:  # the clients' connections are open before the clock
+            await r.connect()
 
-        async def client(tok: str, aid: int):
+        async def put(i: int, tok: str, aid: int, payload: dict) -> tuple[int, dict, dict]:
+            h = {"Authorization": f"Bearer {tok}", "Content-Type": "application/json"}
+            if raws:
+                status, hdrs, data = await raws[i].request("PUT", f"/api/annotations/{aid}", h,
+                                                           json.dumps(payload).encode())
+                return status, hdrs, json.loads(data)
+            try:
+                r = await c.put(f"/api/annotations/{aid}", headers=h, json=payload)
+            except (httpx.ReadError, httpx.RemoteProtocolError):  # a connection the server closed: once more
+                RETRIES[0] += 1
+                r = await c.put(f"/api/annotations/{aid}", headers=h, json=payload)
+            return r.status_code, r.headers, r.json()
+
+        async def client(i: int, tok: str, aid: int):
             import random
 
             version = 1
             rnd = random.Random(aid)
-            h = {"Authorization": f"Bearer {tok}"}
             if think:  # people do not all click in the same millisecond: the first write is paced too
                 await asyncio.sleep(think * rnd.uniform(0, 1.5))
             for k in range(writes):
                 ranges = [{"first": 1, "last": 100 + k, "label": "valid", "comment": ""},
                           {"first": 200 + k, "last": 300, "label": "invalid", "comment": "bench"}]
                 t0 = time.perf_counter()
-                try:
-                    r = await c.put(f"/api/annotations/{aid}", headers=h, json={"version": version, "ranges": ranges})
-                except (httpx.ReadError, httpx.RemoteProtocolError):  # a connection the server closed: once more
-                    retries[0] += 1
-                    r = await c.put(f"/api/annotations/{aid}", headers=h, json={"version": version, "ranges": ranges})
+                status, hdrs, out = await put(i, tok, aid, {"version": version, "ranges": ranges})
                 lat.append(time.perf_counter() - t0)
-                r.raise_for_status()
-                version = r.json()["version"]
+                assert status == 200, (status, out)
+                if (ms := server_ms(hdrs)) is not None:
+                    app.append(ms / 1000)
+                version = out["version"]
                 if think:  # a person's pace: the UI saves after each marking
                     await asyncio.sleep(think * rnd.uniform(0.5, 1.5))
 
-        await asyncio.gather(*(client(t, a) for t, a in zip(tokens, ids)))
-    return lat
+        stop = asyncio.Event()
+        lagger = asyncio.ensure_future(loop_lag(stop, lag))
+        await asyncio.gather(*(client(i, t, a) for i, (t, a) in enumerate(zip(tokens, ids))))
+        stop.set()
+        await lagger
+        for r in raws:
+            r.close()
+    return {"lat": lat, "app": app, "lag": lag}
 
 
 def sql_floor(url: str, n_clients: int, writes: int, think: float, table: str) -> list[float]:
@@ -304,6 +402,8 @@ def main() -> int:
     ap.add_argument("--think", type=float, default=0.5,
                     help="seconds each client waits between its writes (0: closed loop, saturation)")
     ap.add_argument("--workers", type=int, default=1, help="API processes (refpath serve --workers)")
+    ap.add_argument("--client", choices=["raw", "httpx"], default="raw",
+                    help="the load generator's HTTP client: raw asyncio streams (light) or httpx (CPU-heavy)")
     args = ap.parse_args()
 
     import resource
@@ -324,7 +424,8 @@ def main() -> int:
             tokens, sub_token, ref_id, ds = setup(url, data_dir, args.clients + 1)
             probe_token, tokens = tokens[-1], tokens[:-1]
             port = free_port()
-            env = {**os.environ, "REFPATH_DATABASE_URL": url, "REFPATH_DATA_DIR": str(data_dir)}
+            env = {**os.environ, "REFPATH_DATABASE_URL": url, "REFPATH_DATA_DIR": str(data_dir),
+                   "REFPATH_SERVER_TIMING": "1"}
             workers = ["--workers", str(args.workers)] if args.workers != 1 else []  # 1: older servers too
             proc = subprocess.Popen([str(Path(sys.executable).parent / "refpath"), "serve", "--port", str(port),
                                      *workers, "--log-level", "warning"], env=env)
@@ -343,16 +444,20 @@ def main() -> int:
             time.sleep(3.0)  # the idle server's own CPU (Dask heartbeats, job watchdog), subtracted below
             idle_rate = (tree_cpu_s(proc.pid) - idle0) / 3.0
             # One client alone, before the load: the request's own latency (round trips, no queueing).
-            seq = summary(asyncio.run(annotation_load(base, [probe_token], ref_id, PROBE_WRITES, 0.0)))
+            seq_run = asyncio.run(annotation_load(base, [probe_token], ref_id, PROBE_WRITES, 0.0, args.client))
+            seq, seq_app = summary(seq_run["lat"]), summary(seq_run["app"])
             sub_out: dict = {"tmp": tmp}
             sub_thread = threading.Thread(target=submissions, args=(base, sub_token, ds, args.submissions, sub_out))
             srv0, gen0, t0 = tree_cpu_s(proc.pid), resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
             sub_thread.start()  # during the annotation load
-            lat = asyncio.run(annotation_load(base, tokens, ref_id, args.writes, args.think))
+            run = asyncio.run(annotation_load(base, tokens, ref_id, args.writes, args.think, args.client))
+            lat = run["lat"]
             sub_thread.join()
             wall = time.perf_counter() - t0
             srv1, gen1 = tree_cpu_s(proc.pid), resource.getrusage(resource.RUSAGE_SELF)
-            api = summary(lat)
+            api, api_app, gen_lag = summary(lat), summary(run["app"]), summary(run["lag"])
+            # client latency minus the app's own time, per request: uvicorn's queue + network + generator
+            outside = summary([a - b for a, b in zip(lat, run["app"])]) if len(run["app"]) == len(lat) else None
             gen_cpu = (gen1.ru_utime + gen1.ru_stime) - (gen0.ru_utime + gen0.ru_stime)
             n_req = len(lat) + sub_out.get("polls", 0) + args.submissions
             cpu = {"phase_wall_s": round(wall, 2), "server_tree_cpu_s": round(srv1 - srv0, 2),
@@ -374,7 +479,9 @@ def main() -> int:
             c.execute(sa.text(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)'))
         admin.dispose()
     out = {
-        "annotation_write_api": api, "annotation_write_sequential_one_client": seq,
+        "annotation_write_api": api, "annotation_write_app_time_server_timing": api_app,
+        "annotation_write_outside_app": outside, "generator_loop_lag": gen_lag, "client": args.client,
+        "annotation_write_sequential_one_client": seq, "annotation_write_sequential_app_time": seq_app,
         "annotation_write_sql_floor_paced": paced,
         "annotation_write_sql_floor_closed_loop": closed,
         "ratio_p95_api_to_paced_floor": round(api["p95_ms"] / paced["p95_ms"], 2),

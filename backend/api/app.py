@@ -14,6 +14,7 @@ from fastapi.staticfiles import StaticFiles
 
 from ..db import create_engine, migrate, session_factory
 from ..settings import Settings, get_settings
+from .auth.principals import PrincipalCache
 from .auth.service import LoginLimiter
 from .errors import install_handlers
 from .limits import install_limits
@@ -42,6 +43,10 @@ class ApiConfig:
     upload_timeout_s: float | None = None
     frontend_dist: Path | None = field(default_factory=lambda: ROOT / "frontend" / "dist")
     executor: object | None = None  # an already started JobExecutor to use (tests share one)
+    # A server process: after start-up, move everything alive into the GC's permanent
+    # generation, so full collections (pauses of tens of ms under load) no longer walk
+    # the app's own modules and tables. Not for tests, which make many apps in one process.
+    freeze_gc_after_start: bool = False
 
 
 TAGS = [
@@ -102,6 +107,11 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
         if app.state.executor is not None:
             app.state.executor.recover_and_resubmit()
             _rescore_all(app)
+        if config.freeze_gc_after_start:
+            import gc
+
+            gc.collect()
+            gc.freeze()
         try:
             yield
         finally:
@@ -119,10 +129,15 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     app.state.sessions = session_factory(engine)
     app.state.executor = None
     app.state.store = None
+    app.state.principals = PrincipalCache(settings.auth_cache_s)  # the hot path's callers
     app.state.login_limiter = LoginLimiter(app.state.sessions, config.login_max_failures, config.login_window_s)
     install_handlers(app)
     install_limits(app, config)
     install_unavailable_handlers(app)
+    if settings.server_timing:  # outermost: the whole app's time, middleware included
+        from .timing import ServerTiming
+
+        app.add_middleware(ServerTiming)
 
     from .admin.router import router as admin_router
     from .auth.router import router as auth_router
@@ -130,12 +145,14 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     from .jobs.router import router as jobs_router
     from .results.router import router as results_router
     from .submissions.router import router as submissions_router
+    from .supervision.router import hot_router as supervision_hot_router
     from .supervision.router import router as supervision_router
     from .supervision.stream import router as supervision_stream_router
     from .viewer.router import router as viewer_router
 
-    for r in (admin_router, auth_router, datasets_router, jobs_router, supervision_router, submissions_router,
-              results_router, viewer_router, supervision_stream_router):
+    # The annotation save first: FastAPI tries routes in order, and matching costs CPU.
+    for r in (supervision_hot_router, admin_router, auth_router, datasets_router, jobs_router, supervision_router,
+              submissions_router, results_router, viewer_router, supervision_stream_router):
         app.include_router(r)
     dist = config.frontend_dist
     if dist is not None and (dist / "index.html").is_file():

@@ -16,7 +16,9 @@ from typing import Annotated
 import sqlalchemy as sa
 from fastapi import Depends, Request
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
+from ..db.base import utcnow
 from ..db.models import User
 from .errors import ApiError, forbidden
 
@@ -39,6 +41,18 @@ def _db_gate(app) -> asyncio.Semaphore | None:
     return gate
 
 
+async def _acquire(gate: asyncio.Semaphore, app) -> None:
+    # As long as the pool itself would wait: then 503 (long event streams hold their slot).
+    if not gate.locked():
+        await gate.acquire()  # free: taken at once (no timer, no task on the hot path)
+        return
+    timeout = getattr(app.state.engine.pool, "_timeout", 30.0)
+    try:
+        await asyncio.wait_for(gate.acquire(), timeout)
+    except TimeoutError:
+        raise sa.exc.TimeoutError(f"no free database connection within {timeout} s") from None
+
+
 async def _db_slot(request: Request) -> AsyncIterator[None]:
     """Admit a request to the database only when a pooled connection is free for it, and
     wait on the event loop, not in a worker thread. A request holds its connection across
@@ -49,19 +63,24 @@ async def _db_slot(request: Request) -> AsyncIterator[None]:
     if gate is None:
         yield
         return
-    # As long as the pool itself would wait: then 503 (long event streams hold their slot).
-    if not gate.locked():
-        await gate.acquire()  # free: taken at once (no timer, no task on the hot path)
-    else:
-        timeout = getattr(request.app.state.engine.pool, "_timeout", 30.0)
-        try:
-            await asyncio.wait_for(gate.acquire(), timeout)
-        except TimeoutError:
-            raise sa.exc.TimeoutError(f"no free database connection within {timeout} s") from None
+    await _acquire(gate, request.app)
     try:
         yield
     finally:
         gate.release()
+
+
+async def in_db_thread(app, fn, *args):
+    """`fn(*args)` in one thread-pool hop, holding a database slot (as `_db_slot`) only
+    for that hop: the hot path's way to the database."""
+    gate = _db_gate(app)
+    if gate is not None:
+        await _acquire(gate, app)
+    try:
+        return await run_in_threadpool(fn, *args)
+    finally:
+        if gate is not None:
+            gate.release()
 
 
 def get_db(request: Request, _slot: Annotated[None, Depends(_db_slot)]) -> Iterator[Session]:
@@ -125,6 +144,70 @@ def require(*roles: str):
         return authorize(user, *roles)
 
     return dep
+
+
+# --- the hot path's caller: cached, no ORM, no thread-pool hop on a hit --------------------
+
+def _lookup(sessions, find, secret: str):
+    with sessions() as db:
+        return find(db, secret)
+
+
+async def _cached_principal(request: Request, find, secret: str):
+    from .auth.principals import MISS
+    from .auth.service import sha256
+
+    cache = request.app.state.principals
+    key = f"{find.__name__}:{sha256(secret)}"
+    generation = cache.generation  # before the lookup: a revoke meanwhile wins
+    found = cache.get(key)
+    if found is MISS:
+        found = await in_db_thread(request.app, _lookup, request.app.state.sessions, find, secret)
+        if found is not None:
+            cache.put(key, found, generation)
+    return found
+
+
+async def cached_caller(request: Request):
+    """`optional_user` for the hot path: the same rules (a bearer token first, else the
+    session cookie with its CSRF header on state-changing requests), the same errors, but
+    the caller is a `Principal` from the principal cache (see auth/principals.py for how
+    long a revocation elsewhere takes)."""
+    from .auth.principals import session_principal, token_principal
+
+    auth = request.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        found = await _cached_principal(request, token_principal, auth[7:].strip())
+        if found is None:
+            raise ApiError(401, "invalid or revoked API token", "unauthenticated",
+                           headers={"WWW-Authenticate": "Bearer"})
+        request.state.auth = "token"
+        return found
+    cookie = request.cookies.get(SESSION_COOKIE)
+    if cookie:
+        found = await _cached_principal(request, session_principal, cookie)
+        if found is None or found.expires_at < utcnow():
+            return None
+        if request.method not in SAFE_METHODS and not secrets.compare_digest(
+                request.headers.get(CSRF_HEADER, "").encode(), found.csrf_token.encode()):
+            raise ApiError(403, f"missing or wrong {CSRF_HEADER} header for a cookie-authenticated request",
+                           "csrf")
+        request.state.auth = "session"
+        return found
+    return None
+
+
+def require_cached(*roles: str):
+    """`require` on the cached caller, in one dependency (each level of FastAPI's
+    dependency tree costs CPU on every request)."""
+
+    async def dep(request: Request):
+        return authorize(await cached_caller(request), *roles)
+
+    return dep
+
+
+FastSupervisor = Annotated[object, Depends(require_cached("supervisor"))]
 
 
 Admin = Annotated[User, Depends(require("admin"))]

@@ -93,23 +93,33 @@ class Timeout:
             return await self.app(scope, receive, send)
         limit, setting = ((self.upload_timeout, "upload_timeout_s") if _is_upload(scope)
                           else (self.request_timeout, "request_timeout_s"))
-        started = asyncio.Event()
-        timed_out = False
+        loop = asyncio.get_running_loop()
+        # Woken by whichever comes first: the response starting, the app ending, the limit.
+        # (A future and a timer: cheaper per request than a waiter task and asyncio.wait.)
+        first = loop.create_future()
+        started = timed_out = False
+
+        def wake(_=None) -> None:
+            if not first.done():
+                first.set_result(None)
 
         async def guarded(msg: Message) -> None:
+            nonlocal started
             if timed_out:
                 return  # the 503 went out already
             if msg["type"] == "http.response.start":
-                started.set()
+                started = True
+                wake()
             await send(msg)
 
         task = asyncio.ensure_future(self.app(scope, receive, guarded))
-        waiter = asyncio.ensure_future(started.wait())
+        task.add_done_callback(wake)
+        timer = loop.call_later(limit, wake)
         try:
-            await asyncio.wait({task, waiter}, timeout=limit, return_when=asyncio.FIRST_COMPLETED)
+            await first
         finally:
-            waiter.cancel()
-        if not task.done() and not started.is_set():
+            timer.cancel()
+        if not task.done() and not started:
             timed_out = True
             task.cancel()
             task.add_done_callback(lambda t: t.cancelled() or t.exception())  # retrieve, do not log twice

@@ -83,7 +83,8 @@ def worker_app():
     s = get_settings()
     executor = QueueOnlyExecutor(s.effective_database_url, cfg["scheduler"]) if cfg["jobs"] else None
     return create_app(s, ApiConfig(migrate_on_start=False, sync_store_on_start=False, start_executor=False,
-                                   executor=executor, cookie_secure=cfg["secure_cookies"]))
+                                   executor=executor, cookie_secure=cfg["secure_cookies"],
+                                   freeze_gc_after_start=s.gc_freeze))
 
 
 def _prepare_and_own_jobs(s, jobs: bool):
@@ -139,7 +140,8 @@ def register(app: typer.Typer) -> None:
         if workers == 1:
             from ..api.app import ApiConfig, create_app
 
-            app_ = create_app(s, ApiConfig(start_executor=not no_jobs, cookie_secure=secure_cookies))
+            app_ = create_app(s, ApiConfig(start_executor=not no_jobs, cookie_secure=secure_cookies,
+                                           freeze_gc_after_start=s.gc_freeze))
             uvicorn.run(app_, **common)
             return
         executor = _prepare_and_own_jobs(s, not no_jobs)

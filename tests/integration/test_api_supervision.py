@@ -132,8 +132,12 @@ def test_validation_and_roles(run):
     assert r.status_code == 201 and r.json()["ranges"] == [[1, 99]]
 
 
-def test_concurrent_writers_one_wins(run, server_settings):
-    """Two writers that both read version 2: the conditional UPDATE lets exactly one through."""
+def test_concurrent_writers_one_wins(run, server_settings, monkeypatch):
+    """Two writers that both read version 1 before either writes: the conditional UPDATE
+    lets exactly one through, the other gets 409 with the winner's ranges. (Both are held
+    between their read and their write until the other has read too.)"""
+    import threading
+
     from backend.api.errors import ApiError
     from backend.api.supervision import service
     from backend.db import create_engine, session_factory
@@ -142,19 +146,40 @@ def test_concurrent_writers_one_wins(run, server_settings):
     c, h, traj = run
     a = c.post("/api/datasets/campus-mini/annotations", headers=h["ann"],
                json={"trajectory_id": traj, "ranges": [R(1, 10)]}).json()
+    both_read = threading.Barrier(2, timeout=10)
+    real = service.normalise_ranges
+
+    def after_both_read(ranges, n_scans):  # called between the read and the write
+        both_read.wait()
+        return real(ranges, n_scans)
+
+    monkeypatch.setattr(service, "normalise_ranges", after_both_read)
     eng = create_engine(server_settings.effective_database_url)
     sessions = session_factory(eng)
+    outcomes: dict = {}
     try:
-        with sessions() as s1, sessions() as s2:
-            a1, a2 = service.get_annotation(s1, a["id"]), service.get_annotation(s2, a["id"])
-            u1 = s1.get(User, a1.user_id)
-            u2 = s2.get(User, a2.user_id)
-            service.update(s1, u1, a1, 1, [R(1, 20)], 100)
-            with pytest.raises(ApiError) as e:
-                service.update(s2, u2, a2, 1, [R(1, 30)], 100)  # a2 still says version 1 in memory
-            assert e.value.status == 409 and e.value.extra["current"]["ranges"] == [R(1, 20)]
+        with sessions() as s:
+            user = s.get(User, a["user_id"])
+
+        def write(last: int):
+            try:
+                outcomes[last] = service.update_ranges(sessions, user, a["id"], 1, [R(1, last)])
+            except ApiError as e:
+                outcomes[last] = e
+
+        threads = [threading.Thread(target=write, args=(last,)) for last in (20, 30)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(30)
     finally:
         eng.dispose()
+    won = [k for k, v in outcomes.items() if isinstance(v, dict)]
+    lost = [v for v in outcomes.values() if isinstance(v, ApiError)]
+    assert len(won) == 1 and len(lost) == 1, outcomes
+    assert outcomes[won[0]]["version"] == 2
+    assert lost[0].status == 409 and lost[0].extra["current"]["ranges"] == [R(1, won[0])]
+    assert lost[0].extra["current"]["version"] == 2
     hist = c.get(f"/api/annotations/{a['id']}/history", headers=h["ann"]).json()
     assert [e["type"] for e in hist] == ["create", "update"]
 

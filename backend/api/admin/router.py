@@ -51,7 +51,7 @@ def add_user(body: UserIn, _: Admin, db: Db):
 
 
 @router.patch("/admin/users/{username}", response_model=UserAdminOut)
-def change_user(username: str, body: UserPatch, _: Admin, db: Db):
+def change_user(username: str, body: UserPatch, request: Request, _: Admin, db: Db):
     user = auth.get_user(db, username)
     if user is None:
         raise not_found(f"user {username!r}")
@@ -68,4 +68,5 @@ def change_user(username: str, body: UserPatch, _: Admin, db: Db):
     if body.submission_quota is not None:
         user.submission_quota = body.submission_quota
     db.commit()
+    request.app.state.principals.clear()  # a new role, password or deactivation counts at once here
     return user

@@ -47,6 +47,8 @@ def login(body: LoginIn, request: Request, response: Response, db: Db):
         service.end_session_by_cookie(db, previous)
     sess, secret = service.create_session(db, user)
     db.commit()
+    if previous:
+        request.app.state.principals.clear()  # the ended session: refused at once in this process
     limiter.succeeded(body.username, client, stamp)
     response.set_cookie(SESSION_COOKIE, secret, max_age=int(service.SESSION_LIFETIME.total_seconds()),
                         **_cookie_flags(request))
@@ -59,6 +61,7 @@ def logout(request: Request, response: Response, user: CurrentUser, db: Db):
     if sess is not None:
         service.end_session(db, sess)
         db.commit()
+        request.app.state.principals.clear()
     response.delete_cookie(SESSION_COOKIE, **_cookie_flags(request))
     response.status_code = 204
     return response
@@ -85,8 +88,9 @@ def new_token(body: TokenIn, user: CurrentUser, db: Db):
 
 
 @router.delete("/tokens/{token_id}", status_code=204)
-def revoke_token(token_id: int, user: CurrentUser, db: Db):
+def revoke_token(token_id: int, request: Request, user: CurrentUser, db: Db):
     if not service.revoke_token(db, user, token_id):
         raise not_found(f"token {token_id}")
     db.commit()
+    request.app.state.principals.clear()  # refused at once here; other processes within its TTL
     return Response(status_code=204)

@@ -10,7 +10,7 @@ from fastapi import APIRouter, Depends, Query, Request
 
 from ...db.models import Annotation, MaskRelease, User
 from ..datasets.service import get_dataset
-from ..deps import CurrentUser, Db, Supervisor, require
+from ..deps import CurrentUser, Db, FastSupervisor, Supervisor, in_db_thread, require
 from ..errors import bad_request, not_found
 from . import service
 from .schemas import (
@@ -55,14 +55,18 @@ def get_annotation(annotation_id: int, user: Reader, db: Db):
     return service.to_out(db, service.get_annotation(db, annotation_id))
 
 
-@router.put("/annotations/{annotation_id}", response_model=AnnotationOut, responses=CONFLICT)
-def update_annotation(annotation_id: int, body: AnnotationUpdate, user: Supervisor, db: Db):
+# The hot path (the UI saves after every marking) has a router of its own, included first:
+# FastAPI matches routes one by one, router by router, and that cost CPU on every request.
+hot_router = APIRouter(prefix="/api", tags=["supervision"])
+
+
+@hot_router.put("/annotations/{annotation_id}", response_model=AnnotationOut, responses=CONFLICT)
+async def update_annotation(annotation_id: int, body: AnnotationUpdate, request: Request, user: FastSupervisor):
     """Replace the ranges; `version` must be the current one (else 409 with the current state)."""
-    # The hot path (the UI saves after every marking): one read, the conditional UPDATE and
-    # the event INSERT in one transaction, and nothing read back after the commit.
-    a, n_scans = service.get_annotation_and_n_scans(db, annotation_id)
-    a = service.update(db, user, a, body.version, [r.model_dump() for r in body.ranges], n_scans)
-    return service.to_out(db, a, service.AFTER_UPDATE)
+    # The caller from the principal cache on the event loop, then one thread-pool hop for
+    # the whole database transaction.
+    return await in_db_thread(request.app, service.update_ranges, request.app.state.sessions, user, annotation_id,
+                              body.version, [r.model_dump() for r in body.ranges])
 
 
 def _transition(action: str):

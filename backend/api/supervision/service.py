@@ -8,6 +8,9 @@ append-only history: undo and redo are read from it and are themselves events.
 
 from __future__ import annotations
 
+import functools
+from datetime import UTC
+
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 from sqlalchemy.orm.attributes import set_committed_value
@@ -56,15 +59,6 @@ def get_annotation(db: Session, annotation_id: int) -> Annotation:
     return a
 
 
-def get_annotation_and_n_scans(db: Session, annotation_id: int) -> tuple[Annotation, int]:
-    """The annotation and its dataset's scan count in one query (the write path's only read)."""
-    found = db.execute(sa.select(Annotation, DatasetRow.n_scans).join(DatasetRow, DatasetRow.id == Annotation.dataset_id)
-                       .where(Annotation.id == annotation_id)).first()
-    if found is None:
-        raise not_found(f"annotation {annotation_id}")
-    return found[0], found[1]
-
-
 def reference_run(db: Session, ds: DatasetRow, trajectory_id: int) -> TrajectoryRow:
     t = db.get(TrajectoryRow, trajectory_id)
     if t is None or t.dataset_id != ds.id:
@@ -93,43 +87,69 @@ def create(db: Session, user: User, ds: DatasetRow, trajectory_id: int, ranges: 
     return a
 
 
+_AN, _EV = Annotation.__table__, AnnotationEvent.__table__
+_EVENT_COLUMNS = ("annotation_id", "user_id", "seq", "type", "payload", "created_at")
+
+
+@functools.lru_cache(maxsize=64)
+def _write_statements(dialect, keys: tuple[str, ...]) -> tuple[sa.TextClause, sa.TextClause | None]:
+    """The conditional UPDATE of `keys` and its event INSERT, as typed text statements
+    made once per dialect and set of columns: building and cache-keying the equivalent
+    Core expression on every write cost more CPU than the database's work (profiled)."""
+    sets = ("version", "updated_at", *keys)
+    update = (f"UPDATE {_AN.name} SET {', '.join(f'{k} = :{k}' for k in sets)} "
+              "WHERE id = :annotation_id AND version = :expected_version")
+    binds = [sa.bindparam(k, type_=_AN.c[k].type) for k in sets]
+    binds += [sa.bindparam("annotation_id", type_=sa.Integer), sa.bindparam("expected_version", type_=sa.Integer)]
+    ev_binds = [sa.bindparam(k, type_=_EV.c[k].type) for k in _EVENT_COLUMNS[1:]]
+    if dialect.name == "postgresql":
+        # One statement, one round trip: the event row is inserted from the UPDATE's
+        # RETURNING, so it exists exactly when the conditional UPDATE matched.
+        casts = ", ".join(f"CAST(:{k} AS {_EV.c[k].type.compile(dialect=dialect)})" for k in _EVENT_COLUMNS[1:])
+        sql = (f"WITH moved AS ({update} RETURNING id) INSERT INTO {_EV.name} ({', '.join(_EVENT_COLUMNS)}) "
+               f"SELECT id, {casts} FROM moved RETURNING id")
+        return sa.text(sql).bindparams(*binds, *ev_binds), None
+    insert = (f"INSERT INTO {_EV.name} ({', '.join(_EVENT_COLUMNS)}) "
+              f"VALUES ({', '.join(':' + k for k in _EVENT_COLUMNS)})")
+    return (sa.text(update).bindparams(*binds),
+            sa.text(insert).bindparams(sa.bindparam("annotation_id", type_=sa.Integer), *ev_binds))
+
+
+def _write(db: Session, annotation_id: int, user_id: int, expected_version: int, event: str, payload: dict,
+           now, values: dict) -> bool:
+    """The conditional UPDATE (still at `expected_version`?) and its event, no
+    unit-of-work flush; True when it matched."""
+    conn = db.connection()
+    keys = tuple(sorted(values))
+    update, insert = _write_statements(conn.dialect, keys)
+    params = {**values, "version": expected_version + 1, "updated_at": now, "annotation_id": annotation_id,
+              "expected_version": expected_version, "user_id": user_id, "seq": expected_version + 1,
+              "type": event, "payload": payload, "created_at": now}
+    if insert is None:  # PostgreSQL (psycopg reports no rowcount for this form: the RETURNING row is the answer)
+        return conn.execute(update, params).first() is not None
+    if conn.execute(update, params).rowcount != 1:
+        return False
+    conn.execute(insert, params)
+    return True
+
+
+def _changed_meanwhile(db: Session, annotation_id: int, expected_version: int) -> ApiError:
+    db.rollback()
+    db.expire_all()
+    current = db.get(Annotation, annotation_id)
+    return conflict(f"annotation {annotation_id} changed meanwhile: you sent version {expected_version}, "
+                    f"it is at {current.version}; reload and apply your change again", current=to_out(db, current))
+
+
 def _apply(db: Session, a: Annotation, user: User, expected_version: int, event: str, payload: dict,
            **values) -> Annotation:
     """Write `values` if the row is still at `expected_version`, append the event; else 409."""
-    new_version = expected_version + 1
     now = utcnow()
-    ev = AnnotationEvent.__table__.c
-    conn = db.connection()  # Core statements: no unit-of-work flush on the hot path
-    upd = (sa.update(Annotation.__table__)
-           .where(Annotation.__table__.c.id == a.id, Annotation.__table__.c.version == expected_version)
-           .values(version=new_version, updated_at=now, **values))
-    if conn.dialect.name == "postgresql":
-        # One statement, one round trip: the event row is inserted from the UPDATE's
-        # RETURNING, so it exists exactly when the conditional UPDATE matched.
-        moved = upd.returning(Annotation.__table__.c.id).cte("moved")
-        row = sa.select(moved.c.id, sa.cast(sa.literal(user.id), ev.user_id.type),
-                        sa.cast(sa.literal(new_version), ev.seq.type), sa.cast(sa.literal(event), ev.type.type),
-                        sa.cast(sa.literal(payload, ev.payload.type), ev.payload.type),
-                        sa.cast(sa.literal(now, ev.created_at.type), ev.created_at.type))
-        # (psycopg reports no rowcount for this form: the RETURNING row is the answer)
-        ok = conn.execute(sa.insert(AnnotationEvent.__table__).from_select(
-            ["annotation_id", "user_id", "seq", "type", "payload", "created_at"], row)
-            .returning(ev.id)).first() is not None
-    else:
-        ok = conn.execute(upd).rowcount == 1
-        if ok:
-            conn.execute(sa.insert(AnnotationEvent.__table__).values(
-                annotation_id=a.id, user_id=user.id, seq=new_version, type=event, payload=payload, created_at=now))
-    if not ok:
-        db.rollback()
-        db.expire_all()
-        current = db.get(Annotation, a.id)
-        raise conflict(f"annotation {a.id} changed meanwhile: you sent version {expected_version}, "
-                       f"it is at {current.version}; reload and apply your change again",
-                       current=to_out(db, current))
+    if not _write(db, a.id, user.id, expected_version, event, payload, now, values):
+        raise _changed_meanwhile(db, a.id, expected_version)
     db.commit()
     # The row now holds exactly what was written: mirror it instead of reading it back.
-    for k, v in {"version": new_version, "updated_at": now, **values}.items():
+    for k, v in {"version": expected_version + 1, "updated_at": now, **values}.items():
         set_committed_value(a, k, v)
     return a
 
@@ -151,15 +171,115 @@ def _owner_only(a: Annotation, user: User) -> None:
 AFTER_UPDATE = (True, False)
 
 
-def update(db: Session, user: User, a: Annotation, version: int, ranges: list[dict], n_scans: int) -> Annotation:
-    """Replace the ranges; afterwards the undo/redo state is AFTER_UPDATE."""
-    _owner_only(a, user)
-    _check_version(db, a, version)
-    if a.state not in EDITABLE:
-        raise conflict(f"annotation {a.id} is {a.state}; reopen it to edit", current=to_out(db, a))
-    ranges = normalise_ranges(ranges, n_scans)
-    return _apply(db, a, user, version, "update", {"before": a.ranges, "after": ranges,
-                                                    "state_before": a.state}, ranges=ranges, state="draft")
+_COLUMNS = ("id", "dataset_id", "trajectory_id", "user_id", "state", "version", "ranges", "reviewer_id",
+            "review_comment", "created_at", "updated_at")
+
+
+@functools.cache
+def _read_statement() -> sa.TextualSelect:
+    """The annotation's columns and its dataset's scan count (made once, as `_write_statements`)."""
+    ds = DatasetRow.__table__
+    return (sa.text(f"SELECT {', '.join('a.' + c for c in _COLUMNS)}, d.n_scans FROM {_AN.name} a "
+                    f"JOIN {ds.name} d ON d.id = a.dataset_id WHERE a.id = :annotation_id")
+            .bindparams(sa.bindparam("annotation_id", type_=sa.Integer))
+            .columns(*(_AN.c[c] for c in _COLUMNS), ds.c.n_scans))
+
+
+def update_ranges(sessions, user, annotation_id: int, version: int, ranges: list[dict]) -> dict:
+    """Replace the ranges (the author only; `version` must be the current one) and return
+    the API view (the hot path: on PostgreSQL straight through the driver)."""
+    engine = sessions.kw["bind"]
+    if engine.dialect.name == "postgresql":
+        out = _update_ranges_pg(engine, user, annotation_id, version, ranges)
+        if out is not None:
+            return out
+    return _update_ranges(sessions, user, annotation_id, version, ranges)
+
+
+def _pg_sql() -> tuple[str, str]:
+    ds = DatasetRow.__table__.name
+    read = (f"SELECT {', '.join('a.' + c for c in _COLUMNS)}, d.n_scans FROM {_AN.name} a "
+            f"JOIN {ds} d ON d.id = a.dataset_id WHERE a.id = %(annotation_id)s")
+    write = (f"WITH moved AS (UPDATE {_AN.name} SET version = %(version)s::integer, "
+             "updated_at = %(now)s::timestamptz, ranges = %(ranges)s::json, state = %(state)s::text "
+             "WHERE id = %(annotation_id)s::integer AND version = %(expected_version)s::integer RETURNING id) "
+             f"INSERT INTO {_EV.name} ({', '.join(_EVENT_COLUMNS)}) SELECT id, %(user_id)s::integer, "
+             "%(version)s::integer, %(type)s::text, %(payload)s::json, %(now)s::timestamptz FROM moved RETURNING id")
+    return read, write
+
+
+_PG_READ, _PG_WRITE = _pg_sql()
+
+
+def _update_ranges_pg(engine, user, annotation_id: int, version: int, ranges: list[dict]) -> dict | None:
+    """`_update_ranges` on PostgreSQL through the pooled psycopg connection itself: the
+    same read, conditional write with its event (one statement) and commit, without
+    SQLAlchemy's per-statement work, which cost more CPU than the database's (profiled).
+    Only the success path: anything else (not found, not the author, a version or state
+    conflict, a concurrent writer) returns None and the caller takes the general path,
+    which re-reads and answers exactly as every other change does."""
+    from psycopg import OperationalError as DriverOperationalError
+    from psycopg.types.json import Json
+
+    raw = engine.raw_connection()  # down database: SQLAlchemy's OperationalError, a 503
+    try:
+        conn = raw.driver_connection
+        try:
+            with conn.cursor() as cur:
+                row = cur.execute(_PG_READ, {"annotation_id": annotation_id}).fetchone()
+                if row is None:
+                    return None
+                found = dict(zip((*_COLUMNS, "n_scans"), row, strict=True))
+                if found["user_id"] != user.id or found["version"] != version or found["state"] not in EDITABLE:
+                    return None
+                ranges = normalise_ranges(ranges, found["n_scans"])
+                now = utcnow()
+                payload = {"before": found["ranges"], "after": ranges, "state_before": found["state"]}
+                moved = cur.execute(_PG_WRITE, {
+                    "version": version + 1, "now": now, "ranges": Json(ranges), "state": "draft",
+                    "annotation_id": annotation_id, "expected_version": version, "user_id": user.id,
+                    "type": "update", "payload": Json(payload)}).fetchone()
+            if moved is None:
+                return None
+            conn.commit()
+        except DriverOperationalError as e:  # the connection died: drop it, answer 503 as elsewhere
+            raw.invalidate()
+            raise sa.exc.OperationalError(_PG_WRITE, {}, e) from e
+    finally:
+        raw.close()  # back to the pool, which rolls back an unfinished transaction
+    found.pop("n_scans")
+    found.update(version=version + 1, updated_at=now, ranges=ranges, state="draft",
+                 created_at=found["created_at"].astimezone(UTC))
+    return {**found, "username": user.username, "can_undo": AFTER_UPDATE[0], "can_redo": AFTER_UPDATE[1]}
+
+
+def _update_ranges(sessions, user, annotation_id: int, version: int, ranges: list[dict]) -> dict:
+    """`update_ranges`' general path (SQLite; on PostgreSQL every answer but success). One
+    transaction: one read (the row and its dataset's scan count), the conditional UPDATE
+    with its event, the commit; nothing read back (after an update the undo/redo state is
+    AFTER_UPDATE). `user` needs `id` and `username` (a `User` or an auth `Principal`).
+    The checks and their order are the same as for every other change (`_owner_only`,
+    `_check_version`, the state), so are the 409 bodies."""
+    with sessions() as db:
+        row = db.execute(_read_statement(), {"annotation_id": annotation_id}).first()
+        if row is None:
+            raise not_found(f"annotation {annotation_id}")
+        if row.user_id != user.id:
+            raise forbidden("only the annotation's author may change its ranges")
+        if row.version != version or row.state not in EDITABLE:
+            a = get_annotation(db, annotation_id)  # the slow, rare path: the ORM's checks and 409 bodies
+            _check_version(db, a, version)
+            raise conflict(f"annotation {a.id} is {a.state}; reopen it to edit", current=to_out(db, a))
+        ranges = normalise_ranges(ranges, row.n_scans)
+        now = utcnow()
+        values = {"ranges": ranges, "state": "draft"}
+        if not _write(db, annotation_id, user.id, version, "update",
+                      {"before": row.ranges, "after": ranges, "state_before": row.state}, now, values):
+            raise _changed_meanwhile(db, annotation_id, version)
+        db.commit()
+    out = {c: getattr(row, c) for c in _COLUMNS}
+    out.update(version=version + 1, updated_at=now, **values)
+    return {**out, "username": user.username, "can_undo": AFTER_UPDATE[0], "can_redo": AFTER_UPDATE[1]}
 
 
 def transition(db: Session, user: User, a: Annotation, action: str, version: int, comment: str = "") -> Annotation:
