@@ -13,7 +13,9 @@ Nodes are the scan poses, edges the pairs of scans that overlap. Per iteration:
    linear system of 6(n-1) unknowns (sparse Cholesky when scikit-sparse is present,
    else scipy's sparse LU of the same SPD matrix; never a dense solve);
 4. the small motions are applied to the poses; repeat until the largest change falls
-   below `tol` or `max_iter` is reached.
+   below `tol` or `max_iter` is reached. Edges whose scans have not moved relative to
+   each other since their last search may keep its pairs (`reuse_dist`), as a search
+   would find the same ones.
 
 The centre c is the mean of all poses' positions: a linearisation about a point near
 the graph keeps the rotation/translation coupling of the system well conditioned.
@@ -31,8 +33,6 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
-
-from .icp import _rodrigues
 
 
 @dataclass
@@ -55,6 +55,7 @@ class LumResult:
     changes: list = field(default_factory=list)  # per iteration: largest |delta| (m + rad)
     edges_used: int = 0
     edges_dropped: int = 0
+    edges_reused: int = 0  # edge estimates carried over (over all iterations; see relax's reuse_dist)
     solve_seconds: float = 0.0  # time in the sparse factorisation/solve
     corr_seconds: float = 0.0  # time in the closest-point search
     last_estimates: list = field(default_factory=list)  # EdgeEstimate of the final iteration
@@ -69,6 +70,13 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return S
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b of (n, 3) arrays (np.cross costs several times more on these sizes)."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
 def _point_system(m: np.ndarray, Z: np.ndarray):
     """(n, M^T M, M^T Z) of the point-to-point model Z_i = M_i D, M_i = [I | -[m_i]x], in closed form."""
     n = len(m)
@@ -81,8 +89,9 @@ def _point_system(m: np.ndarray, Z: np.ndarray):
     A[:3, 3:] = -S
     A[3:, :3] = S
     A[3:, 3:] = np.trace(mm) * np.eye(3) - mm
-    # M^T Z = [sum Z, sum m x Z]  ((-[m]x)^T Z = [m]x Z = m x Z)
-    g = np.concatenate([Z.sum(axis=0), np.cross(m, Z).sum(axis=0)])
+    # M^T Z = [sum Z, sum m x Z]  ((-[m]x)^T Z = [m]x Z = m x Z); sum m x Z from the moments m^T Z
+    mz = m.T @ Z
+    g = np.array([*Z.sum(axis=0), mz[1, 2] - mz[2, 1], mz[2, 0] - mz[0, 2], mz[0, 1] - mz[1, 0]])
     return n, A, g
 
 
@@ -96,7 +105,7 @@ def edge_estimate(a: np.ndarray, b: np.ndarray, centre: np.ndarray, min_sigma: f
     n, A, g = _point_system(m, Z)
     dbar = np.linalg.solve(A, g)
     # residual sum of squares |Z - M dbar|^2, with M dbar = t + w x m
-    r = Z - (dbar[:3] + np.cross(dbar[3:], m))
+    r = Z - (dbar[:3] + _cross(np.broadcast_to(dbar[3:], m.shape), m))
     ss = float(np.einsum("ij,ij->", r, r))
     dof = max(3 * n - 6, 1)
     s2 = max(ss / dof, min_sigma ** 2)
@@ -119,29 +128,25 @@ def solve_graph(n: int, estimates: Sequence[EdgeEstimate], fixed: int = 0,
     `prior_info` > 0 adds a weak pull of every delta towards 0 (keeps a graph with an
     unconstrained direction solvable); 0 is the plain Lu/Milios system.
     """
-    rows, cols, vals = [], [], []
     B = np.zeros((n, 6))
-    blk = np.arange(6)
-    rr, cc = np.meshgrid(blk, blk, indexing="ij")
-    rr, cc = rr.ravel(), cc.ravel()
-
-    def put(bi, bj, M):
-        rows.append(6 * bi + rr)
-        cols.append(6 * bj + cc)
-        vals.append(M.ravel())
-
-    for e in estimates:
-        Ci = e.info
-        put(e.j, e.j, Ci)
-        put(e.k, e.k, Ci)
-        put(e.j, e.k, -Ci)
-        put(e.k, e.j, -Ci)
-        h = Ci @ e.dbar
-        B[e.j] += h
-        B[e.k] -= h
+    rr, cc = np.divmod(np.arange(36), 6)  # row, column within a 6x6 block (row-major)
+    rows, cols, vals = [], [], []
+    if estimates:
+        J = np.fromiter((e.j for e in estimates), np.int64, len(estimates))
+        K = np.fromiter((e.k for e in estimates), np.int64, len(estimates))
+        Ci = np.stack([e.info for e in estimates]).reshape(-1, 36)
+        h = np.einsum("eij,ej->ei", Ci.reshape(-1, 6, 6), np.stack([e.dbar for e in estimates]))
+        np.add.at(B, J, h)
+        np.add.at(B, K, -h)
+        for bi, bj, sign in ((J, J, 1.0), (K, K, 1.0), (J, K, -1.0), (K, J, -1.0)):
+            rows.append((6 * bi[:, None] + rr).ravel())
+            cols.append((6 * bj[:, None] + cc).ravel())
+            vals.append((sign * Ci).ravel())
     if prior_info > 0:
-        for i in range(n):
-            put(i, i, prior_info * np.eye(6))
+        d = np.arange(6 * n)
+        rows.append(d)
+        cols.append(d)
+        vals.append(np.full(6 * n, float(prior_info)))
     G = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(6 * n, 6 * n)).tocsc()
     keep = np.ones(6 * n, bool)
@@ -153,15 +158,25 @@ def solve_graph(n: int, estimates: Sequence[EdgeEstimate], fixed: int = 0,
     return delta.reshape(n, 6), Gr
 
 
+def _rotations(w: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula for (n, 3) rotation vectors -> (n, 3, 3)."""
+    th = np.linalg.norm(w, axis=1)
+    k = w / np.where(th < 1e-12, 1.0, th)[:, None]
+    K = _skew(k)
+    s, c = np.sin(th)[:, None, None], (1 - np.cos(th))[:, None, None]
+    R = np.eye(3) + s * K + c * (K @ K)
+    R[th < 1e-12] = np.eye(3)
+    return R
+
+
 def apply_delta(T: np.ndarray, delta: np.ndarray, centre: np.ndarray) -> np.ndarray:
     """Apply the small global motion p -> R(w)(p - c) + c + t to each pose (n, 4, 4)."""
-    out = np.empty_like(T)
-    for i, d in enumerate(delta):
-        E = np.eye(4)
-        E[:3, :3] = _rodrigues(d[3:])
-        E[:3, 3] = centre + d[:3] - E[:3, :3] @ centre
-        out[i] = E @ T[i]
-    return out
+    delta = np.asarray(delta, dtype=np.float64)
+    R = _rotations(delta[:, 3:])
+    E = np.tile(np.eye(4), (len(delta), 1, 1))
+    E[:, :3, :3] = R
+    E[:, :3, 3] = centre + delta[:, :3] - R @ centre
+    return E @ T
 
 
 def correspondences(Tj: np.ndarray, Tk: np.ndarray, tree_j: cKDTree, pts_k: np.ndarray,
@@ -195,7 +210,7 @@ def edge_estimate_plane(a: np.ndarray, b: np.ndarray, nrm: np.ndarray, centre: n
     """
     m = 0.5 * (a + b) - centre
     Z = b - a
-    J = np.hstack([nrm, np.cross(m, nrm)])  # (n, 6)
+    J = np.hstack([nrm, _cross(m, nrm)])  # (n, 6)
     z = np.einsum("ij,ij->i", nrm, Z)
     A = J.T @ J
     g = J.T @ z
@@ -203,17 +218,27 @@ def edge_estimate_plane(a: np.ndarray, b: np.ndarray, nrm: np.ndarray, centre: n
     At, gt = A + point_weight * Ap, g + point_weight * gp
     dbar = np.linalg.solve(At, gt)
     r = z - J @ dbar
-    rp = Z - (dbar[:3] + np.cross(dbar[3:], m))
-    ss = float(r @ r) + point_weight * float(np.einsum("ij,ij->", rp, rp))
+    # point term's |Z - M dbar|^2 from the moments: |Z|^2 - 2 dbar.M^T Z + dbar.M^T M dbar
+    zz = float(np.einsum("ij,ij->", Z, Z))
+    ssp = max(zz - 2.0 * float(dbar @ gp) + float(dbar @ Ap @ dbar), 0.0)
+    ss = float(r @ r) + point_weight * ssp
     s2 = max(ss / max(len(m) - 6, 1), min_sigma ** 2)
-    return dbar, At / s2, float(np.sqrt(np.mean(np.einsum("ij,ij->i", Z, Z))))
+    return dbar, At / s2, float(np.sqrt(zz / len(m)))
+
+
+def _moved_by(rel0: np.ndarray, Tj: np.ndarray, Tk: np.ndarray, reach: float) -> float:
+    """Largest displacement (bound) in j's frame of a point of k within `reach` of k's origin
+    between the relative pose rel0 and the current inv(Tj) Tk."""
+    D = np.linalg.solve(rel0, np.linalg.solve(Tj, Tk))
+    angle = np.arccos(np.clip(0.5 * (np.trace(D[:3, :3]) - 1.0), -1.0, 1.0))
+    return float(np.linalg.norm(D[:3, 3]) + angle * reach)
 
 
 def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[np.ndarray],
           trees: Sequence[cKDTree], max_dist: float = 0.5, max_iter: int = 20, tol: float = 1e-4,
           fixed: int = 0, min_pairs: int = 30, threads: int | None = None,
           keep_edges: set | None = None, min_sigma: float = 1e-3, max_dist_start: float | None = None,
-          normals: Sequence[np.ndarray | None] | None = None) -> LumResult:
+          normals: Sequence[np.ndarray | None] | None = None, reuse_dist: float = 0.0) -> LumResult:
     """Relax the poses (n, 4, 4) over the graph `edges` (pairs (j, k), j != k).
 
     `points[k]` are scan k's (reduced) points in its own frame, `trees[j]` a cKDTree
@@ -224,12 +249,27 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
     to max_dist over the first half of the iterations, so a loop that closes with a gap
     larger than max_dist still finds its pairs. `normals[j]`: scan j's model normals (own
     frame) for point-to-plane edges (`edge_estimate_plane`); None: the paper's point pairs.
+
+    `reuse_dist` > 0: once the pairing distance is at max_dist, an edge whose scans moved
+    relative to each other so little since its last closest-point search that no point of
+    scan k moved more than `reuse_dist` (m) in scan j's frame keeps that search's pairs: its
+    D̄ is carried over minus the motion applied since (D̄ - (delta_j - delta_k), exact for
+    fixed pairs in the linear model), its information unchanged. Late iterations move most
+    scans by well under a millimetre, so their searches would find the same pairs again.
+    (The centre moves between iterations too; its effect on a carried D̄ is the product of
+    two small motions and is left out.) Convergence is declared only after an iteration
+    that searched every edge. 0: every edge is searched every iteration.
     """
     T = np.array(poses, dtype=np.float64)
     n = len(T)
+    edges = [(int(j), int(k)) for j, k in edges]
     threads = threads or min(8, os.cpu_count() or 1)
     keep_edges = keep_edges or set()
     res = LumResult(T, 0, False)
+    # per edge: (estimate, relative pose inv(T_j) T_k at its search), for reuse_dist
+    carried: dict = {}
+    verify = False  # a change below tol with carried edges: search every edge once more before stopping
+    reach = [float(np.sqrt((p * p).sum(axis=1).max())) if len(p) else 0.0 for p in points] if reuse_dist > 0 else []
     with ThreadPoolExecutor(max_workers=threads) as pool:
         for it in range(1, max_iter + 1):
             centre = T[:, :3, 3].mean(axis=0)
@@ -252,7 +292,24 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
                     dbar, info, rmse = edge_estimate_plane(a, b, c[2], centre, min_sigma)
                 return EdgeEstimate(j, k, dbar, info, len(a), rmse)
 
-            ests = list(pool.map(one, edges))
+            search, reused = list(edges), {}
+            if reuse_dist > 0 and dl <= max_dist and carried and not verify:
+                search = []
+                for e in edges:
+                    c = carried.get(e)
+                    if c is not None and _moved_by(c[1], T[e[0]], T[e[1]], reach[e[1]]) < reuse_dist:
+                        reused[e] = c[0]
+                    else:
+                        search.append(e)
+            fresh = dict(zip(search, pool.map(one, search)))
+            ests = [reused[e] if e in reused else fresh[e] for e in edges]
+            res.edges_reused += len(reused)
+            if reuse_dist > 0 and dl <= max_dist:
+                for e, est in fresh.items():
+                    if est is not None and np.isfinite(est.rmse):  # real pairs, not the weak fallback
+                        carried[e] = (est, np.linalg.solve(T[e[0]], T[e[1]]))
+                    else:
+                        carried.pop(e, None)
             res.corr_seconds += time.perf_counter() - t0
             used = [e for e in ests if e is not None]
             res.edges_used, res.edges_dropped = len(used), len(ests) - len(used)
@@ -262,12 +319,19 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
             delta, _ = solve_graph(n, used, fixed=fixed)
             res.solve_seconds += time.perf_counter() - t0
             T = apply_delta(T, delta, centre)
+            for e, (est, rel) in carried.items():  # the pairs' offset after this motion
+                carried[e] = (EdgeEstimate(est.j, est.k, est.dbar - (delta[est.j] - delta[est.k]), est.info,
+                                           est.pairs, est.rmse), rel)
             change = float(np.max(np.linalg.norm(delta[:, :3], axis=1) + np.linalg.norm(delta[:, 3:], axis=1)))
             res.changes.append(change)
             res.iterations = it
             res.last_estimates = used
             if change < tol and dl <= max_dist:
-                res.converged = True
-                break
+                if not reused:
+                    res.converged = True
+                    break
+                verify = True  # carried pairs converge by construction; the search must agree
+            else:
+                verify = False
     res.poses = T
     return res

@@ -70,6 +70,7 @@ class SlamConfig:
     lum_tol: float = 1e-4
     lum_min_pairs: int = 30
     lum_method: str = "auto"  # LUM edges: "point" (Borrmann et al.), "plane", or "auto" = ICP's method
+    lum_reuse_dist: float = 0.002  # LUM keeps an edge's pairs while its scans' relative motion moves no point more, m (0 = search all)
     min_pairs: int = 20  # below this ICP is not trusted: keep the odometry prediction
     min_move: float = 0.0  # a scan becomes a graph node after this much motion (m) ...
     min_turn: float = 0.0  # ... or turn (rad) from the last node; 0/0 = every scan (paper)
@@ -352,11 +353,11 @@ def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, h
     r = lum.relax(Tn, edges, lum_pts, model_trees, max_dist=cfg.lum_max_dist, max_iter=cfg.lum_max_iter,
                   tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges,
                   max_dist_start=cfg.lum_max_dist_start,
-                  normals=model_normals if _lum_method(cfg) == "plane" else None)
+                  normals=model_normals if _lum_method(cfg) == "plane" else None, reuse_dist=cfg.lum_reuse_dist)
     relaxations.append({"step": int(step), "nodes": len(Tn), "edges": len(edges), "edges_used": r.edges_used,
                         "iterations": r.iterations, "converged": r.converged, "changes": r.changes,
                         "seconds": time.perf_counter() - t0, "solve_seconds": r.solve_seconds,
-                        "corr_seconds": r.corr_seconds})
+                        "corr_seconds": r.corr_seconds, "edges_reused": r.edges_reused})
     for k, i in enumerate(nodes):
         hist.append((i, step, r.poses[k].copy(), FRAME_LUM))
     return r.poses

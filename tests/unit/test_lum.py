@@ -94,3 +94,41 @@ def test_plane_edge_is_unbiased_where_point_pairs_are_not():
     assert abs(dp[0] - d[0]) > 0.05  # point pairs: mostly "no motion"
     np.testing.assert_allclose(dq, d, atol=5e-3)
     assert np.all(np.linalg.eigvalsh(info) > 0)
+
+
+def test_carried_edges_keep_the_result(loop):
+    """reuse_dist: edges whose scans barely moved keep their pairs (D̄ minus the motion since);
+    the relaxed poses stay within 2 mm of searching every edge every iteration, and
+    late iterations do carry edges over."""
+    P, scans = loop
+    T = g.pose_to_matrix(P)
+    for i in range(1, len(T)):
+        T[i] = T[i] @ g.pose_to_matrix([0.01 * i, 0.005 * i, 0.0, 0.0, 0.0, 0.002 * i])
+    pts = [voxel_reduce(s, 0.3) for s in scans]
+    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    edges = [(i, i + 1) for i in range(len(T) - 1)] + [(0, len(T) - 1), (1, len(T) - 2)]
+    kw = dict(max_dist=1.0, max_iter=15, tol=1e-6, threads=2)
+    full = lum.relax(T, edges, pts, trees, **kw)
+    carried = lum.relax(T, edges, pts, trees, reuse_dist=0.002, **kw)
+    assert full.edges_reused == 0 and carried.edges_reused > 0
+    np.testing.assert_allclose(carried.poses[:, :3, 3], full.poses[:, :3, 3], atol=2e-3)
+
+
+def test_solve_graph_prior_and_apply_delta_batch():
+    """The vectorised assembly adds duplicate blocks and the prior; apply_delta per pose."""
+    D = np.array([0.1, -0.2, 0.05, 0.01, 0.02, -0.03])
+    ests = [lum.EdgeEstimate(0, 1, D, np.eye(6), 10, 0.0), lum.EdgeEstimate(0, 1, D, np.eye(6), 10, 0.0)]
+    delta, _ = lum.solve_graph(2, ests, fixed=0, prior_info=1.0)
+    # two unit edges and a unit prior on pose 1: (2 + 1) delta_1 = -2 D
+    np.testing.assert_allclose(delta[1], -2.0 / 3.0 * D, atol=1e-12)
+    c = np.array([1.0, 2.0, 3.0])
+    T = g.pose_to_matrix(np.array([[1, 2, 0, 0.1, 0.2, 0.3], [0, 0, 1, 0, 0, 0]], float))
+    moved = lum.apply_delta(T, np.vstack([D, np.zeros(6)]), c)
+    np.testing.assert_allclose(moved[1], T[1], atol=1e-15)
+    w = D[3:]
+    th = np.linalg.norm(w)
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]) / th
+    R = np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+    p = T[0][:3, 3]
+    np.testing.assert_allclose(moved[0][:3, 3], R @ (p - c) + c + D[:3], atol=1e-12)
+    np.testing.assert_allclose(moved[0][:3, :3], R @ T[0][:3, :3], atol=1e-12)
