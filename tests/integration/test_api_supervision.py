@@ -207,3 +207,33 @@ def test_write_responses_tell_the_same_undo_redo_state_as_the_replay(run):
         assert out["ranges"] == got["ranges"]
         seen.append((out["can_undo"], out["can_redo"]))
     assert {(True, True), (True, False), (False, True)} <= set(seen)  # every state was exercised
+
+
+def test_driver_interface_error_on_the_fast_write_path_is_503_and_the_pool_recovers(run, server_settings,
+                                                                                     monkeypatch):
+    """The PostgreSQL fast path talks to psycopg directly: a connection closed under it
+    (psycopg.InterfaceError) must answer 503 like every other database failure, not 500,
+    and the dropped connection must not come back from the pool."""
+    if not server_settings.effective_database_url.startswith("postgresql"):
+        pytest.skip("the psycopg fast write path exists only on PostgreSQL")
+    import psycopg
+
+    from backend.api.supervision import service
+
+    c, h, traj = run
+    a = c.post("/api/datasets/campus-mini/annotations", headers=h["ann"],
+               json={"trajectory_id": traj, "ranges": [R(1, 10)]}).json()
+    real = service.normalise_ranges
+    fail = {"once": True}
+
+    def closed_under_us(ranges, n_scans):
+        if fail.pop("once", False):
+            raise psycopg.InterfaceError("the connection is closed")
+        return real(ranges, n_scans)
+
+    monkeypatch.setattr(service, "normalise_ranges", closed_under_us)
+    r = c.put(f"/api/annotations/{a['id']}", headers=h["ann"], json={"version": 1, "ranges": [R(1, 20)]})
+    assert r.status_code == 503, r.text
+    r = c.put(f"/api/annotations/{a['id']}", headers=h["ann"], json={"version": 1, "ranges": [R(1, 30)]})
+    assert r.status_code == 200, r.text
+    assert r.json()["version"] == 2 and r.json()["ranges"] == [R(1, 30)]

@@ -218,6 +218,7 @@ def _update_ranges_pg(engine, user, annotation_id: int, version: int, ranges: li
     Only the success path: anything else (not found, not the author, a version or state
     conflict, a concurrent writer) returns None and the caller takes the general path,
     which re-reads and answers exactly as every other change does."""
+    from psycopg import InterfaceError as DriverInterfaceError
     from psycopg import OperationalError as DriverOperationalError
     from psycopg.types.json import Json
 
@@ -245,6 +246,9 @@ def _update_ranges_pg(engine, user, annotation_id: int, version: int, ranges: li
         except DriverOperationalError as e:  # the connection died: drop it, answer 503 as elsewhere
             raw.invalidate()
             raise sa.exc.OperationalError(_PG_WRITE, {}, e) from e
+        except DriverInterfaceError as e:  # e.g. the connection was closed under us: also a 503
+            raw.invalidate()
+            raise sa.exc.InterfaceError(_PG_WRITE, {}, e) from e
     finally:
         raw.close()  # back to the pool, which rolls back an unfinished transaction
     found.pop("n_scans")
