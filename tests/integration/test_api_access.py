@@ -528,7 +528,10 @@ def _needles(arrays) -> tuple[list[bytes], list[bytes]]:
 
 
 def _leaks(body: bytes, text: list[bytes], binary: list[bytes]) -> list[bytes]:
-    return [n for n in text if n in body] + [n for n in binary if n in body]
+    """Text needles count only where a number starts: "34.658621" (a timestamp's seconds)
+    is not a leak of 4.6586; a longer or rounded form of the secret still is."""
+    return ([n for n in text if n in body and re.search(rb"(?<![0-9.])" + re.escape(n), body)]
+            + [n for n in binary if n in body])
 
 
 def _get_urls(w) -> list[str]:
