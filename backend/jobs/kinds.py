@@ -157,6 +157,8 @@ class MclParams(BaseModel):
     global_start: bool = Field(False, description="global localisation from an unknown start")
     n_scans: int | None = Field(None, ge=1)
     keep_particles: bool = True
+    refine: bool = Field(False, description="also the refined reference: wall points registered against the map, "
+                                           "smoothed with the OdometryGyro (stored as refined_poses)")
     run_id: str | None = None
 
 
@@ -166,7 +168,14 @@ def mcl(ctx, p: MclParams) -> dict:
 
     from ..algorithms import mcl as mcl_alg
     from ..algorithms import supervision, virtual_scan
-    from ..pipelines.reference import artifact_arrays, reference_trajectory, run_mcl_on_dataset, start_pose
+    from ..pipelines.reference import (
+        artifact_arrays,
+        reference_trajectory,
+        refine_reference,
+        refined_arrays,
+        run_mcl_on_dataset,
+        start_pose,
+    )
 
     ds = ctx.store.read_dataset(p.dataset, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
     init, init_src = start_pose(ds, None, p.global_start)
@@ -176,22 +185,29 @@ def mcl(ctx, p: MclParams) -> dict:
     scfg = supervision.SupervisionConfig()
     n = ds.manifest.n_scans if p.n_scans is None else min(p.n_scans, ds.manifest.n_scans)
     done = [0]
+    steps = (3 if p.refine else 2) * n  # virtual scans, filter steps, then registrations
+    what = "virtual scans + MCL" + (" + refinement" if p.refine else "")
 
-    def advance(k=1):  # the pipeline counts virtual scans, then filter steps: 2n in all
+    def advance(k=1):
         done[0] += k
-        ctx.progress(0.02 + 0.93 * done[0] / (2 * n), f"virtual scans + MCL {done[0]}/{2 * n}")
+        ctx.progress(0.02 + 0.93 * done[0] / steps, f"{what} {done[0]}/{steps}")
 
-    out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=advance, n_scans=n)
+    out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=advance, n_scans=n, keep_wall_points=p.refine)
+    refined = refine_reference(ds, out, progress=advance) if p.refine else None
     traj = reference_trajectory(ds, out["result"].estimates)
     run_id = p.run_id or f"mcl-job{ctx.job_id}"
     suggested = [list(r) for r in out["suggested"]]
     meta = {"method": "mcl", "start": init_src, "suggested_invalid": suggested, "mcl_config": out["result"].config,
             "virtual_scan_config": vcfg.to_json(), "signal_names": list(out["signals"]),
             "timings": out["timings"]}
+    arrays = artifact_arrays(out)
+    if refined is not None:
+        arrays.update(refined_arrays(ds, refined))
+        meta.update(refine_config=refined["config"], refine_timings=refined["timings"],
+                    registered_scans=int(refined["registrations"].ok.sum()))
     with ctx.sessions() as db:
         row = dataset_row(db, ctx.store, p.dataset)
-        t = save_trajectory(db, ctx.store, row, "mcl", "mcl", run_id, traj, artifact_arrays(out), meta,
-                            job_id=ctx.job_id)
+        t = save_trajectory(db, ctx.store, row, "mcl", "mcl", run_id, traj, arrays, meta, job_id=ctx.job_id)
         t.kind = "reference"  # what supervisors annotate; the artifact stays under mcl/<run_id>
         db.commit()
         return {"trajectory_id": t.id, "run_id": run_id, "n_poses": n, "suggested_invalid": suggested}

@@ -38,6 +38,24 @@ def loop(client, server_settings, tokens):
     return client, h, ds
 
 
+def test_mcl_job_with_refine_stores_the_refined_reference(loop, server_settings):
+    """The job offers what `refpath run mcl --refine` does: the refined poses beside the MCL
+    arrays, closer to the truth than the particle mean, and served like every array."""
+    c, h, ds = loop
+    res = _run(server_settings, "mcl", {"dataset": "loop", "n_scans": 20, "particles": 40, "refine": True})
+    arts = c.get("/api/datasets/loop/artifacts", headers=h["supervisor"]).json()
+    mcl = next(a for a in arts if a["kind"] == "mcl" and a["run_id"] == res["run_id"])
+    assert {"estimates", "poses", "refined_poses", "refined_estimates", "registered_ok"} <= set(mcl["arrays"])
+    base = f"/api/datasets/loop/artifacts/mcl/{mcl['run_id']}"
+    got = c.get(f"{base}/refined_estimates.bin", headers=h["supervisor"])
+    assert got.headers["x-array-shape"] == "20,3"
+    refined = np.frombuffer(got.content, "<f8").reshape(20, 3)
+    est = np.frombuffer(c.get(f"{base}/estimates.bin", headers=h["supervisor"]).content, "<f8").reshape(20, 3)
+    truth = ds.truth.poses[:20][:, [0, 1]]
+    err = lambda e: float(np.sqrt(np.mean(np.sum((e[:, :2] - truth) ** 2, axis=1))))  # noqa: E731
+    assert err(refined) < err(est), (err(refined), err(est))
+
+
 def test_mcl_reference_and_artifacts(loop, server_settings):
     c, h, ds = loop
     res = _run(server_settings, "mcl", {"dataset": "loop", "n_scans": 20, "particles": 40})
