@@ -487,6 +487,7 @@ def main() -> int:
         "ratio_p95_api_to_paced_floor": round(api["p95_ms"] / paced["p95_ms"], 2),
         "ratio_median_api_to_paced_floor": round(api["median_ms"] / paced["median_ms"], 2),
         "submission_end_to_end_during_load": sub, "submission_polls": sub_out["polls"],
+        "submission_each_ms": [round(1000 * t, 1) for t in sub_out.get("e2e", [])],
         "score_in_process_floor": fl,
         "ratio_median_submission_to_floor": round(sub["median_ms"] / fl["median_ms"], 2) if sub["n"] else None,
         "cpu": cpu, "no_lost_writes": lost,
