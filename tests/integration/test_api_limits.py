@@ -181,11 +181,15 @@ def test_started_event_stream_outlives_the_time_limit(world):
         job_id = jobs.create_job(s, "selftest", {}, user_id=uid).id
 
     def finish():
-        time.sleep(1.5)
+        time.sleep(3.0)
         with session_scope(eng) as s:
             jobs.request_cancel(s, job_id)
 
-    with make_client(settings, request_timeout_s=0.5) as c:
+    # The stream must start within the limit and then run for three times it. (A 0.5 s limit
+    # was cut once in the full suite: the app's first connection and a garbage collection of
+    # the test process's large heap came before the stream's first byte.)
+    with make_client(settings, request_timeout_s=1.0) as c:
+        assert c.get("/api/auth/me", headers=bearer(toks["admin"])).status_code == 200  # pool and auth warm
         th = threading.Thread(target=finish)
         th.start()
         t0 = time.monotonic()
@@ -193,7 +197,7 @@ def test_started_event_stream_outlives_the_time_limit(world):
         took = time.monotonic() - t0
         th.join()
     eng.dispose()
-    assert r.status_code == 200 and took > 1.0
+    assert r.status_code == 200 and took > 2.0
     assert "event: end" in r.text and '"status": "cancelled"' in r.text
 
 
