@@ -557,11 +557,19 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
   );
 
   // ---------- side panel ----------
+  // The panel is rebuilt on every change (a save finishing, a live update): a comment being
+  // typed survives that, with its focus and caret, until it is saved or the range changes.
+  let commentDraft: { key: string; text: string } | null = null;
   function renderSide(): void {
     const me = session.annotation;
     const cur = session.ranges.find((r) => r.first <= scan && scan <= r.last) ?? null;
     const comment = h("textarea", { rows: "2", style: "width:100%", "data-testid": "comment", placeholder: "why (e.g. MCL lost track under the trees)" });
-    comment.value = cur?.comment ?? "";
+    const commentKey = cur ? `${cur.first}-${cur.last}` : "";
+    const typing = document.activeElement?.getAttribute("data-testid") === "comment";
+    const caret = typing ? (document.activeElement as HTMLTextAreaElement).selectionStart : 0;
+    comment.value = commentDraft && commentDraft.key === commentKey ? commentDraft.text : (cur?.comment ?? "");
+    comment.addEventListener("input", () => { commentDraft = { key: commentKey, text: comment.value }; });
+    if (typing) queueMicrotask(() => { comment.focus(); comment.setSelectionRange(caret, caret); });
     const banners: HTMLElement[] = [];
     if (session.conflict) {
       const c = session.conflict;
@@ -611,7 +619,12 @@ export async function workspacePage(root: HTMLElement, user: User, name: string)
         ? h("div", {}, `in my range ${cur.first}–${cur.last}: `, h("strong", {}, cur.label), comment,
             h("button", {
               onclick: () => {
-                if (!session.edit((r) => setComment(r, scan, comment.value))) toast("not editable now");
+                const text = comment.value, draft = commentDraft;
+                commentDraft = null;
+                if (!session.edit((r) => setComment(r, scan, text))) {
+                  commentDraft = draft;  // keep what was typed
+                  toast("not editable now");
+                }
               },
               "data-testid": "save-comment",
             }, "Save comment"))
