@@ -39,6 +39,8 @@ class Settings(BaseSettings):
                                 "token or session: a revocation in another process takes effect within it (0: off)")
     gc_freeze: bool = Field(default=True, description="`refpath serve`: freeze the objects of start-up out of the "
                             "garbage collector's full collections (shorter pauses under load)")
+    score_process: bool = Field(default=True, description="`refpath serve`: score small submissions in a process "
+                                "beside each API process, so that scoring does not hold up its requests")
     server_timing: bool = Field(default=False, description="Send Server-Timing (app time per request; benchmarks)")
 
     @property

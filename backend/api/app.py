@@ -12,7 +12,7 @@ from pathlib import Path
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
-from ..db import create_engine, migrate, session_factory
+from ..db import get_engine, migrate, session_factory
 from ..settings import Settings, get_settings
 from .auth.principals import PrincipalCache
 from .auth.service import LoginLimiter
@@ -47,6 +47,9 @@ class ApiConfig:
     # generation, so full collections (pauses of tens of ms under load) no longer walk
     # the app's own modules and tables. Not for tests, which make many apps in one process.
     freeze_gc_after_start: bool = False
+    # A server process: score small submissions in a spawned process beside this one
+    # (submissions/scoring_process.py), not under this process's GIL. Off for tests, which make many apps.
+    score_in_subprocess: bool = False
 
 
 TAGS = [
@@ -75,11 +78,30 @@ def _resolve_limits(settings: Settings, config: ApiConfig) -> ApiConfig:
     return config
 
 
+async def _start_scoring_process(url: str, settings: Settings):
+    import asyncio
+    import logging
+
+    from .submissions.scoring_process import ScoringProcess
+
+    try:
+        return await asyncio.to_thread(ScoringProcess, url, str(settings.datasets_dir))
+    except Exception as e:  # noqa: BLE001 - the server still scores, in its own process
+        logging.getLogger(__name__).warning("no scoring process (%s: %s): submissions are scored in the API "
+                                            "process", type(e).__name__, e)
+        from .submissions.service import warm_up
+
+        warm_up()
+        return None
+
+
 def create_app(settings: Settings | None = None, config: ApiConfig | None = None) -> FastAPI:
     settings = settings or get_settings()
     config = _resolve_limits(settings, config or ApiConfig())
     url = settings.effective_database_url
-    engine = create_engine(url)
+    # The process-wide engine: submissions scored inside the request (jobs.runner.run_claimed)
+    # then use this pool and its statement cache, not a second pool opened on the first one.
+    engine = get_engine(url)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
@@ -107,6 +129,12 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
         if app.state.executor is not None:
             app.state.executor.recover_and_resubmit()
             _rescore_all(app)
+            if config.score_in_subprocess:
+                app.state.scoring_process = await _start_scoring_process(url, settings)
+            else:
+                from .submissions.service import warm_up
+
+                warm_up()
         if config.freeze_gc_after_start:
             import gc
 
@@ -115,6 +143,8 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
         try:
             yield
         finally:
+            if app.state.scoring_process is not None:
+                app.state.scoring_process.close()
             if own_executor is not None:
                 own_executor.close()
             if getattr(app.state, "viewers", None) is not None:
@@ -128,6 +158,7 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
     app.state.engine = engine
     app.state.sessions = session_factory(engine)
     app.state.executor = None
+    app.state.scoring_process = None
     app.state.store = None
     app.state.principals = PrincipalCache(settings.auth_cache_s)  # the hot path's callers
     app.state.login_limiter = LoginLimiter(app.state.sessions, config.login_max_failures, config.login_window_s)

@@ -18,6 +18,13 @@ class ApiError(Exception):
         super().__init__(message)
         self.status, self.message, self.code, self.headers, self.extra = status, message, code, headers, extra
 
+    def __reduce__(self):  # picklable, with its fields: raised in the scoring process, answered by the API's
+        return _rebuild_api_error, (self.status, self.message, self.code, self.headers, self.extra)
+
+
+def _rebuild_api_error(status: int, message: str, code: str, headers: dict | None, extra: dict) -> ApiError:
+    return ApiError(status, message, code, headers, **extra)
+
 
 def not_found(what: str) -> ApiError:
     return ApiError(404, f"{what} not found", "not_found")

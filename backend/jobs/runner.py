@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import os
 import socket
+import sys
 import threading
 import time
 import traceback
@@ -30,11 +31,12 @@ class JobSuperseded(Exception):
 
 
 def worker_name() -> str:
+    # A process that has not imported distributed is no Dask worker (and importing it
+    # here would cost the API's scoring process 1.5 s on its first submission).
+    distributed = sys.modules.get("distributed")
     try:
-        from distributed import get_worker
-
-        addr = get_worker().address
-    except (ImportError, ValueError):
+        addr = distributed.get_worker().address if distributed is not None else socket.gethostname()
+    except ValueError:
         addr = socket.gethostname()
     return f"{addr} pid {os.getpid()}"
 

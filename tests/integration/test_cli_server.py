@@ -143,7 +143,11 @@ def test_serve_with_several_workers_keeps_the_jobs_in_one_process(store_dir, mon
         api = [p for p in children if _listens_on(p, port)]  # uvicorn's workers share the socket
         dask = [p for p in children if p not in api]
         assert len(api) == 2 and len(dask) == 1, [(p.pid, p.cmdline()) for p in children]
-        assert all(not p.children() for p in api)  # no cluster of their own
+        # no cluster of their own: each has one child only, its scoring process (a cluster's
+        # nanny would bring its worker process as well)
+        for p in api:
+            own = [k for k in p.children(recursive=True) if "resource_tracker" not in " ".join(k.cmdline())]
+            assert len(own) == 1 and "spawn_main" in " ".join(own[0].cmdline()), [k.cmdline() for k in own]
         for _ in range(6):  # answered by either process: all see the parent's scheduler
             assert httpx.get(f"{base}/api/health", timeout=10).json()["scheduler"]["ok"]
 

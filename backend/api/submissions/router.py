@@ -43,6 +43,11 @@ async def submit(name: str, request: Request, user: Submitter, db: Db,
     from starlette.concurrency import run_in_threadpool
 
     settings = request.app.state.settings
+    scorer = request.app.state.scoring_process
+    if scorer is not None:
+        return await scorer.submit(request.app.state.executor, user.id, name, method, filename, bytes(data), format,
+                                   request.app.state.config.submission_quota,
+                                   db_url=settings.effective_database_url, data_dir=_data_dir(settings))
 
     def work():
         ds = get_dataset(db, name)

@@ -22,6 +22,18 @@ from .upload import read_upload
 INLINE_SCORE_MAX_POSES = 20_000
 
 
+def warm_up() -> None:
+    """Import what scoring a submission in the request needs, at start-up: otherwise the
+    first submitter's request pays 0.1-0.5 s of imports (metrics and the rotations it
+    interpolates with, trajectory formats, the job context's settings)."""
+    import scipy.spatial.transform  # noqa: F401
+
+    from ... import settings, store  # noqa: F401
+    from ...algorithms import metrics  # noqa: F401
+    from ...formats import trajectories  # noqa: F401
+    from ...jobs import kinds, runner, scoring  # noqa: F401
+
+
 def quota_left(db: Session, user: User, ds: DatasetRow, default_quota: int) -> int:
     quota = user.submission_quota if user.submission_quota is not None else default_quota
     used = db.scalar(sa.select(sa.func.count()).select_from(Submission)
