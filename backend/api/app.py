@@ -50,6 +50,9 @@ class ApiConfig:
     # A server process: score small submissions in a spawned process beside this one
     # (submissions/scoring_process.py), not under this process's GIL. Off for tests, which make many apps.
     score_in_subprocess: bool = False
+    # A server process: build every route's dependency tree at start-up (FastAPI builds an
+    # included router's on its first request: 0.3-0.8 s in the first submitter's request).
+    build_routes_on_start: bool = False
 
 
 TAGS = [
@@ -76,6 +79,20 @@ def _resolve_limits(settings: Settings, config: ApiConfig) -> ApiConfig:
         config.submission_quota = settings.submission_quota_per_day
     config.cookie_secure = config.cookie_secure or settings.cookie_secure
     return config
+
+
+def _build_routes(app: FastAPI) -> None:
+    # FastAPI's own lazy build (0.16x: _IncludedRouter.effective_candidates and
+    # effective_low_priority_routes), walked through; where a version lacks them, nothing to do.
+    stack = list(app.router.routes)
+    for _ in range(10_000):
+        if not stack:
+            return
+        route = stack.pop()
+        for name in ("effective_candidates", "effective_low_priority_routes"):
+            build = getattr(route, name, None)
+            if callable(build):
+                stack.extend(r for r in build() if hasattr(r, "effective_candidates"))
 
 
 async def _start_scoring_process(url: str, settings: Settings):
@@ -135,6 +152,8 @@ def create_app(settings: Settings | None = None, config: ApiConfig | None = None
                 from .submissions.service import warm_up
 
                 warm_up()
+        if config.build_routes_on_start:
+            _build_routes(app)
         if config.freeze_gc_after_start:
             import gc
 

@@ -159,7 +159,8 @@ def register(app: typer.Typer) -> None:
             h, p = host or s.host, port or s.port
             err_console.print(f"\nserving the UI at [bold]http://{h}:{p}/[/] — log in with an account above; Ctrl+C stops")
             try:
-                uvicorn.run(create_app(s, ApiConfig(executor=executor, score_in_subprocess=s.score_process)), host=h, port=p, log_level="warning")
+                uvicorn.run(create_app(s, ApiConfig(executor=executor, score_in_subprocess=s.score_process,
+                                                    build_routes_on_start=True)), host=h, port=p, log_level="warning")
             finally:
                 executor.close()
 

@@ -84,7 +84,8 @@ def worker_app():
     executor = QueueOnlyExecutor(s.effective_database_url, cfg["scheduler"]) if cfg["jobs"] else None
     return create_app(s, ApiConfig(migrate_on_start=False, sync_store_on_start=False, start_executor=False,
                                    executor=executor, cookie_secure=cfg["secure_cookies"],
-                                   freeze_gc_after_start=s.gc_freeze, score_in_subprocess=s.score_process))
+                                   freeze_gc_after_start=s.gc_freeze, score_in_subprocess=s.score_process,
+                                           build_routes_on_start=True))
 
 
 def _prepare_and_own_jobs(s, jobs: bool):
@@ -141,7 +142,8 @@ def register(app: typer.Typer) -> None:
             from ..api.app import ApiConfig, create_app
 
             app_ = create_app(s, ApiConfig(start_executor=not no_jobs, cookie_secure=secure_cookies,
-                                           freeze_gc_after_start=s.gc_freeze, score_in_subprocess=s.score_process))
+                                           freeze_gc_after_start=s.gc_freeze, score_in_subprocess=s.score_process,
+                                           build_routes_on_start=True))
             uvicorn.run(app_, **common)
             return
         executor = _prepare_and_own_jobs(s, not no_jobs)
