@@ -29,10 +29,25 @@ PUBLISHED = {"intel": {"scan matching": 0.220, "RBPF": 0.070, "graph mapping": 0
 
 
 def load(log: str):
+    ds, rel, _ = load_log(log)
+    return ds, rel
+
+
+def load_log(log: str):
+    """The dataset (scans in timestamp order), the relations, and per dataset scan its position
+    in the log file and the odometry embedded in its FLASER record (6D).
+
+    Intel has 631 FLASER records stamped earlier than the record before them (ACES none); their
+    content (and their embedded odometry, and the reference relations) belong to the file
+    position, i.e. the timestamp order interleaves scans taken at other headings."""
     clf = read_carmen(DATA / "radish" / f"{log}.clf.bz2")
     ds = carmen_to_dataset(clf, log, kinds=("FLASER",))
     rel = read_relations(DATA / "radish" / f"{log}.relations")
-    return ds, rel
+    sel = np.array([i for i, k in enumerate(clf.laser_kinds) if k == "FLASER"])
+    order = np.argsort(clf.laser_timestamps[sel], kind="stable")  # dataset scan d = FLASER record order[d]
+    emb = np.zeros((len(sel), 6))
+    emb[:, 0], emb[:, 1], emb[:, 5] = clf.robot_poses[sel][order].T
+    return ds, rel, {"file_pos": order, "embedded_odometry": emb}
 
 
 def odometry_at_scans(ds) -> np.ndarray:
@@ -64,25 +79,33 @@ def attach_skipped(poses_sel: np.ndarray, sel: np.ndarray, odo: np.ndarray) -> n
     return g.matrix_to_pose(out)
 
 
-def run(log: str, strategies, n_scans=None, min_move=0.1, min_turn=np.radians(5.0), **overrides):
-    ds, rel = load(log)
+def run(log: str, strategies, n_scans=None, min_move=0.1, min_turn=np.radians(5.0), order="time",
+        odometry="stream", **overrides):
+    """order: process the scans in timestamp ("time") or log-file ("file") order; odometry: the
+    ODOM stream interpolated at the scan stamps ("stream") or the FLASER records' own ("embedded").
+    Poses are scored at the scans' timestamps either way."""
+    ds, rel, extra = load_log(log)
     n = ds.manifest.n_scans if n_scans is None else min(n_scans, ds.manifest.n_scans)
-    init_all = odometry_at_scans(ds)[:n]
+    seq = np.argsort(extra["file_pos"], kind="stable") if order == "file" else np.arange(ds.manifest.n_scans)
+    seq = seq[:n]  # dataset scans in processing order
+    odo_ds = odometry_at_scans(ds) if odometry == "stream" else extra["embedded_odometry"]
+    init_all = odo_ds[seq]
+    back = np.argsort(seq, kind="stable")  # processing positions in time order
+    t_all = ds.scan_timestamps[seq][back]
     sel = select_scans(init_all, min_move, min_turn) if min_move > 0 else np.arange(n)
     print(f"{log}: {len(sel)} of {n} scans (odometry moved >= {min_move} m or turned >= "
           f"{np.degrees(min_turn):.0f} deg)", file=sys.stderr, flush=True)
-    scans = [np.asarray(ds.scans[i], dtype=np.float64) for i in sel]
+    scans = [np.asarray(ds.scans[i], dtype=np.float64) for i in seq[sel]]
     init = init_all[sel]
-    stamps = ds.scan_timestamps[sel]
     rows = []
-    odo = Trajectory(ds.scan_timestamps[:n], init_all, name="odometry")
+    odo = Trajectory(t_all, init_all[back], name="odometry")
     rows.append(("odometry", metrics.relation_errors(odo, rel), 0.0, None))
     for s in strategies:
         cfg = slam.SlamConfig.for_scan_kind("2d", **overrides)
         t0 = time.perf_counter()
         res = slam.run_strategy(scans, init, s, cfg)
         dt = time.perf_counter() - t0
-        tr = Trajectory(ds.scan_timestamps[:n], attach_skipped(res.poses, sel, init_all), name=s)
+        tr = Trajectory(t_all, attach_skipped(res.poses, sel, init_all)[back], name=s)
         rows.append((s, metrics.relation_errors(tr, rel), dt, res))
     return ds, rows
 
@@ -94,6 +117,10 @@ def main(argv=None):
     ap.add_argument("--scans", type=int, default=None)
     ap.add_argument("--min-move", type=float, default=0.1, help="scan selection by odometry motion, m (0 = all scans)")
     ap.add_argument("--min-turn-deg", type=float, default=5.0)
+    ap.add_argument("--order", choices=("time", "file"), default="time",
+                    help="process scans in timestamp or log-file order (Intel: 631 records out of order)")
+    ap.add_argument("--odometry", choices=("stream", "embedded"), default="stream",
+                    help="ODOM stream at the scan stamps, or the FLASER records' own odometry")
     ap.add_argument("--set", nargs="*", default=[], help="config overrides key=value (python literal)")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
@@ -102,7 +129,8 @@ def main(argv=None):
     print("| log | method | n relations | trans. mean [m] | trans. std | rot. mean [deg] | seconds | published |")
     print("|---|---|---|---|---|---|---|---|")
     for log in a.logs:
-        ds, rows = run(log, a.strategies, a.scans, a.min_move, np.radians(a.min_turn_deg), **overrides)
+        ds, rows = run(log, a.strategies, a.scans, a.min_move, np.radians(a.min_turn_deg), a.order, a.odometry,
+                       **overrides)
         pub = ", ".join(f"{k} {v:.3f}" for k, v in PUBLISHED[log].items())
         for name, e, dt, res in rows:
             extra = ""

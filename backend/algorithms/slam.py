@@ -27,7 +27,7 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import geometry, lum
+from . import correlative, geometry, lum
 from .icp import build_tree, estimate_normals, icp, voxel_reduce
 from .voxel_map import LocalModel, VoxelMap
 
@@ -49,6 +49,12 @@ class SlamConfig:
     yaw_seed_margin: float = 0.05  # a turned start must find this many more pairs (relative) to win
     yaw_seed_max_dist: float = 1.0  # distance limit that pulls each seed in before it is scored, m
     yaw_seed_min_turn: float = 2.0  # seeds only when the odometry turned this much since the last scan, deg
+    # correlative scan matching (2D pairwise strategies): a brute-force start for ICP (correlative.py)
+    correlative: bool = False
+    csm_win_xy: float = 0.5  # search window around the prediction, +- m
+    csm_win_yaw: float = 30.0  # +- deg
+    csm_res: float = 0.05  # likelihood grid cell, m
+    csm_sigma: float = 0.1  # likelihood smoothing, m
     # metascan model
     exact_metascan: bool = False
     map_voxel: float = 0.1  # cell of the capped voxel hash map, m
@@ -147,6 +153,20 @@ def _yaw_seeded(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfi
     return best
 
 
+def _correlative_start(src: np.ndarray, grid, init: np.ndarray, cfg: SlamConfig,
+                       prev: np.ndarray | None = None) -> np.ndarray:
+    """init with x, y and yaw replaced by the correlative matcher's best pose near it (2D scans).
+
+    The search window covers both init (the odometry's prediction) and `prev` (the previous
+    scan's pose, i.e. no motion): Intel's interpolated odometry jumps by 40-50 deg between
+    scans 0.1 s apart in fast turns, beyond any fixed window around the prediction.
+    """
+    r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.csm_win_yaw, also=prev)
+    out = init @ geometry.pose_to_matrix([0, 0, 0, 0, 0, r.yaw - np.arctan2(init[1, 0], init[0, 0])])
+    out[0, 3], out[1, 3] = r.x, r.y
+    return out
+
+
 def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None,
               odo_turn: float = 0.0):
     """ICP through cfg.stages from init; yaw seeds only where the odometry turned (`odo_turn`, rad)."""
@@ -212,6 +232,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     model_pts: list[np.ndarray] = []  # per node: its scan as a model, own frame
     model_trees: list[cKDTree] = []
     model_normals: list = []  # per node, own frame (point-to-plane only)
+    model_grids: list = []  # per node: its likelihood grid (correlative start only)
     lum_pts: list[np.ndarray] = []
     edges: list[tuple[int, int]] = []  # node numbers
     seq_edges: set = set()
@@ -233,6 +254,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         lazy = need_nrm and vmap is not None and not use_lum
         nrm = estimate_normals(mp, tree=tree) if need_nrm and not lazy else None
         model_normals.append(nrm)
+        model_grids.append(correlative.LikelihoodGrid(mp, cfg.csm_res, cfg.csm_sigma)
+                           if cfg.correlative and not metascan else None)
         if use_lum:
             lp = voxel_reduce(scans[i], cfg.lum_voxel)
             if len(lp) > cfg.lum_max_points:
@@ -284,6 +307,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             Ti = res.transform if res is not None else pred
         else:
             rel0 = np.linalg.solve(T[kf], pred)
+            if model_grids[-1] is not None:
+                rel0 = _correlative_start(src, model_grids[-1], rel0, cfg, np.linalg.solve(T[kf], T[i - 1]))
             res, _ = _register(src, model_trees[-1], rel0, cfg, model_normals[-1], odo_turn)
             Ti = T[kf] @ res.transform if res is not None else pred
         T[i] = Ti

@@ -1,0 +1,88 @@
+"""Correlative scan matching (Olson 2009) on synthetic 2D laser lines."""
+
+import numpy as np
+import pytest
+
+from backend.algorithms import correlative as C
+from backend.algorithms import geometry as g
+from backend.algorithms import slam
+
+import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
+
+
+def _scan(pose, seed=0, noise=0.01):
+    segs, _ = S.rectangles_map()
+    pts = S.ray_cast(np.asarray(pose, float), segs, n_beams=180, max_range=30.0)
+    return pts + np.random.default_rng(seed).normal(0, noise, pts.shape)
+
+
+def _rel(a, b):
+    """Pose b in the frame of pose a, (x, y, yaw)."""
+    c, s = np.cos(a[2]), np.sin(a[2])
+    d = np.asarray(b[:2]) - a[:2]
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], g.wrap_angle(b[2] - a[2])])
+
+
+def test_grid_likelihood_is_one_on_the_model_and_falls_off_with_sigma():
+    model = np.array([[0.0, 0.0], [2.0, 0.0]])
+    grid = C.LikelihoodGrid(model, res=0.01, sigma=0.1, margin=1.0)
+    assert grid.score(np.array([[0.0, 0.0]])) == pytest.approx(1.0)
+    assert grid.score(np.array([[0.1, 0.1]])) == pytest.approx(np.exp(-0.5 * 2), abs=0.02)
+    assert grid.score(np.array([[1.0, 0.5]])) < 1e-6
+    assert grid.score(np.array([[50.0, 50.0]])) == 0.0  # outside the grid
+    # The coarse grid is an upper bound of the fine cells it covers.
+    f = grid.fine.reshape(grid.low.shape[0], grid.coarse, grid.low.shape[1], grid.coarse)
+    np.testing.assert_array_equal(grid.low, f.max(axis=(1, 3)))
+
+
+def test_match_recovers_a_turn_and_shift_far_outside_icp_reach():
+    a, b = np.array([26.0, 26.0, 0.0]), np.array([26.3, 25.8, np.radians(22.0)])
+    model, data = _scan(a), _scan(b, seed=1)
+    truth = _rel(a, b)
+    r = C.match(C.LikelihoodGrid(model), data, np.zeros(3), win_xy=0.5, win_yaw=30.0)
+    assert abs(r.x - truth[0]) < 0.05 and abs(r.y - truth[1]) < 0.05, (r, truth)
+    assert abs(np.degrees(g.wrap_angle(r.yaw - truth[2]))) < 0.5
+    assert r.score > r.prior_score + 0.3
+
+
+def test_match_keeps_the_prior_along_a_corridor():
+    # Two long parallel walls: every shift along them scores the same; the prior is kept.
+    xs = np.arange(-15, 15, 0.05)
+    model = np.concatenate([np.column_stack([xs, np.full_like(xs, 1.5)]),
+                            np.column_stack([xs, np.full_like(xs, -1.5)])])
+    data = model[(model[:, 0] > -8) & (model[:, 0] < 8)] + [0.0, 0.12]  # 0.12 m off across
+    r = C.match(C.LikelihoodGrid(model), data, np.array([0.2, 0.0, 0.0]), win_xy=0.5, win_yaw=10.0)
+    assert r.x == pytest.approx(0.2, abs=1e-9)  # along: the prior
+    assert r.y == pytest.approx(-0.12, abs=0.03)  # across: measured
+    assert abs(np.degrees(r.yaw)) < 0.3
+
+
+def test_pairwise_icp_with_correlative_start_recovers_a_turn_the_odometry_got_wrong():
+    # A robot turning in place; the odometry reports 25 deg too little: ICP alone stays off.
+    truth = np.array([[26.0, 26.0, 0.0], [26.0, 26.0, np.radians(40.0)]])
+    odo = truth.copy()
+    odo[1, 2] -= np.radians(25.0)
+    scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
+    init = np.zeros((2, 6))
+    init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
+    err = {}
+    for on in (False, True):
+        cfg = slam.SlamConfig.for_scan_kind("2d", correlative=on)
+        r = slam.run_strategy(scans, init, "pairwise-icp", cfg)
+        err[on] = abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
+    assert err[False] > 5.0
+    assert err[True] < 0.2, err
+
+
+def test_match_window_stretched_to_cover_a_second_pose():
+    # The prediction is 45 deg off (a jump of the interpolated odometry); the window around
+    # it alone misses the truth, stretched to cover "no motion" it finds it.
+    a, b = np.array([26.0, 26.0, 0.0]), np.array([26.0, 26.0, np.radians(8.0)])
+    model, data = _scan(a), _scan(b, seed=2)
+    grid = C.LikelihoodGrid(model)
+    bad = np.array([0.0, 0.0, np.radians(53.0)])
+    alone = C.match(grid, data, bad, win_yaw=20.0)
+    both = C.match(grid, data, bad, win_yaw=20.0, also=np.zeros(3))
+    assert abs(np.degrees(alone.yaw) - 8.0) > 10.0
+    assert abs(np.degrees(both.yaw) - 8.0) < 0.5, both
+    assert both.score > alone.score
