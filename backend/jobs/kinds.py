@@ -158,7 +158,8 @@ class MclParams(BaseModel):
     n_scans: int | None = Field(None, ge=1)
     keep_particles: bool = True
     refine: bool = Field(False, description="also the refined reference: wall points registered against the map, "
-                                           "smoothed with the OdometryGyro (stored as refined_poses)")
+                                           "smoothed with the OdometryGyro; stored as refined_poses and as a "
+                                           "reference run of its own (<run_id>-refined) to annotate and release")
     run_id: str | None = None
 
 
@@ -209,8 +210,18 @@ def mcl(ctx, p: MclParams) -> dict:
         row = dataset_row(db, ctx.store, p.dataset)
         t = save_trajectory(db, ctx.store, row, "mcl", "mcl", run_id, traj, arrays, meta, job_id=ctx.job_id)
         t.kind = "reference"  # what supervisors annotate; the artifact stays under mcl/<run_id>
+        out_ids = {"trajectory_id": t.id, "run_id": run_id}
+        if refined is not None:
+            # The refined path as a reference run of its own, with the same virtual scans, particles
+            # and signals: supervisors can annotate it and release the mask that scores cite.
+            rtraj = reference_trajectory(ds, refined["smoothed"].poses)
+            rmeta = {**meta, "method": "mcl-refined", "refined_of": run_id}
+            t2 = save_trajectory(db, ctx.store, row, "mcl", "mcl-refined", f"{run_id}-refined", rtraj,
+                                 artifact_arrays(out), rmeta, job_id=ctx.job_id)
+            t2.kind = "reference"
+            out_ids.update(refined_trajectory_id=t2.id, refined_run_id=f"{run_id}-refined")
         db.commit()
-        return {"trajectory_id": t.id, "run_id": run_id, "n_poses": n, "suggested_invalid": suggested}
+        return {**out_ids, "n_poses": n, "suggested_invalid": suggested}
 
 
 class ReportParams(BaseModel):

@@ -54,6 +54,16 @@ def test_mcl_job_with_refine_stores_the_refined_reference(loop, server_settings)
     truth = ds.truth.poses[:20][:, [0, 1]]
     err = lambda e: float(np.sqrt(np.mean(np.sum((e[:, :2] - truth) ** 2, axis=1))))  # noqa: E731
     assert err(refined) < err(est), (err(refined), err(est))
+    # and a reference run of its own (what a mask can be released on), with the MCL run's UI arrays
+    trajs = {t["id"]: t for t in c.get("/api/datasets/loop/trajectories", headers=h["supervisor"]).json()}
+    rt = trajs[res["refined_trajectory_id"]]
+    assert rt["kind"] == "reference" and rt["method"] == "mcl-refined" and rt["n_poses"] == 20
+    rbase = f"/api/datasets/loop/artifacts/mcl/{res['refined_run_id']}"
+    poses = np.frombuffer(c.get(f"{rbase}/poses.bin", headers=h["supervisor"]).content, "<f8").reshape(20, 6)
+    assert np.allclose(poses[:, [0, 1, 5]], refined)
+    for k in ("virtual_scans", "particles", "estimates"):
+        assert c.get(f"{rbase}/{k}.bin", headers=h["supervisor"]).content == \
+            c.get(f"{base}/{k}.bin", headers=h["supervisor"]).content, k
 
 
 def test_mcl_reference_and_artifacts(loop, server_settings):
