@@ -47,7 +47,7 @@ class Manifest:
         }
 
     @classmethod
-    def from_json(cls, d: dict, source: str = "manifest.json") -> "Manifest":
+    def from_json(cls, d: dict, source: str = "manifest.json") -> Manifest:
         try:
             return cls(name=str(d["name"]), n_scans=int(d["n_scans"]), crs=str(d.get("crs", PAPER_CRS)),
                        offset=tuple(float(v) for v in d.get("offset", PAPER_OFFSET)),
@@ -70,7 +70,7 @@ class Scans:
     intensity: np.ndarray | None = None  # (M,) float32
 
     @classmethod
-    def from_list(cls, clouds, classes=None, intensity=None) -> "Scans":
+    def from_list(cls, clouds, classes=None, intensity=None) -> Scans:
         counts = np.array([len(c) for c in clouds], dtype=np.int64)
         offsets = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         def cat(parts, dtype, shape):
@@ -120,7 +120,7 @@ class ReferenceMap:
 
     @property
     def n_buildings(self) -> int:
-        return int(len(np.unique(self.building_ids)))
+        return len(np.unique(self.building_ids))
 
 
 @dataclass

@@ -6,9 +6,9 @@ only assembles the parts, so that the CLI and the web API import the same way.
 from __future__ import annotations
 
 import re
-from datetime import datetime, timezone
+from collections.abc import Callable
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -64,7 +64,7 @@ def import_dataset(fmt: str, path, name: str, crs: str | None = None, offset=Non
     if fmt == "rosbag" and map_path is not None:
         attach_map(ds, map_path, crs=crs, offset=offset, map_format=map_format)
     ds.manifest.provenance = {"source": str(path.resolve()), "format": fmt,
-                              "imported": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                              "imported": datetime.now(UTC).isoformat(timespec="seconds"),
                               **ds.manifest.provenance}
     ds.manifest.sensors = ds.present_parts()
     ds.validate()

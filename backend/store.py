@@ -394,9 +394,9 @@ def _read_header(fs, path: str):
         with fs.open(path, "rb") as f:
             version = np.lib.format.read_magic(f)
             if version == (1, 0):
-                shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+                shape, _fortran, dtype = np.lib.format.read_array_header_1_0(f)
             else:
-                shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+                shape, _fortran, dtype = np.lib.format.read_array_header_2_0(f)
             return shape, dtype, f.tell()
     except FileNotFoundError:
         raise DatasetError(f"{path}: missing file") from None
@@ -576,10 +576,10 @@ class Store:
         wanted = _parse_parts(parts)
         have = set(m.sensors)
         n = m.n_scans
-        f = lambda rel: self.fs.join(folder, *rel.split("/"))  # noqa: E731
-        load = lambda rel, dtype, shape, **kw: _load_checked(  # noqa: E731
+        f = lambda rel: self.fs.join(folder, *rel.split("/"))
+        load = lambda rel, dtype, shape, **kw: _load_checked(
             self.fs, f(rel), _Spec(rel, np.dtype(dtype), shape, **kw), mmap)
-        opt = lambda rel: self.fs.isfile(f(rel))  # noqa: E731
+        opt = lambda rel: self.fs.isfile(f(rel))
 
         ds = Dataset(manifest=m, scan_timestamps=load("scan_timestamps.npy", np.float64, (n,)))
         if n > 1 and np.any(np.diff(ds.scan_timestamps) < 0):

@@ -42,7 +42,7 @@ def main(argv=None):
     ap.add_argument("--set", nargs="*", default=[], help="SlamConfig overrides key=value (python literal)")
     ap.add_argument("--save", default=None, help="folder for per-strategy poses/timings (.npz) and a JSON summary")
     a = ap.parse_args(argv)
-    overrides = {k: eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}  # noqa: S307 - bench-only CLI
+    overrides = {k: eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     store, name = resolve_dataset(a.dataset)
     ds = store.read_dataset(name)
     n = ds.manifest.n_scans if a.scans is None else min(a.scans, ds.manifest.n_scans)

@@ -21,7 +21,7 @@ import argparse
 import os
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 
@@ -53,7 +53,7 @@ def main(argv=None):
     ap.add_argument("--sequential", action="store_true", help="KISS-ICP over all scans first, then refpath")
     ap.add_argument("--exact", type=int, default=0, help="compare with the exact metascan over the first N scans")
     a = ap.parse_args(argv)
-    overrides = {k: eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}  # noqa: S307 - bench-only CLI
+    overrides = {k: eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}
 
     store, name = resolve_dataset(a.dataset)
     ds = store.read_dataset(name, parts=["scans", "odometry_gyro", "truth"])
@@ -62,7 +62,7 @@ def main(argv=None):
     truth = ds.truth.subset(slice(0, n))
     init = baselines.odometry_gyro(ds).poses[:n]
     cfg = slam.SlamConfig.for_scan_kind(ds.manifest.scan_kind, **overrides)
-    print(f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {_load()}")
+    print(f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {_load()}")
 
     kiss = _kiss()
     k_poses, k_times = [], []
@@ -83,7 +83,7 @@ def main(argv=None):
     rows.append(("KISS-ICP", metrics.paper_scores(truth, tr), np.array(k_times)))
     tr = Trajectory(ds.scan_timestamps[:n], res.poses, indices=np.arange(n), name="metascan-icp")
     rows.append(("refpath metascan ICP", metrics.paper_scores(truth, tr), res.timings["total"]))
-    print(f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, {_load()}")
+    print(f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, {_load()}")
     print(f"dataset {name}, first {n} scans, {'one after the other' if a.sequential else 'alternating'}; "
           f"refpath config overrides {overrides or 'none'}")
     print("| method | position RMS [m] | e_max [m] | yaw RMS [deg] | median s/scan | mean s/scan |")

@@ -48,10 +48,10 @@ class Trajectory:
         return geometry.pose_to_matrix(self.poses)
 
     @classmethod
-    def from_matrices(cls, timestamps, T, **kw) -> "Trajectory":
+    def from_matrices(cls, timestamps, T, **kw) -> Trajectory:
         return cls(timestamps, geometry.matrix_to_pose(T), **kw)
 
-    def subset(self, sel) -> "Trajectory":
+    def subset(self, sel) -> Trajectory:
         return Trajectory(self.timestamps[sel], self.poses[sel],
                           None if self.indices is None else self.indices[sel], self.name, dict(self.meta))
 

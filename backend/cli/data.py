@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Optional
 
 import numpy as np
 import typer
@@ -20,8 +19,15 @@ def _progress(description: str, enabled: bool = True):
     if not enabled:
         yield lambda done, total: None
         return
-    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, SpinnerColumn, TextColumn,
-                               TimeElapsedColumn, TimeRemainingColumn)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        SpinnerColumn,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeElapsedColumn(), TimeRemainingColumn(), console=err_console, transient=True) as p:
@@ -81,9 +87,7 @@ def _poses_at_scans(ds, traj):
     from ..algorithms.trajectory import Trajectory
 
     n = ds.manifest.n_scans
-    if traj.indices is not None and len(traj) == n and np.array_equal(traj.indices, np.arange(n)):
-        poses = traj.poses
-    elif traj.indices is None and len(traj) == n and np.array_equal(traj.timestamps, ds.scan_timestamps):
+    if traj.indices is not None and len(traj) == n and np.array_equal(traj.indices, np.arange(n)) or traj.indices is None and len(traj) == n and np.array_equal(traj.timestamps, ds.scan_timestamps):
         poses = traj.poses
     else:
         # streams may repeat a timestamp (aces: once); interpolation needs strictly increasing times
@@ -100,18 +104,18 @@ def register(app: typer.Typer) -> None:
         fmt: str = typer.Argument(..., metavar="FORMAT", help="carmen | rosbag | uos | rts | map"),
         path: Path = typer.Argument(..., help="the log, bag, scan folder or map file"),
         name: str = typer.Option(..., "--name", help="dataset name in the store"),
-        crs: Optional[str] = typer.Option(None, "--crs", help="map frame CRS, e.g. EPSG:31467"),
-        offset: Optional[tuple[float, float]] = typer.Option(None, "--offset", metavar="E N",
+        crs: str | None = typer.Option(None, "--crs", help="map frame CRS, e.g. EPSG:31467"),
+        offset: tuple[float, float] | None = typer.Option(None, "--offset", metavar="E N",
                                                              help="easting northing subtracted in the map frame"),
-        map_file: Optional[Path] = typer.Option(None, "--map", help="attach a reference map file"),
-        map_format: Optional[str] = typer.Option(None, "--map-format", help="osm | geojson | dxf | segments | csv"),
-        max_range: Optional[float] = typer.Option(None, "--max-range", help="carmen: drop readings at or beyond (m)"),
-        scan_topic: Optional[str] = typer.Option(None, "--scan-topic", help="rosbag: PointCloud2/LaserScan topic"),
-        odom_topic: Optional[str] = typer.Option(None, "--odom-topic", help="rosbag: Odometry topic"),
-        imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="rosbag: Imu topic"),
-        gps_topic: Optional[str] = typer.Option(None, "--gps-topic", help="rosbag: NavSatFix topic"),
+        map_file: Path | None = typer.Option(None, "--map", help="attach a reference map file"),
+        map_format: str | None = typer.Option(None, "--map-format", help="osm | geojson | dxf | segments | csv"),
+        max_range: float | None = typer.Option(None, "--max-range", help="carmen: drop readings at or beyond (m)"),
+        scan_topic: str | None = typer.Option(None, "--scan-topic", help="rosbag: PointCloud2/LaserScan topic"),
+        odom_topic: str | None = typer.Option(None, "--odom-topic", help="rosbag: Odometry topic"),
+        imu_topic: str | None = typer.Option(None, "--imu-topic", help="rosbag: Imu topic"),
+        gps_topic: str | None = typer.Option(None, "--gps-topic", help="rosbag: NavSatFix topic"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing dataset of that name"),
-        store_root: Optional[str] = typer.Option(None, "--store", help="store folder or URL (default: settings)"),
+        store_root: str | None = typer.Option(None, "--store", help="store folder or URL (default: settings)"),
         json_out: bool = typer.Option(False, "--json", help="print the imported dataset as JSON"),
         progress: bool = typer.Option(True, "--progress/--no-progress"),
     ) -> None:
@@ -149,7 +153,7 @@ def register(app: typer.Typer) -> None:
 
     @app.command("datasets")
     def datasets(
-        store_root: Optional[str] = typer.Option(None, "--store", help="store folder or URL (default: settings)"),
+        store_root: str | None = typer.Option(None, "--store", help="store folder or URL (default: settings)"),
         json_out: bool = typer.Option(False, "--json"),
     ) -> None:
         """List the datasets in the store."""
@@ -188,13 +192,13 @@ def register(app: typer.Typer) -> None:
         dataset: str = typer.Argument(..., help="dataset name in the store, or a dataset folder"),
         out: Path = typer.Argument(..., help="output file or folder"),
         what: str = typer.Option(..., "--what", help="trajectory | map | scans"),
-        fmt: Optional[str] = typer.Option(None, "--format",
+        fmt: str | None = typer.Option(None, "--format",
                                           help="trajectory: tum|kitti|csv|frames|pose; map: geojson|segments|csv; "
                                                "scans: uos|xyz|ply|pcd|las (default: from OUT's extension)"),
-        trajectory: Optional[str] = typer.Option(None, "--trajectory",
+        trajectory: str | None = typer.Option(None, "--trajectory",
                                                  help="truth | odometry | odometry_gyro (default: the first present)"),
         at_scans: bool = typer.Option(False, "--at-scans", help="trajectory: resample at the scan times"),
-        scans: Optional[str] = typer.Option(None, "--scans", help="scans: 1-based inclusive, e.g. 1-10,20"),
+        scans: str | None = typer.Option(None, "--scans", help="scans: 1-based inclusive, e.g. 1-10,20"),
         merge: bool = typer.Option(False, "--merge", help="scans: one file, all scans moved by --trajectory"),
         overwrite: bool = typer.Option(False, "--overwrite"),
         json_out: bool = typer.Option(False, "--json"),
@@ -248,12 +252,12 @@ def _export_map(store, name, out: Path, fmt) -> dict:
     if ds.map is None:
         raise ValueError(f"dataset {name!r} has no reference map")
     crs, offset = ds.manifest.crs, ds.manifest.offset
-    if (fmt or "").lower() == "geojson" or (fmt is None and out.suffix.lower() in (".geojson", ".json")):
-        if crs in ("", "local"):
-            raise ValueError(f"dataset {name!r} has no geo-referenced CRS ({crs!r}): GeoJSON needs one; "
-                             "use --format segments or csv")
+    geojson = (fmt or "").lower() == "geojson" or (fmt is None and out.suffix.lower() in (".geojson", ".json"))
+    if geojson and crs in ("", "local"):
+        raise ValueError(f"dataset {name!r} has no geo-referenced CRS ({crs!r}): GeoJSON needs one; "
+                         "use --format segments or csv")
     path = write_map(ds.map, out, fmt=fmt.lower() if fmt else None, crs=crs, offset=offset)
-    return {"path": str(path), "n_segments": int(len(ds.map.segments)), "n_buildings": ds.map.n_buildings,
+    return {"path": str(path), "n_segments": len(ds.map.segments), "n_buildings": ds.map.n_buildings,
             "format": fmt}
 
 
@@ -292,7 +296,7 @@ def _export_scans(store, name, out: Path, fmt, which, scans_arg, merge, overwrit
         update(len(sel), len(sel))
         allpts = np.concatenate(pts) if pts else np.zeros((0, 3))
         path = write_pointcloud(out, allpts, fmt=fmt, intensity=inten)
-        return {"path": str(path), "n_scans": int(len(sel)), "n_points": int(len(allpts)), "format": fmt,
+        return {"path": str(path), "n_scans": len(sel), "n_points": len(allpts), "format": fmt,
                 "trajectory": which}
     total = 0
     with atomic_output_dir(out, overwrite=overwrite) as tmp:
@@ -305,4 +309,4 @@ def _export_scans(store, name, out: Path, fmt, which, scans_arg, merge, overwrit
             write_pointcloud(Path(tmp) / f"scan{int(i):03d}{_SCAN_EXT[fmt]}", pts, fmt=fmt, **kw)
             total += len(pts)
             update(k + 1, len(sel))
-    return {"path": str(out), "n_scans": int(len(sel)), "n_points": int(total), "format": fmt, "trajectory": which}
+    return {"path": str(out), "n_scans": len(sel), "n_points": int(total), "format": fmt, "trajectory": which}

@@ -39,7 +39,7 @@ def register(app: typer.Typer) -> None:
             fail(f"--relax {relax!r}: choose loop or end")
         if odometry not in ("auto", "gyro", "wheel"):
             fail(f"--odometry {odometry!r}: choose auto, gyro or wheel")
-        overrides = {k: v for k, v in dict(loop_dist=loop_dist, loop_2d=loop_2d, relax=relax, method=method).items()
+        overrides = {k: v for k, v in {"loop_dist": loop_dist, "loop_2d": loop_2d, "relax": relax, "method": method}.items()
                      if v is not None}
         with user_errors():
             store, name = resolve_dataset(dataset)

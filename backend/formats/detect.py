@@ -79,7 +79,7 @@ def _dataset_summary(d: dict, store, name) -> dict:
     # else the mean number of stored points.
     pps = (d.get("extra") or {}).get("points_per_scan")
     if pps is None and d.get("n_scans") and d.get("n_points"):
-        pps = int(round(d["n_points"] / d["n_scans"]))
+        pps = round(d["n_points"] / d["n_scans"])
     if pps is not None:
         out.setdefault("points_per_scan", int(pps))
 

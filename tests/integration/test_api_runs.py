@@ -52,7 +52,7 @@ def test_mcl_job_with_refine_stores_the_refined_reference(loop, server_settings)
     refined = np.frombuffer(got.content, "<f8").reshape(20, 3)
     est = np.frombuffer(c.get(f"{base}/estimates.bin", headers=h["supervisor"]).content, "<f8").reshape(20, 3)
     truth = ds.truth.poses[:20][:, [0, 1]]
-    err = lambda e: float(np.sqrt(np.mean(np.sum((e[:, :2] - truth) ** 2, axis=1))))  # noqa: E731
+    err = lambda e: float(np.sqrt(np.mean(np.sum((e[:, :2] - truth) ** 2, axis=1))))
     assert err(refined) < err(est), (err(refined), err(est))
     # and a reference run of its own (what a mask can be released on), with the MCL run's UI arrays
     trajs = {t["id"]: t for t in c.get("/api/datasets/loop/trajectories", headers=h["supervisor"]).json()}

@@ -14,7 +14,7 @@ def test_demo_runs_every_pipeline_as_jobs(tmp_path):
     env = {**os.environ, "REFPATH_DATA_DIR": str(tmp_path), "REFPATH_STORE_FSYNC": "0", "COLUMNS": "160"}
     refpath = Path(sys.executable).with_name("refpath")
     r = subprocess.run([str(refpath), "demo", "--no-serve", "--scans", "8"], cwd=tmp_path, env=env,
-                       capture_output=True, text=True, timeout=900)
+                       capture_output=True, text=True, timeout=900, check=False)
     assert r.returncode == 0, r.stderr[-3000:] + r.stdout[-3000:]
     out = r.stdout + r.stderr
     for account in ("admin", "alice", "bob", "carol", "dave"):
@@ -31,6 +31,6 @@ def test_demo_runs_every_pipeline_as_jobs(tmp_path):
     assert "metascan-lum" in out and "sigma" in out  # the score table was printed
     # A second run finds everything and runs no pipeline again.
     r2 = subprocess.run([str(refpath), "demo", "--no-serve", "--scans", "8"], cwd=tmp_path, env=env,
-                        capture_output=True, text=True, timeout=600)
+                        capture_output=True, text=True, timeout=600, check=False)
     assert r2.returncode == 0, r2.stderr[-3000:]
     assert db.execute("select count(*) from jobs where kind in ('mcl', 'slam', 'simulate', 'map-icp')").fetchone()[0] == 10

@@ -81,7 +81,7 @@ def test_scored_in_the_child_like_the_metric(world, tmp_path):
 
 
 def test_errors_come_back_as_the_api_answers_them(world, tmp_path):
-    c, h, ref = world
+    c, h, _ref = world
     bad = b"# tum\n1.0 0 0 0 0 0 0 1\n2.0 0 0 zero 0 0 0 1\n"
     r = _submit(c, h["submitter"], bad)
     assert r.status_code == 422, r.text

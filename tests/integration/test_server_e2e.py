@@ -24,8 +24,8 @@ def _done(c, h, job_id, timeout=400):
 def test_campus_mini_slam_submitted_over_rest(server_settings, tokens, executor, fast_password_hashing, tmp_path):
     from backend.algorithms.metrics import paper_scores
     from backend.algorithms.trajectory import Trajectory
-    from backend.pipelines.slam import run_slam_on_dataset
     from backend.formats.trajectories import write_trajectory
+    from backend.pipelines.slam import run_slam_on_dataset
     from backend.store import Store
 
     with make_client(server_settings, executor=executor) as c:

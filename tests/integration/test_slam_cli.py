@@ -48,8 +48,8 @@ def test_register_reports_a_missing_file(tmp_path):
 
 @pytest.fixture(scope="module")
 def synth_store(tmp_path_factory):
-    from backend.dataset import Dataset, Manifest, Scans
     from backend.algorithms.trajectory import Trajectory
+    from backend.dataset import Dataset, Manifest, Scans
     from backend.store import Store
 
     rng = np.random.default_rng(7)

@@ -2,11 +2,10 @@
 
 import numpy as np
 import pytest
+import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 from backend.algorithms import geometry as g
 from backend.algorithms import icp
-
-import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 CORRIDOR = np.array([[-40.0, -1.5, 40.0, -1.5], [-40.0, 1.5, 40.0, 1.5]])  # two walls along x
 ROOM = np.array([[-6.0, -4.0, 6.0, -4.0], [6.0, -4.0, 6.0, 4.0], [6.0, 4.0, -6.0, 4.0], [-6.0, 4.0, -6.0, -4.0]])

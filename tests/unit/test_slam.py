@@ -41,7 +41,7 @@ def test_strategies_beat_odometry_and_lum_closes_the_loop(run):
 def test_history_and_timings_are_recorded(run):
     P, _, _, res = run
     n = len(P)
-    for s, r in res.items():
+    for r in res.values():
         assert r.poses.shape == (n, 6)
         for k in ("icp", "lum", "total"):
             assert r.timings[k].shape == (n,)
@@ -57,7 +57,7 @@ def test_history_and_timings_are_recorded(run):
 
 @pytest.mark.parametrize("method", ["point", "plane"])
 def test_capped_voxel_map_metascan_matches_exact_metascan(run, method):
-    P, O, scans, res = run
+    P, O, scans, _res = run
     exact = slam.run_strategy(scans[:10], O[:10], "metascan-icp", slam.SlamConfig(exact_metascan=True, method=method))
     capped = slam.run_strategy(scans[:10], O[:10], "metascan-icp", slam.SlamConfig(max_per_voxel=20, method=method))
     assert np.linalg.norm(capped.poses[:, :2] - P[:10, :2], axis=1).max() < 0.1
@@ -133,7 +133,7 @@ def test_voxel_map_keeps_the_first_arrivals_batch_by_batch():
             want.append(p)
     got, nrm = m.points_near(np.array([-1.0, -1, -1]), np.array([40.0, 40, 40]), with_normals=True)
     assert len(m) == len(want) == len(got) == sum(len(k) for k in kept_all)
-    order = lambda a: a[np.lexsort(a.T)]  # noqa: E731 - tiles come out in their own order
+    order = lambda a: a[np.lexsort(a.T)]
     np.testing.assert_array_equal(order(got), order(np.array(want)))
     assert np.all(nrm == [0, 0, 1.0])
 

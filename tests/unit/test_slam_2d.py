@@ -1,11 +1,10 @@
 """2D pairwise ICP helpers on synthetic laser lines: yaw-seeded starts, remapped corridors."""
 
 import numpy as np
+import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 from backend.algorithms import geometry as g
 from backend.algorithms import slam
-
-import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 
 def _scans(poses, seed=0):
@@ -36,7 +35,7 @@ def test_yaw_seeds_recover_a_turn_the_odometry_got_wrong():
     plain = slam.run_strategy(scans, _poses6(odo), "pairwise-icp", cfg)
     seeded = slam.run_strategy(scans, _poses6(odo), "pairwise-icp",
                                slam.SlamConfig.for_scan_kind("2d", yaw_seeds=(-30, -20, -10, 10, 20, 30)))
-    err = lambda r: abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))  # noqa: E731
+    err = lambda r: abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
     assert err(plain) > 5.0  # the distance limit cannot pull 25 deg back
     assert err(seeded) < 0.2, err(seeded)
 

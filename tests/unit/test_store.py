@@ -524,8 +524,8 @@ def test_artifact_round_trip_and_listing(store):
     got, meta = store.read_artifact("campus", "mcl", "run-1")
     assert meta == {"config": {"n": 100}, "score": 1.5}
     assert set(got) == set(arrays)
-    for k in arrays:
-        assert got[k].dtype == arrays[k].dtype and got[k].tobytes() == arrays[k].tobytes()
+    for k, want in arrays.items():
+        assert got[k].dtype == want.dtype and got[k].tobytes() == want.tobytes()
     got, _ = store.read_artifact("campus", "mcl", "run-1", keys=["weights"])
     assert list(got) == ["weights"]
     store.write_artifact("campus", "slam", "7", {"poses": np.zeros((6, 6))}, {})
