@@ -226,19 +226,94 @@ def edge_estimate_plane(a: np.ndarray, b: np.ndarray, nrm: np.ndarray, centre: n
     return dbar, At / s2, float(np.sqrt(zz / len(m)))
 
 
-def _moved_by(rel0: np.ndarray, Tj: np.ndarray, Tk: np.ndarray, reach: float) -> float:
+def batch_point_estimates(T: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[np.ndarray],
+                          trees: Sequence[cKDTree], max_dist: float, centre: np.ndarray, min_sigma: float = 1e-3,
+                          pool: ThreadPoolExecutor | None = None):
+    """`correspondences` + `edge_estimate` for many point-pair edges at once.
+
+    The edges are grouped by their tree scan j: one k-d tree query per j over the points of
+    all its partners k (in j's frame), and the per-edge sums that `_point_system` needs
+    (n, Σm, mᵀm, ΣZ, mᵀZ, Σ|Z|²) by one segmented sum over all pairs, so the Python cost per
+    edge is a few array slices instead of a query and a solve each. Returns, per edge in
+    order, (pairs, D̄, information, rmse); D̄ etc. are None where an edge has fewer than 7 pairs.
+    Same numbers as the per-edge path (up to rounding).
+    """
+    E = len(edges)
+    J = np.fromiter((e[0] for e in edges), np.int64, E)
+    order = np.argsort(J, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(J[order])) + 1) if E else []
+    Tinv = np.linalg.inv(T)
+
+    def one(grp):
+        j = int(J[grp[0]])
+        ks = [edges[g][1] for g in grp]
+        Tjk = Tinv[j] @ T[ks]  # (g, 4, 4): k's frame -> j's frame
+        q = np.concatenate([points[k] @ Tjk[i, :3, :3].T + Tjk[i, :3, 3] for i, k in enumerate(ks)])
+        seg = np.repeat(np.asarray(grp), [len(points[k]) for k in ks])
+        d, idx = trees[j].query(q, k=1, distance_upper_bound=max_dist, workers=1)
+        ok = np.isfinite(d)
+        R, t = T[j, :3, :3], T[j, :3, 3]
+        a = trees[j].data[idx[ok]] @ R.T + t
+        b = q[ok] @ R.T + t
+        return seg[ok], a, b
+
+    parts = list(pool.map(one, groups)) if pool is not None else [one(g) for g in groups]
+    if parts:
+        seg = np.concatenate([p[0] for p in parts])
+        a = np.concatenate([p[1] for p in parts])
+        b = np.concatenate([p[2] for p in parts])
+    else:
+        seg, a, b = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3))
+    m = 0.5 * (a + b) - centre
+    Z = b - a
+    F = np.concatenate([np.ones((len(m), 1)), m, (m[:, :, None] * m[:, None, :]).reshape(-1, 9), Z,
+                        (m[:, :, None] * Z[:, None, :]).reshape(-1, 9), np.einsum("ij,ij->i", Z, Z)[:, None]], axis=1)
+    S = np.zeros((E, F.shape[1]))
+    if len(seg):
+        srt = np.argsort(seg, kind="stable")
+        seg_s = seg[srt]
+        starts = np.flatnonzero(np.r_[True, np.diff(seg_s) > 0])
+        S[seg_s[starts]] = np.add.reduceat(F[srt], starts, axis=0)
+    cnt = S[:, 0].astype(np.int64)
+    out = [(int(c), None, None, np.inf) for c in cnt]
+    good = np.flatnonzero(cnt >= 7)
+    if len(good):
+        Sg = S[good]
+        n = Sg[:, 0]
+        sm, mm, sz, mz, zz = Sg[:, 1:4], Sg[:, 4:13].reshape(-1, 3, 3), Sg[:, 13:16], Sg[:, 16:25].reshape(-1, 3, 3), Sg[:, 25]
+        Sk = _skew(sm)
+        A = np.zeros((len(good), 6, 6))
+        A[:, :3, :3] = n[:, None, None] * np.eye(3)
+        A[:, :3, 3:] = -Sk
+        A[:, 3:, :3] = Sk
+        A[:, 3:, 3:] = np.trace(mm, axis1=1, axis2=2)[:, None, None] * np.eye(3) - mm
+        g = np.concatenate([sz, np.stack([mz[:, 1, 2] - mz[:, 2, 1], mz[:, 2, 0] - mz[:, 0, 2],
+                                          mz[:, 0, 1] - mz[:, 1, 0]], axis=1)], axis=1)
+        dbar = np.linalg.solve(A, g[:, :, None])[:, :, 0]
+        # |Z - M D̄|² = Σ|Z|² - 2 D̄·MᵀZ + D̄ᵀ MᵀM D̄
+        ss = np.maximum(zz - 2.0 * np.einsum("ei,ei->e", dbar, g) + np.einsum("ei,eij,ej->e", dbar, A, dbar), 0.0)
+        s2 = np.maximum(ss / np.maximum(3 * n - 6, 1), min_sigma ** 2)
+        info = A / s2[:, None, None]
+        rmse = np.sqrt(zz / n)
+        for i, e in enumerate(good):
+            out[e] = (int(cnt[e]), dbar[i], info[i], float(rmse[i]))
+    return out
+
+
+def _moved_by(rel0: np.ndarray, Tj: np.ndarray, Tk: np.ndarray, reach) -> np.ndarray | float:
     """Largest displacement (bound) in j's frame of a point of k within `reach` of k's origin
-    between the relative pose rel0 and the current inv(Tj) Tk."""
+    between the relative pose rel0 and the current inv(Tj) Tk (single or stacked (e, 4, 4))."""
     D = np.linalg.solve(rel0, np.linalg.solve(Tj, Tk))
-    angle = np.arccos(np.clip(0.5 * (np.trace(D[:3, :3]) - 1.0), -1.0, 1.0))
-    return float(np.linalg.norm(D[:3, 3]) + angle * reach)
+    angle = np.arccos(np.clip(0.5 * (np.trace(D[..., :3, :3], axis1=-2, axis2=-1) - 1.0), -1.0, 1.0))
+    return np.linalg.norm(D[..., :3, 3], axis=-1) + angle * np.asarray(reach)
 
 
 def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[np.ndarray],
           trees: Sequence[cKDTree], max_dist: float = 0.5, max_iter: int = 20, tol: float = 1e-4,
           fixed: int = 0, min_pairs: int = 30, threads: int | None = None,
           keep_edges: set | None = None, min_sigma: float = 1e-3, max_dist_start: float | None = None,
-          normals: Sequence[np.ndarray | None] | None = None, reuse_dist: float = 0.0) -> LumResult:
+          normals: Sequence[np.ndarray | None] | None = None, reuse_dist: float = 0.0,
+          min_overlap: float = 0.0) -> LumResult:
     """Relax the poses (n, 4, 4) over the graph `edges` (pairs (j, k), j != k).
 
     `points[k]` are scan k's (reduced) points in its own frame, `trees[j]` a cKDTree
@@ -259,6 +334,13 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
     (The centre moves between iterations too; its effect on a carried D̄ is the product of
     two small motions and is left out.) Convergence is declared only after an iteration
     that searched every edge. 0: every edge is searched every iteration.
+
+    `min_overlap` > 0: an edge that is not in `keep_edges` also needs at least this fraction
+    of scan k's points paired (at the iteration's pairing distance), else it is dropped for
+    that iteration: a loop edge between two poorly aligned scans pairs a few points by chance
+    (scans of one place seen from another heading, or a loop closed at the wrong place), and
+    its information, s^2 (M^T M)^-1 from those few pairs, would pin the wrong alignment as
+    firmly as a good match.
     """
     T = np.array(poses, dtype=np.float64)
     n = len(T)
@@ -269,6 +351,7 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
     # per edge: (estimate, relative pose inv(T_j) T_k at its search), for reuse_dist
     carried: dict = {}
     verify = False  # a change below tol with carried edges: search every edge once more before stopping
+    need = [min_overlap * len(p) for p in points]
     reach = [float(np.sqrt((p * p).sum(axis=1).max())) if len(p) else 0.0 for p in points] if reuse_dist > 0 else []
     with ThreadPoolExecutor(max_workers=threads) as pool:
         for it in range(1, max_iter + 1):
@@ -284,7 +367,7 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
                 nj = None if normals is None else normals[j]
                 c = correspondences(T[j], T[k], trees[j], points[k], dl, nj)
                 a, b = c[0], c[1]
-                if len(a) < min_pairs:
+                if len(a) < (min_pairs if e in keep_edges else max(min_pairs, need[k])):
                     return None if e not in keep_edges else EdgeEstimate(j, k, np.zeros(6), np.eye(6) * 1e-2, len(a), np.inf)
                 if nj is None:
                     dbar, info, rmse = edge_estimate(a, b, centre, min_sigma)
@@ -294,14 +377,24 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
 
             search, reused = list(edges), {}
             if reuse_dist > 0 and dl <= max_dist and carried and not verify:
-                search = []
-                for e in edges:
-                    c = carried.get(e)
-                    if c is not None and _moved_by(c[1], T[e[0]], T[e[1]], reach[e[1]]) < reuse_dist:
-                        reused[e] = c[0]
+                cand = [e for e in edges if e in carried]
+                if cand:
+                    jj, kk = np.array(cand).T
+                    moved = _moved_by(np.stack([carried[e][1] for e in cand]), T[jj], T[kk], np.asarray(reach)[kk])
+                    reused = {e: carried[e][0] for e, mv in zip(cand, moved) if mv < reuse_dist}
+                search = [e for e in edges if e not in reused]
+            if normals is None:  # point pairs: all edges in one batch (grouped by tree, in parallel)
+                fresh = {}
+                for e, (npairs, dbar, info, rmse) in zip(search, batch_point_estimates(
+                        T, search, points, trees, dl, centre, min_sigma, pool)):
+                    if dbar is not None and npairs >= (min_pairs if e in keep_edges else max(min_pairs, need[e[1]])):
+                        fresh[e] = EdgeEstimate(e[0], e[1], dbar, info, npairs, rmse)
+                    elif e in keep_edges:
+                        fresh[e] = EdgeEstimate(e[0], e[1], np.zeros(6), np.eye(6) * 1e-2, npairs, np.inf)
                     else:
-                        search.append(e)
-            fresh = dict(zip(search, pool.map(one, search)))
+                        fresh[e] = None
+            else:
+                fresh = dict(zip(search, pool.map(one, search)))
             ests = [reused[e] if e in reused else fresh[e] for e in edges]
             res.edges_reused += len(reused)
             if reuse_dist > 0 and dl <= max_dist:

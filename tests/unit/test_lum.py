@@ -132,3 +132,49 @@ def test_solve_graph_prior_and_apply_delta_batch():
     p = T[0][:3, 3]
     np.testing.assert_allclose(moved[0][:3, 3], R @ (p - c) + c + D[:3], atol=1e-12)
     np.testing.assert_allclose(moved[0][:3, :3], R @ T[0][:3, :3], atol=1e-12)
+
+
+def test_batched_point_edges_match_the_per_edge_path(loop):
+    """batch_point_estimates (grouped tree queries, segmented sums) gives the same pairs,
+    D̄, information and rmse as correspondences + edge_estimate edge by edge."""
+    P, scans = loop
+    T = g.pose_to_matrix(P)
+    for i in range(1, len(T)):
+        T[i] = T[i] @ g.pose_to_matrix([0.02 * i, 0.01 * i, 0.005 * i, 0.0, 0.0, 0.003 * i])
+    pts = [voxel_reduce(s, 0.3) for s in scans]
+    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    n = len(T)
+    far = T[0].copy()
+    far[:3, 3] += 1000.0  # a node without overlap: no pairs
+    T, pts, trees = np.concatenate([T, far[None]]), pts + [pts[0]], trees + [trees[0]]
+    edges = [(i, i + 1) for i in range(n - 1)] + [(i + 1, i) for i in range(3)] + [(0, n - 1), (2, n - 3), (0, n)]
+    c = T[:, :3, 3].mean(axis=0)
+    out = lum.batch_point_estimates(T, edges, pts, trees, 1.0, c)
+    assert out[-1][:2] == (0, None) and all(o[1] is not None for o in out[:-1])
+    for (j, k), (npairs, dbar, info, rmse) in zip(edges, out):
+        a, b = lum.correspondences(T[j], T[k], trees[j], pts[k], 1.0)
+        assert npairs == len(a)
+        if dbar is None:
+            continue
+        d0, i0, r0 = lum.edge_estimate(a, b, c)
+        np.testing.assert_allclose(dbar, d0, atol=1e-12)
+        np.testing.assert_allclose(info, i0, rtol=1e-9, atol=1e-9 * np.abs(i0).max())
+        assert abs(rmse - r0) < 1e-12
+
+
+@pytest.mark.parametrize("batched", [True, False])
+def test_min_overlap_drops_a_loop_edge_with_few_pairs(loop, batched):
+    """A loop edge whose scan k pairs only a small fraction of its points is dropped with
+    min_overlap; sequential (keep) edges are not, whatever their overlap."""
+    P, scans = loop
+    T = g.pose_to_matrix(P[:3])
+    pts = [voxel_reduce(s, 0.3) for s in scans[:3]]
+    far = pts[2].copy()
+    far[len(far) // 10:] += 500.0  # 10 % of scan 2's points are where they belong
+    pts[2] = far
+    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans[:3]]
+    nrm = None if batched else [np.tile([0.0, 0.0, 1.0], (t.n, 1)) for t in trees]
+    edges = [(0, 1), (1, 2), (0, 2)]
+    kw = dict(max_dist=1.0, max_iter=2, threads=1, keep_edges={(0, 1), (1, 2)}, min_pairs=5, normals=nrm)
+    assert lum.relax(T, edges, pts, trees, **kw).edges_dropped == 0
+    assert lum.relax(T, edges, pts, trees, min_overlap=0.3, **kw).edges_dropped == 1
