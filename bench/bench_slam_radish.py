@@ -79,7 +79,7 @@ def attach_skipped(poses_sel: np.ndarray, sel: np.ndarray, odo: np.ndarray) -> n
     return g.matrix_to_pose(out)
 
 
-def run(log: str, strategies, n_scans=None, min_move=0.1, min_turn=np.radians(5.0), order="time",
+def run(log: str, strategies, n_scans=None, sel_move=0.1, sel_turn=np.radians(5.0), order="time",
         odometry="stream", **overrides):
     """order: process the scans in timestamp ("time") or log-file ("file") order; odometry: the
     ODOM stream interpolated at the scan stamps ("stream") or the FLASER records' own ("embedded").
@@ -92,9 +92,9 @@ def run(log: str, strategies, n_scans=None, min_move=0.1, min_turn=np.radians(5.
     init_all = odo_ds[seq]
     back = np.argsort(seq, kind="stable")  # processing positions in time order
     t_all = ds.scan_timestamps[seq][back]
-    sel = select_scans(init_all, min_move, min_turn) if min_move > 0 else np.arange(n)
-    print(f"{log}: {len(sel)} of {n} scans (odometry moved >= {min_move} m or turned >= "
-          f"{np.degrees(min_turn):.0f} deg)", file=sys.stderr, flush=True)
+    sel = select_scans(init_all, sel_move, sel_turn) if sel_move > 0 else np.arange(n)
+    print(f"{log}: {len(sel)} of {n} scans (odometry moved >= {sel_move} m or turned >= "
+          f"{np.degrees(sel_turn):.0f} deg)", file=sys.stderr, flush=True)
     scans = [np.asarray(ds.scans[i], dtype=np.float64) for i in seq[sel]]
     init = init_all[sel]
     rows = []

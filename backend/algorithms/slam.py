@@ -55,6 +55,7 @@ class SlamConfig:
     csm_win_yaw: float = 30.0  # +- deg
     csm_res: float = 0.05  # likelihood grid cell, m
     csm_sigma: float = 0.1  # likelihood smoothing, m
+    csm_min_gain: float = 0.0  # use the matcher's pose only if its score beats the prediction's by this much
     # metascan model
     exact_metascan: bool = False
     map_voxel: float = 0.1  # cell of the capped voxel hash map, m
@@ -162,6 +163,8 @@ def _correlative_start(src: np.ndarray, grid, init: np.ndarray, cfg: SlamConfig,
     scans 0.1 s apart in fast turns, beyond any fixed window around the prediction.
     """
     r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.csm_win_yaw, also=prev)
+    if r.score < r.prior_score + cfg.csm_min_gain:
+        return init
     out = init @ geometry.pose_to_matrix([0, 0, 0, 0, 0, r.yaw - np.arctan2(init[1, 0], init[0, 0])])
     out[0, 3], out[1, 3] = r.x, r.y
     return out

@@ -86,3 +86,17 @@ def test_match_window_stretched_to_cover_a_second_pose():
     assert abs(np.degrees(alone.yaw) - 8.0) > 10.0
     assert abs(np.degrees(both.yaw) - 8.0) < 0.5, both
     assert both.score > alone.score
+
+
+def test_min_gain_keeps_the_prediction_unless_the_matcher_fits_clearly_better():
+    truth = np.array([[26.0, 26.0, 0.0], [26.0, 26.0, np.radians(40.0)]])
+    odo = truth.copy()
+    odo[1, 2] -= np.radians(25.0)
+    scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
+    init = np.zeros((2, 6))
+    init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
+    run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw))  # noqa: E731
+    plain = run()
+    np.testing.assert_allclose(run(correlative=True, csm_min_gain=1.0).poses, plain.poses, atol=1e-12)
+    gated = run(correlative=True, csm_min_gain=0.05)  # 25 deg off: far more than 0.05 better
+    assert abs(np.degrees(g.wrap_angle(gated.poses[1, 5] - truth[1, 2]))) < 0.2
