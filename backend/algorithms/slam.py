@@ -56,6 +56,7 @@ class SlamConfig:
     csm_res: float = 0.05  # likelihood grid cell, m
     csm_sigma: float = 0.1  # likelihood smoothing, m
     csm_min_gain: float = 0.0  # use the matcher's pose only if its score beats the prediction's by this much
+    csm_cover_prev: bool = True  # stretch the window over the previous scan's pose (no motion) too
     # metascan model
     exact_metascan: bool = False
     map_voxel: float = 0.1  # cell of the capped voxel hash map, m
@@ -78,6 +79,7 @@ class SlamConfig:
     lum_min_pairs: int = 30
     lum_method: str = "auto"  # LUM edges: "point" (Borrmann et al.), "plane", or "auto" = ICP's method
     lum_reuse_dist: float = 0.002  # LUM keeps an edge's pairs while its scans' relative motion moves no point more, m (0 = search all)
+    lum_min_overlap: float = 0.0  # a loop edge needs this fraction of its scan's LUM points paired, else dropped (0 = off)
     min_pairs: int = 20  # below this ICP is not trusted: keep the odometry prediction
     min_move: float = 0.0  # a scan becomes a graph node after this much motion (m) ...
     min_turn: float = 0.0  # ... or turn (rad) from the last node; 0/0 = every scan (paper)
@@ -311,7 +313,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         else:
             rel0 = np.linalg.solve(T[kf], pred)
             if model_grids[-1] is not None:
-                rel0 = _correlative_start(src, model_grids[-1], rel0, cfg, np.linalg.solve(T[kf], T[i - 1]))
+                prev = np.linalg.solve(T[kf], T[i - 1]) if cfg.csm_cover_prev else None
+                rel0 = _correlative_start(src, model_grids[-1], rel0, cfg, prev)
             res, _ = _register(src, model_trees[-1], rel0, cfg, model_normals[-1], odo_turn)
             Ti = T[kf] @ res.transform if res is not None else pred
         T[i] = Ti
@@ -381,7 +384,8 @@ def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, h
     r = lum.relax(Tn, edges, lum_pts, model_trees, max_dist=cfg.lum_max_dist, max_iter=cfg.lum_max_iter,
                   tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges,
                   max_dist_start=cfg.lum_max_dist_start,
-                  normals=model_normals if _lum_method(cfg) == "plane" else None, reuse_dist=cfg.lum_reuse_dist)
+                  normals=model_normals if _lum_method(cfg) == "plane" else None, reuse_dist=cfg.lum_reuse_dist,
+                  min_overlap=cfg.lum_min_overlap)
     relaxations.append({"step": int(step), "nodes": len(Tn), "edges": len(edges), "edges_used": r.edges_used,
                         "iterations": r.iterations, "converged": r.converged, "changes": r.changes,
                         "seconds": time.perf_counter() - t0, "solve_seconds": r.solve_seconds,
