@@ -100,3 +100,21 @@ def test_min_gain_keeps_the_prediction_unless_the_matcher_fits_clearly_better():
     np.testing.assert_allclose(run(correlative=True, csm_min_gain=1.0).poses, plain.poses, atol=1e-12)
     gated = run(correlative=True, csm_min_gain=0.05)  # 25 deg off: far more than 0.05 better
     assert abs(np.degrees(g.wrap_angle(gated.poses[1, 5] - truth[1, 2]))) < 0.2
+
+
+def test_cover_prev_stretches_the_slam_window_over_the_previous_pose():
+    # The odometry claims 45 deg more turn than the robot made (8 deg): only the window that
+    # also covers "no motion" reaches the truth.
+    truth = np.array([[26.0, 26.0, 0.0], [26.0, 26.0, np.radians(8.0)]])
+    odo = truth.copy()
+    odo[1, 2] += np.radians(45.0)
+    scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
+    init = np.zeros((2, 6))
+    init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
+    err = {}
+    for cover in (False, True):
+        cfg = slam.SlamConfig.for_scan_kind("2d", correlative=True, csm_cover_prev=cover)
+        r = slam.run_strategy(scans, init, "pairwise-icp", cfg)
+        err[cover] = abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
+    assert err[False] > 5.0, err
+    assert err[True] < 0.2, err
