@@ -6,6 +6,15 @@ scale (about 1.24 km, 5 loops, 924 scans at 1.2 s) and its two phenomena:
   from every mapped building, so a virtual 2D scan sees too few mapped walls there;
 - the last loop (after scan 700) returns over a hill (an elevation change of 4 m), so
   6D SLAM accumulates elevation error before the loop closes.
+
+In the truth the route comes back within 5 m (2D) of an earlier scan at scans ~95-101,
+355-398, 418-442 (the loops the paper closes at ~100 and 300-400), 658-666 (600-700:
+the north loop's return passes the corner where scans ~293-297 turned) and 898-924 (the
+last loop: after the hill the route drives the street of scans ~679-704 again, westbound
+on the other lane, 3 m from the eastbound pass). The world (buildings, street clutter)
+is placed along CAMPUS_STREETS, the street network; the route CAMPUS_WAYPOINTS drives on
+it and equals it up to scan ~569, so the world and the first ~568 scans are those of the
+earlier route (which ran out of scans 8 m before its last loop closed).
 """
 
 from __future__ import annotations
@@ -25,17 +34,34 @@ CAMPUS_SCANS = 924
 MINI_SCANS = 120
 LANDMARK_POOR = (198, 241)  # 1-based inclusive: the park corridor (the paper's invalid range)
 
-# Street centre lines the robot follows (map frame, metres): loop 1 around the first block,
-# the street to the park, the park corridor, back round the blocks (loops 2-4), and the
-# last loop in the east whose return leg crosses the hill.
+# Street centre lines (map frame, metres) along which the world is built: loop 1 around the
+# first block, the street to the park, the park corridor, back round the blocks (loops 2-4),
+# and the east: the street y = -35, the blocks between x = 235 and 300, and the street
+# x = 235 across the hill. Buildings and street clutter are placed along these (this list
+# is the route of the first simulator: changing it moves every building).
+CAMPUS_STREETS = [
+    (0, 0), (40, 0), (40, 28), (0, 28), (0, 0),
+    (0, -35), (92, -35),
+    (98, -48), (112, -66), (132, -76), (150, -78),
+    (178, -78), (178, -35), (100, -35),
+    (40, -35), (40, 0),
+    (40, 28), (40, 80), (178, 80), (178, -35),
+    (235, -35), (300, -35), (300, 60), (235, 60), (235, -60),
+]
+# The route the robot drives, on those streets (lanes 1-2 m off the centre lines, which the
+# clutter keeps clear by >= 2.4 m), and one footpath (y = 36 between x = 300 and 240,
+# between two buildings, 2.3 m from their walls) as a shortcut onto the hill.
 CAMPUS_WAYPOINTS = [
     (0, 0), (40, 0), (40, 28), (0, 28), (0, 0),            # loop 1 (closes near scan 100)
     (0, -35), (92, -35),                                    # street to the park
     (98, -48), (112, -66), (132, -76), (150, -78),           # park corridor (scans ~190-245)
     (178, -78), (178, -35), (100, -35),                     # loop 2 closes at the corridor entrance
     (40, -35), (40, 0),                                     # back to loop 1's corner
-    (40, 28), (40, 80), (178, 80), (178, -35),              # loop 3/4 over the north blocks
-    (235, -35), (300, -35), (300, 60), (235, 60), (235, -60),  # last loop: return over the hill
+    (40, 28), (40, 80), (178, 80),                          # loop 3/4 over the north blocks ...
+    (178, -42), (186, -36),                                 # ... closing at the corner of scans ~295 (~660)
+    (235, -36), (300, -36),                                 # east on the right lane of y = -35 (scans ~665-750)
+    (300, 36), (240, 36), (235, 25),                        # north, west by the footpath, up the hill
+    (235, -33), (170, -33),                                 # down the hill, west on the other lane: the last loop
 ]
 # campus-mini: the same world, 120 scans: along the street into the park corridor, out
 # across the park by a side path, and back along the street (one loop, a short open stretch).
@@ -46,15 +72,20 @@ CORRIDOR_CLEAR = 22.0  # m: no building this close to the park corridor (its hed
 
 @dataclass
 class CampusLayout:
-    path: SmoothPath
+    path: SmoothPath  # the route
     scan_times: np.ndarray
     buildings: list[Building]
     terrain: Terrain
-    corridor: tuple[float, float]  # arc-length interval of the park corridor
+    corridor: tuple[float, float]  # arc-length interval of the park corridor (on the route and on streets)
+    streets: SmoothPath | None = None  # the street network the world is built along
 
 
 def campus_path() -> SmoothPath:
     return SmoothPath.through(CAMPUS_WAYPOINTS, corner_radius=5.0, speed=1.15, turn_slowdown=1.0)
+
+
+def streets_path() -> SmoothPath:
+    return SmoothPath.through(CAMPUS_STREETS, corner_radius=5.0, speed=1.15, turn_slowdown=1.0)
 
 
 def mini_path() -> SmoothPath:
@@ -69,15 +100,17 @@ def campus_terrain() -> Terrain:
 
 def campus_layout(seed: int = 0) -> CampusLayout:
     rng = np.random.default_rng([seed, 1001])
-    path = campus_path()
+    path, streets = campus_path(), streets_path()
     scan_times = np.arange(CAMPUS_SCANS) * SCAN_PERIOD
-    s = path.s_at(scan_times)
+    # The route equals the streets' first part (through the corridor), so the corridor's
+    # arc-length interval is the same on both.
+    s = streets.s_at(scan_times)
     # Corridor: from a few scans before the landmark-poor range (sight lines back to the
     # street need some metres to close) to a few scans after it.
     a, b = LANDMARK_POOR
     corridor = (float(s[a - 1] - 7.0), float(s[b - 1] - 6.0))
-    buildings = _place_buildings(path, corridor, rng, also=[mini_path()])
-    return CampusLayout(path, scan_times, buildings, campus_terrain(), corridor)
+    buildings = _place_buildings(streets, corridor, rng, also=[mini_path()])
+    return CampusLayout(path, scan_times, buildings, campus_terrain(), corridor, streets)
 
 
 def _rect_with_risalits(cx, cy, w, d, yaw, rng) -> np.ndarray:
@@ -347,7 +380,7 @@ def campus_world(seed: int = WORLD_SEED, survey_noise: float = 0.04) -> tuple[Wo
     0 gives the exact outlines. The map is drawn last, so the scans do not depend on it."""
     layout = campus_layout(seed)
     rng = np.random.default_rng([seed, 1002])
-    clutter = street_clutter([layout.path, mini_path()], layout.buildings, layout.terrain, rng, corridor=layout.corridor)
+    clutter = street_clutter([layout.streets, mini_path()], layout.buildings, layout.terrain, rng, corridor=layout.corridor)
     world = build_world(layout.buildings, layout.terrain, np.random.default_rng([seed, 1003]), clutter=clutter,
                         survey_noise=survey_noise)
     return world, layout

@@ -81,6 +81,60 @@ def test_campus_path_has_the_papers_shape():
     assert z[700:].max() - z[700:].min() > 3.5 and z[:650].max() - z[:650].min() < 2.5
 
 
+def _truth_loops(xy, gap=20, dist=5.0):
+    """(scan, earlier scan, 2D distance) for every scan within dist of a scan >= gap before it (1-based)."""
+    out = []
+    for i in range(gap + 1, len(xy)):
+        d = np.hypot(*(xy[: i - gap] - xy[i]).T)
+        j = int(d.argmin())
+        if d[j] < dist:
+            out.append((i + 1, j + 1, float(d[j])))
+    return out
+
+
+def test_campus_route_closes_the_papers_loops():
+    # The paper: LUM closes loops at ~100, 300-400 and 600-700; the last loop (after 700)
+    # comes back after an elevation change. In the truth: where the route passes within 5 m
+    # (2D) of an earlier scan.
+    p, terrain = campus.campus_path(), campus.campus_terrain()
+    t = np.arange(campus.CAMPUS_SCANS) * campus.SCAN_PERIOD
+    P = p.poses_at(t, terrain)
+    loops = _truth_loops(P[:, :2])
+    scans = np.array([i for i, _, _ in loops])
+    assert ((90 <= scans) & (scans <= 105)).any() and ((300 <= scans) & (scans <= 400)).any()
+    loop4 = [(i, j, d) for i, j, d in loops if 600 <= i <= 700]
+    assert loop4 and min(d for _, _, d in loop4) < 2.0  # the north loop's return passes the old corner
+    last = [(i, j, d) for i, j, d in loops if i > 700]
+    assert len(last) >= 20 and all(j > 650 for _, j, _ in last)  # the street of scans ~680-705, driven again
+    # ... on the other lane: a few metres apart in the plane, at the same height (the same ground) ...
+    assert all(2.5 < d < 4.5 for _, _, d in last[5:])
+    i0, j0 = last[0][0], last[0][1]
+    # ... after climbing the hill and coming down again in between.
+    z = P[:, 2]
+    assert z[j0:i0].max() - z[j0 - 1] > 3.0 and abs(z[i0 - 1] - z[j0 - 1]) < 1.0
+    assert set(scans) <= set(range(94, 103)) | set(range(350, 445)) | set(range(655, 670)) | set(range(895, 925))
+
+
+def test_campus_world_is_built_along_the_streets_and_the_route_keeps_clear_of_it():
+    from scipy.spatial import cKDTree
+
+    world, layout = campus.campus_world()
+    route, streets = layout.path, layout.streets
+    t = np.arange(campus.CAMPUS_SCANS) * campus.SCAN_PERIOD
+    # The route is the street network's first part up to scan ~567 (the world and the scans up
+    # to there are the first simulator's), then leaves it only by a footpath.
+    same = np.all(route.poses_at(t, layout.terrain) == streets.poses_at(t, layout.terrain), axis=1)
+    assert same[:560].all() and not same.all()
+    xy = route.xy[::4]
+    walls = np.concatenate([np.linspace(b.outline, np.roll(b.outline, -1, axis=0), 20).reshape(-1, 2)
+                            for b in world.buildings if b.outline is not None])
+    assert cKDTree(walls).query(xy)[0].min() > 2.0
+    v, _ = world.other.arrays()
+    above = v[:, 2] - layout.terrain.height(v[:, 0], v[:, 1])
+    clutter = v[(above > 0.1) & (above < 2.5), :2]  # trunks, cars, hedges, posts at the robot's height
+    assert cKDTree(clutter).query(xy)[0].min() > 1.0
+
+
 def test_raw_scan_reproduces_the_dataset_scan(mini3):
     from backend.hardware.scandrive import raw_to_points
     from backend.hardware.simulate import raw_scan
