@@ -79,7 +79,10 @@ def attach_skipped(poses_sel: np.ndarray, sel: np.ndarray, odo: np.ndarray) -> n
     return g.matrix_to_pose(out)
 
 
-def run(log: str, strategies, n_scans=None, sel_move=0.1, sel_turn=np.radians(5.0), order="time",
+SEL_TURN = np.radians(5.0)
+
+
+def run(log: str, strategies, n_scans=None, sel_move=0.1, sel_turn=SEL_TURN, order="time",
         odometry="stream", **overrides):
     """order: process the scans in timestamp ("time") or log-file ("file") order; odometry: the
     ODOM stream interpolated at the scan stamps ("stream") or the FLASER records' own ("embedded").
@@ -124,12 +127,12 @@ def main(argv=None):
     ap.add_argument("--set", nargs="*", default=[], help="config overrides key=value (python literal)")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
-    overrides = {k: eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}  # noqa: S307 - bench-only CLI
+    overrides = {k: eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     out = {}
     print("| log | method | n relations | trans. mean [m] | trans. std | rot. mean [deg] | seconds | published |")
     print("|---|---|---|---|---|---|---|---|")
     for log in a.logs:
-        ds, rows = run(log, a.strategies, a.scans, a.min_move, np.radians(a.min_turn_deg), a.order, a.odometry,
+        _ds, rows = run(log, a.strategies, a.scans, a.min_move, np.radians(a.min_turn_deg), a.order, a.odometry,
                        **overrides)
         pub = ", ".join(f"{k} {v:.3f}" for k, v in PUBLISHED[log].items())
         for name, e, dt, res in rows:

@@ -14,8 +14,8 @@ Point-to-plane ICP (Chen & Medioni) is an option: the target needs normals then.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree

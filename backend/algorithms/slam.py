@@ -21,8 +21,8 @@ timings are recorded, like 3DTK's .frames files.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -85,7 +85,7 @@ class SlamConfig:
     min_turn: float = 0.0  # ... or turn (rad) from the last node; 0/0 = every scan (paper)
 
     @classmethod
-    def for_scan_kind(cls, kind: str, **kw) -> "SlamConfig":
+    def for_scan_kind(cls, kind: str, **kw) -> SlamConfig:
         """Defaults for 3D scans or 2D laser lines (z = 0, 180 beams, cm accuracy), as benchmarked."""
         if kind == "2d":
             base = dict(voxel=0.05, model_voxel=0.0, stages=((0.3, 50), (0.1, 50)), map_voxel=0.05,

@@ -10,17 +10,16 @@ re-sorted every touched tile: 0.15 s per scan after 100 campus scans).
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
-
 from scipy.spatial import cKDTree
 
 from .icp import build_tree, voxel_keys
 
 
 class _Tile:
-    __slots__ = ("pts", "nrm", "n")
+    __slots__ = ("n", "nrm", "pts")
 
     def __init__(self, with_normals: bool):
         self.pts = np.empty((0, 3))

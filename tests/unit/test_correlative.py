@@ -2,12 +2,11 @@
 
 import numpy as np
 import pytest
+import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 from backend.algorithms import correlative as C
 from backend.algorithms import geometry as g
 from backend.algorithms import slam
-
-import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 
 def _scan(pose, seed=0, noise=0.01):
@@ -95,7 +94,7 @@ def test_min_gain_keeps_the_prediction_unless_the_matcher_fits_clearly_better():
     scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
     init = np.zeros((2, 6))
     init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
-    run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw))  # noqa: E731
+    run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw))
     plain = run()
     np.testing.assert_allclose(run(correlative=True, csm_min_gain=1.0).poses, plain.poses, atol=1e-12)
     gated = run(correlative=True, csm_min_gain=0.05)  # 25 deg off: far more than 0.05 better

@@ -50,7 +50,6 @@ def loop():
 def test_relax_closes_a_perturbed_loop(loop):
     P, scans = loop
     T_true = g.pose_to_matrix(P)
-    rng = np.random.default_rng(5)
     # A drift that grows along the loop, as registration errors sum up.
     T = T_true.copy()
     for i in range(1, len(T)):
