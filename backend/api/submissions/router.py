@@ -49,14 +49,10 @@ async def submit(name: str, request: Request, user: Submitter, db: Db,
                                    request.app.state.config.submission_quota,
                                    db_url=settings.effective_database_url, data_dir=_data_dir(settings))
 
-    def work():
-        ds = get_dataset(db, name)
-        sub = service.submit(db, request.app.state.store, request.app.state.executor, user, ds, method, filename,
-                             bytes(data), format, request.app.state.config.submission_quota,
-                             db_url=settings.effective_database_url, data_dir=_data_dir(settings))
-        return service.to_out(db, sub)
-
-    return await run_in_threadpool(work)
+    return await run_in_threadpool(service.submit_out, db, request.app.state.store, request.app.state.executor, user,
+                                   name, method, filename, bytes(data), format,
+                                   request.app.state.config.submission_quota,
+                                   db_url=settings.effective_database_url, data_dir=_data_dir(settings))
 
 
 def _data_dir(settings) -> str:

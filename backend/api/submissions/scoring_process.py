@@ -55,16 +55,13 @@ class _JobsForParent:
 def _submit(user_id: int, dataset: str, method: str, file_name: str, data: bytes, fmt: str | None,
             default_quota: int, db_url: str, data_dir: str) -> tuple[dict, list[int]]:
     from ...db.models import User
-    from ..datasets.service import get_dataset
     from . import service
 
     jobs = _JobsForParent()
     with _child["sessions"]() as db:
-        user = db.get(User, user_id)
-        ds = get_dataset(db, dataset)
-        sub = service.submit(db, _child["store"], jobs, user, ds, method, file_name, data, fmt, default_quota,
-                             db_url=db_url, data_dir=data_dir)
-        return service.to_out(db, sub), jobs.job_ids
+        out = service.submit_out(db, _child["store"], jobs, db.get(User, user_id), dataset, method, file_name, data,
+                                 fmt, default_quota, db_url=db_url, data_dir=data_dir)
+        return out, jobs.job_ids
 
 
 class ScoringProcess:

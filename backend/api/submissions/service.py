@@ -93,6 +93,16 @@ def submit(db: Session, store, executor, user: User, ds: DatasetRow, method: str
     return sub
 
 
+def submit_out(db: Session, store, executor, user: User, dataset: str, method: str, file_name: str, data: bytes,
+               fmt: str | None, default_quota: int, db_url: str | None = None, data_dir: str | None = None) -> dict:
+    """`submit` to the dataset named `dataset`, answered as the API shows a submission."""
+    from ..datasets.service import get_dataset
+
+    sub = submit(db, store, executor, user, get_dataset(db, dataset), method, file_name, data, fmt, default_quota,
+                 db_url=db_url, data_dir=data_dir)
+    return to_out(db, sub)
+
+
 def latest_score(db: Session, sub: Submission) -> Score | None:
     return db.scalar(sa.select(Score).where(Score.submission_id == sub.id).order_by(Score.id.desc()).limit(1))
 
