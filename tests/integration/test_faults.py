@@ -200,8 +200,13 @@ def test_server_killed_mid_job_recovers_it_on_restart(tmp_path, fast_password_ha
                        and j["progress"] > 0 and j, timeout=60, what="the job to run")
         half_written = data / "datasets" / ".tmp-lost-0123456789ab"  # as a write killed with the server leaves
         half_written.mkdir(parents=True)
+        import psutil
+
+        descendants = psutil.Process(proc.pid).children(recursive=True)  # the cluster, the scoring process
         proc.send_signal(signal.SIGKILL)
         proc.wait(30)
+        _gone, alive = psutil.wait_procs(descendants, timeout=30)
+        assert not alive, [p.cmdline() for p in alive]  # nothing of the killed server is left running
         pid = _worker_pid(run["worker"])
         wait_for(lambda: not _alive(pid), timeout=30, what="the killed server's worker to exit")
         eng = create_engine(url)

@@ -15,7 +15,9 @@ from __future__ import annotations
 import asyncio
 import logging
 import multiprocessing
+import os
 import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -31,8 +33,17 @@ def _init(db_url: str, datasets_dir: str) -> None:
     from ...store import Store
     from .service import warm_up
 
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True, name="parent-watch").start()
     warm_up()
     _child.update(sessions=session_factory(get_engine(db_url)), store=Store(datasets_dir))
+
+
+def _exit_with_parent(parent: int) -> None:
+    # A server killed with -9 cannot stop its pool: without this the child (and its database
+    # connection) would outlive it, idle on a queue nobody writes to.
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(0)
 
 
 def _ready() -> bool:
