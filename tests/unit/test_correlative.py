@@ -56,14 +56,21 @@ def test_match_keeps_the_prior_along_a_corridor():
     assert abs(np.degrees(r.yaw)) < 0.3
 
 
-def test_pairwise_icp_with_correlative_start_recovers_a_turn_the_odometry_got_wrong():
-    # A robot turning in place; the odometry reports 25 deg too little: ICP alone stays off.
+def _turn_in_place():
+    """A robot turning 40 deg in place whose odometry reports 25 deg too little: the truth, the
+    two scans (z = 0) and the 6-DoF start poses from the odometry."""
     truth = np.array([[26.0, 26.0, 0.0], [26.0, 26.0, np.radians(40.0)]])
     odo = truth.copy()
     odo[1, 2] -= np.radians(25.0)
     scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
     init = np.zeros((2, 6))
     init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
+    return truth, scans, init
+
+
+def test_pairwise_icp_with_correlative_start_recovers_a_turn_the_odometry_got_wrong():
+    # ICP alone stays off by the odometry's error.
+    truth, scans, init = _turn_in_place()
     err = {}
     for on in (False, True):
         cfg = slam.SlamConfig.for_scan_kind("2d", correlative=on)
@@ -88,12 +95,7 @@ def test_match_window_stretched_to_cover_a_second_pose():
 
 
 def test_min_gain_keeps_the_prediction_unless_the_matcher_fits_clearly_better():
-    truth = np.array([[26.0, 26.0, 0.0], [26.0, 26.0, np.radians(40.0)]])
-    odo = truth.copy()
-    odo[1, 2] -= np.radians(25.0)
-    scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
-    init = np.zeros((2, 6))
-    init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
+    truth, scans, init = _turn_in_place()
     run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw))
     plain = run()
     np.testing.assert_allclose(run(correlative=True, csm_min_gain=1.0).poses, plain.poses, atol=1e-12)
