@@ -82,8 +82,8 @@ def attach_skipped(poses_sel: np.ndarray, sel: np.ndarray, odo: np.ndarray) -> n
 SEL_TURN = np.radians(5.0)
 
 
-def run(log: str, strategies, n_scans=None, sel_move=0.1, sel_turn=SEL_TURN, order="time",
-        odometry="stream", **overrides):
+def run(log: str, strategies, n_scans=None, sel_move=0.1, sel_turn=SEL_TURN, order="file",
+        odometry="embedded", **overrides):
     """order: process the scans in timestamp ("time") or log-file ("file") order; odometry: the
     ODOM stream interpolated at the scan stamps ("stream") or the FLASER records' own ("embedded").
     Poses are scored at the scans' timestamps either way."""
@@ -120,10 +120,12 @@ def main(argv=None):
     ap.add_argument("--scans", type=int, default=None)
     ap.add_argument("--min-move", type=float, default=0.1, help="scan selection by odometry motion, m (0 = all scans)")
     ap.add_argument("--min-turn-deg", type=float, default=5.0)
-    ap.add_argument("--order", choices=("time", "file"), default="time",
-                    help="process scans in timestamp or log-file order (Intel: 631 records out of order)")
-    ap.add_argument("--odometry", choices=("stream", "embedded"), default="stream",
-                    help="ODOM stream at the scan stamps, or the FLASER records' own odometry")
+    # File order with the records' own odometry is the physical order (Intel: 631 records are
+    # stamped before their predecessor; in stamp order pairwise ICP is 4x worse, benchmarks-slam.md).
+    ap.add_argument("--order", choices=("time", "file"), default="file",
+                    help="process scans in log-file (default) or timestamp order (Intel: 631 records out of order)")
+    ap.add_argument("--odometry", choices=("stream", "embedded"), default="embedded",
+                    help="the FLASER records' own odometry (default), or the ODOM stream at the scan stamps")
     ap.add_argument("--set", nargs="*", default=[], help="config overrides key=value (python literal)")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
     a = ap.parse_args(argv)
