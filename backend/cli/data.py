@@ -145,6 +145,12 @@ def register(app: typer.Typer) -> None:
                 update(0, None)
                 store.write_dataset(ds, overwrite=overwrite)
             info = store.describe(name)
+        late = ds.manifest.provenance.get("out_of_order_records")
+        if late:
+            err_console.print(f"[yellow]warning:[/] {path}: {late['count']} laser records are stamped earlier than "
+                              f"the record before them (first at line {late['first_line']}); the scans are stored "
+                              "in stamp order, so these land among scans taken elsewhere, and SLAM on this "
+                              "dataset can fail there", highlight=False)
         if json_out:
             print_json(info)
         else:

@@ -268,14 +268,28 @@ def carmen_to_dataset(log: CarmenLog, name: str, kinds=("FLASER", "RLASER", "ROB
     from ..dataset import Dataset, Manifest, Scans
 
     sel = [i for i, k in enumerate(log.laser_kinds) if k in kinds]
+    late = out_of_order_records(log, sel)
     sel.sort(key=lambda i: log.laser_timestamps[i])  # stable: log order for equal stamps
     clouds = [log.points(i, max_range) for i in sel]
     odo = log.odometry() if log.n_odometry else None
     sensors = ["scans"] + (["odometry"] if odo is not None else [])
     man = Manifest(name=name, n_scans=len(sel), crs="local", offset=(0.0, 0.0), sensors=sensors,
-                   provenance={"source": log.path, "format": "carmen", **(provenance or {})}, scan_kind="2d",
+                   provenance={"source": log.path, "format": "carmen", **(provenance or {}),
+                               **({"out_of_order_records": late} if late["count"] else {})}, scan_kind="2d",
                    extra={"laser_kinds": sorted({log.laser_kinds[i] for i in sel}),
                           "max_range": max_range if max_range is not None else DEFAULT_MAX_RANGE})
     ds = Dataset(man, log.laser_timestamps[sel].astype(np.float64), scans=Scans.from_list(clouds), odometry=odo)
     ds.validate()
     return ds
+
+
+def out_of_order_records(log: CarmenLog, sel) -> dict:
+    """Laser records (of `sel`, file order) stamped earlier than the record before them.
+
+    The dataset stores scans in stamp order, so such a record lands among scans taken at
+    another heading (Intel: 631 records, 40-50 deg jumps); its content and its embedded
+    odometry belong to its file position. Reported so that importers can warn."""
+    t = log.laser_timestamps[np.asarray(sel, np.int64)] if len(sel) else np.zeros(0)
+    late = np.flatnonzero(np.diff(t) < 0) + 1
+    first = int(log.lines[sel[late[0]]]) if len(late) and log.lines is not None else None
+    return {"count": len(late), "first_line": first}

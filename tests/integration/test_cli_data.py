@@ -318,3 +318,16 @@ def test_scan_folder_errors_name_the_file(store_dir, tmp_path):
     r = run("import", "rts", rts, "--name", "r", ok=False)
     assert r.exit_code == 2 and "scan3d_0_1.3d needs line 2" in r.stderr
     assert _leftovers(store_dir / "datasets") == []
+
+
+def test_import_warns_of_laser_records_stamped_before_their_predecessor(store_dir, tmp_path):
+    log = tmp_path / "late.clf"
+    log.write_text("ODOM 0 0 0 0 0 0 1.0 host 0\n"
+                   "FLASER 3 1.0 2.0 3.0 0 0 0 0 0 0 1.2 host 0\n"
+                   "FLASER 3 1.0 2.0 3.0 0 0 0 0 0 0 1.1 host 0\n")
+    r = run("import", "carmen", log, "--name", "late", "--no-progress")
+    assert "1 laser records are stamped earlier than the record before them (first at line 3)" in r.stderr
+    assert "imported" in r.stderr
+    ok = tmp_path / "ok.clf"
+    ok.write_text("ODOM 0 0 0 0 0 0 1.0 host 0\nFLASER 3 1.0 2.0 3.0 0 0 0 0 0 0 1.1 host 0\n")
+    assert "warning" not in run("import", "carmen", ok, "--name", "ok", "--no-progress").stderr

@@ -48,6 +48,9 @@ def test_intel_log_counts():
     # a few records are out of time order in this log; the dataset is sorted
     ds = carmen_to_dataset(log, "intel")
     assert ds.manifest.n_scans == 13631 and np.all(np.diff(ds.scan_timestamps) >= 0)
+    late = ds.manifest.provenance["out_of_order_records"]
+    k = int(np.flatnonzero(log.lines == late["first_line"])[0])
+    assert late["count"] == 631 and log.laser_timestamps[k] < log.laser_timestamps[k - 1]
     assert np.max([r.max() for r in log.ranges]) == pytest.approx(81.83, abs=0.01)
 
 

@@ -147,3 +147,14 @@ def test_relations_empty(tmp_path):
     p.write_text("# nothing\n")
     with pytest.raises(FormatError, match="empty"):
         read_relations(p)
+
+
+def test_records_stamped_before_their_predecessor_are_counted_with_their_line(tmp_path):
+    p = tmp_path / "log.clf"
+    # the second FLASER (line 3) is stamped before the first: it is stored first, and reported
+    p.write_text(_odom(0, 0, 0, 1.0) + _flaser([1.0], t=1.2) + _flaser([2.0], t=1.1) + _flaser([3.0], t=1.3))
+    ds = carmen_to_dataset(read_carmen(p), "late")
+    assert ds.scan_timestamps.tolist() == [1.1, 1.2, 1.3]
+    assert ds.manifest.provenance["out_of_order_records"] == {"count": 1, "first_line": 3}
+    p.write_text(_odom(0, 0, 0, 1.0) + _flaser([1.0], t=1.1) + _flaser([2.0], t=1.2))
+    assert "out_of_order_records" not in carmen_to_dataset(read_carmen(p), "ok").manifest.provenance
