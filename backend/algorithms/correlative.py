@@ -16,6 +16,12 @@ translations are one vectorised lookup of the grid at (point cell + offset).
 Among the fine candidates that score within `tie` (relative) of the best, the one closest
 to the initial pose wins, so that flat directions (a corridor's axis) keep the prior.
 
+Optional motion model (`prior_sigma`, Olson 2009's p(x | u)): every candidate's score is
+multiplied by a Gaussian of its distance from the initial pose (the odometry's prediction),
+exp(-(dxy^2 / sxy^2 + dyaw^2 / syaw^2) / 2). The score is a mean likelihood, i.e. the scan
+counts as one measurement: a product over its ~180 points would make any prior negligible.
+With it a correct odometry turn beats a slightly better-scoring match far from it.
+
 Pure computation: no I/O. Scans are 2D (the x, y columns of (N, 3) points; z ignored).
 """
 
@@ -107,15 +113,26 @@ def _offsets(k: int) -> np.ndarray:
     return np.stack(np.meshgrid(r, r, indexing="ij"), -1).reshape(-1, 2)
 
 
+def _prior_weight(sigma, dx, dy, dyaw):
+    """Motion-model weight exp(-(d_xy^2 / s_xy^2 + d_yaw^2 / s_yaw^2) / 2); 1 without a prior."""
+    if sigma is None:
+        return 1.0
+    sxy, syaw = sigma
+    return np.exp(-0.5 * ((dx * dx + dy * dy) / (sxy * sxy) + dyaw * dyaw / (syaw * syaw)))
+
+
 def match(grid: LikelihoodGrid, points: np.ndarray, init: np.ndarray, win_xy: float = 0.5,
           win_yaw: float = 30.0, coarse_yaw: float = 1.0, fine_yaw: float = 0.25, keep: int = 3,
-          tie: float = 0.01, also: np.ndarray | None = None) -> CorrelativeResult:
+          tie: float = 0.01, also: np.ndarray | None = None,
+          prior_sigma: tuple[float, float] | None = None) -> CorrelativeResult:
     """Best pose of `points` (data frame, (N, 2|3)) in the grid's model frame near `init`.
 
     `init`: 4x4 (only x, y and yaw are used) or (x, y, yaw). Windows: +-win_xy m, +-win_yaw deg.
     `also`: a second pose (same forms) the windows are stretched to cover as well (e.g. the
     pose without the odometry's increment, when that increment is doubtful); ties still go
     to the candidate nearest `init`.
+    `prior_sigma`: (m, rad) of the motion-model prior around `init` (None = flat prior);
+    `score` is then the weighted score and `prior_score` the one at `init` (weight 1).
     """
     xy = np.asarray(points, dtype=np.float64)[:, :2]
     if len(xy) == 0:
@@ -132,6 +149,7 @@ def match(grid: LikelihoodGrid, points: np.ndarray, init: np.ndarray, win_xy: fl
     ry = np.arange(int(np.floor((min(ay - y0, 0.0) - win_xy) / cres)), int(np.ceil((max(ay - y0, 0.0) + win_xy) / cres)) + 1)
     off_c = np.stack(np.meshgrid(rx, ry, indexing="ij"), -1).reshape(-1, 2)
     sc = _lookup(grid.low, grid.origin, cres, _rotated(xy, yaws, x0, y0), off_c)  # (Y, K)
+    sc = sc * _prior_weight(prior_sigma, off_c[None, :, 0] * cres, off_c[None, :, 1] * cres, (yaws - th0)[:, None])
     order = np.argsort(sc, axis=None)[::-1][:max(1, keep)]
     # Fine pass around each kept candidate: the coarse cell (and half a cell around it) at full resolution.
     kf = grid.coarse
@@ -142,6 +160,8 @@ def match(grid: LikelihoodGrid, points: np.ndarray, init: np.ndarray, win_xy: fl
         cx, cy = x0 + off_c[ki, 0] * cres, y0 + off_c[ki, 1] * cres
         fy = yaws[yi] + np.radians(np.arange(-coarse_yaw, coarse_yaw + 1e-9, fine_yaw))
         sf = _lookup(grid.fine, grid.origin, grid.res, _rotated(xy, fy, cx, cy), off_f)
+        sf = sf * _prior_weight(prior_sigma, cx - x0 + off_f[None, :, 0] * grid.res,
+                                cy - y0 + off_f[None, :, 1] * grid.res, (fy - th0)[:, None])
         cand.append((sf, fy, cx, cy))
     best = max(float(c[0].max()) for c in cand)
     # Ties (within `tie` of the best): the candidate nearest the initial pose (m + rad at 1 m).

@@ -57,6 +57,11 @@ class SlamConfig:
     csm_sigma: float = 0.1  # likelihood smoothing, m
     csm_min_gain: float = 0.0  # use the matcher's pose only if its score beats the prediction's by this much
     csm_cover_prev: bool = True  # stretch the window over the previous scan's pose (no motion) too
+    # Olson's motion model: prior sigma = base + fraction of the odometry increment (0/0 = flat prior).
+    csm_prior_xy: tuple = (0.0, 0.0)  # (m, m per m moved)
+    csm_prior_yaw: tuple = (0.0, 0.0)  # (deg, deg per deg turned)
+    # pairwise model: the scans of the last N graph nodes, in the last node's frame (1 = the last node only)
+    local_nodes: int = 1
     # metascan model
     exact_metascan: bool = False
     map_voxel: float = 0.1  # cell of the capped voxel hash map, m
@@ -156,15 +161,26 @@ def _yaw_seeded(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfi
     return best
 
 
+def _motion_sigma(cfg: SlamConfig, odo_inc: np.ndarray) -> tuple[float, float] | None:
+    """(m, rad) of the odometry increment's error, growing with its motion; None = no prior."""
+    if not (cfg.csm_prior_xy[0] > 0 and cfg.csm_prior_yaw[0] > 0):
+        return None
+    move = float(np.hypot(odo_inc[0, 3], odo_inc[1, 3]))
+    turn = geometry.rotation_angle(odo_inc[:3, :3])
+    return (cfg.csm_prior_xy[0] + cfg.csm_prior_xy[1] * move,
+            np.radians(cfg.csm_prior_yaw[0]) + cfg.csm_prior_yaw[1] * turn)
+
+
 def _correlative_start(src: np.ndarray, grid, init: np.ndarray, cfg: SlamConfig,
-                       prev: np.ndarray | None = None) -> np.ndarray:
+                       prev: np.ndarray | None = None, prior_sigma=None) -> np.ndarray:
     """init with x, y and yaw replaced by the correlative matcher's best pose near it (2D scans).
 
     The search window covers both init (the odometry's prediction) and `prev` (the previous
     scan's pose, i.e. no motion): Intel's interpolated odometry jumps by 40-50 deg between
     scans 0.1 s apart in fast turns, beyond any fixed window around the prediction.
     """
-    r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.csm_win_yaw, also=prev)
+    r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.csm_win_yaw, also=prev,
+                          prior_sigma=prior_sigma)
     if r.score < r.prior_score + cfg.csm_min_gain:
         return init
     out = init @ geometry.pose_to_matrix([0, 0, 0, 0, 0, r.yaw - np.arctan2(init[1, 0], init[0, 0])])
@@ -260,7 +276,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         nrm = estimate_normals(mp, tree=tree) if need_nrm and not lazy else None
         model_normals.append(nrm)
         model_grids.append(correlative.LikelihoodGrid(mp, cfg.csm_res, cfg.csm_sigma)
-                           if cfg.correlative and not metascan else None)
+                           if cfg.correlative and not metascan and cfg.local_nodes <= 1 else None)
         if use_lum:
             lp = voxel_reduce(scans[i], cfg.lum_voxel)
             if len(lp) > cfg.lum_max_points:
@@ -285,6 +301,22 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             T[s_] = Tn[k_] @ rel
         if metascan:  # the map follows the relaxed poses
             _rebuild_map(vmap, exact_all, Tn, model_pts, model_normals, cfg)
+
+    local_cache: dict = {}
+
+    def pairwise_model():
+        """(tree, normals, grid) to register against: the last node, or the last local_nodes nodes."""
+        if cfg.local_nodes <= 1:
+            return model_trees[-1], model_normals[-1], model_grids[-1]
+        if local_cache.get("n") != len(nodes):  # nodes only move when one is added (or relaxed then)
+            ks = range(max(0, len(nodes) - cfg.local_nodes), len(nodes))
+            to_kf = [np.linalg.solve(T[nodes[-1]], T[nodes[k]]) for k in ks]
+            pts = np.vstack([_moved(R, model_pts[k]) for R, k in zip(to_kf, ks)])
+            nrm = (None if model_normals[-1] is None
+                   else np.vstack([model_normals[k] @ R[:3, :3].T for R, k in zip(to_kf, ks)]))
+            grid = correlative.LikelihoodGrid(pts, cfg.csm_res, cfg.csm_sigma) if cfg.correlative else None
+            local_cache.update(n=len(nodes), model=(build_tree(pts), nrm, grid))
+        return local_cache["model"]
 
     t0 = time.perf_counter()
     add_node(0)
@@ -312,10 +344,11 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             Ti = res.transform if res is not None else pred
         else:
             rel0 = np.linalg.solve(T[kf], pred)
-            if model_grids[-1] is not None:
+            m_tree, m_nrm, m_grid = pairwise_model()
+            if m_grid is not None:
                 prev = np.linalg.solve(T[kf], T[i - 1]) if cfg.csm_cover_prev else None
-                rel0 = _correlative_start(src, model_grids[-1], rel0, cfg, prev)
-            res, _ = _register(src, model_trees[-1], rel0, cfg, model_normals[-1], odo_turn)
+                rel0 = _correlative_start(src, m_grid, rel0, cfg, prev, _motion_sigma(cfg, odo_inc))
+            res, _ = _register(src, m_tree, rel0, cfg, m_nrm, odo_turn)
             Ti = T[kf] @ res.transform if res is not None else pred
         T[i] = Ti
         if res is not None:

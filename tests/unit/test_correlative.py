@@ -119,3 +119,47 @@ def test_cover_prev_stretches_the_slam_window_over_the_previous_pose():
         err[cover] = abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
     assert err[False] > 5.0, err
     assert err[True] < 0.2, err
+
+
+def test_motion_prior_weight_is_a_gaussian_of_the_distance_from_the_prediction():
+    assert C._prior_weight(None, 1.0, 1.0, 1.0) == 1.0
+    w = C._prior_weight((0.1, np.radians(2.0)), np.array([0.1]), np.array([0.0]), np.array([np.radians(2.0)]))
+    assert w[0] == pytest.approx(np.exp(-1.0))
+
+
+def test_motion_prior_prefers_a_match_near_the_prediction_over_a_slightly_better_one_far_from_it():
+    # The model holds the data's pattern twice, 0.4 m apart; the copy at the prediction lost
+    # 15 % of its points, so without a prior the far copy scores higher and wins.
+    rng = np.random.default_rng(3)
+    pattern = rng.uniform(-2.0, 2.0, (120, 2))
+    near = pattern[:102]
+    far = pattern + [0.0, 0.4]
+    model = np.vstack([near, far])
+    grid = C.LikelihoodGrid(model, sigma=0.05)
+    flat = C.match(grid, pattern, np.zeros(3), win_xy=0.5, win_yaw=5.0)
+    assert flat.y == pytest.approx(0.4, abs=0.03), flat
+    prior = C.match(grid, pattern, np.zeros(3), win_xy=0.5, win_yaw=5.0, prior_sigma=(0.1, np.radians(5.0)))
+    assert abs(prior.x) < 0.03 and abs(prior.y) < 0.03, prior
+    assert prior.score < flat.score
+
+
+def test_slam_motion_sigma_grows_with_the_odometry_increment():
+    cfg = slam.SlamConfig.for_scan_kind("2d", csm_prior_xy=(0.05, 0.2), csm_prior_yaw=(1.0, 0.2))
+    inc = g.pose_to_matrix([0.5, 0.0, 0.0, 0.0, 0.0, np.radians(30.0)])
+    sxy, syaw = slam._motion_sigma(cfg, inc)
+    assert sxy == pytest.approx(0.05 + 0.2 * 0.5)
+    assert np.degrees(syaw) == pytest.approx(1.0 + 0.2 * 30.0)
+    assert slam._motion_sigma(slam.SlamConfig.for_scan_kind("2d"), inc) is None
+
+
+def test_slam_motion_prior_keeps_a_turn_the_odometry_reports():
+    # A tight prior (1 deg) keeps the odometry's 25 deg error against the matcher; a prior
+    # that grows with the turn (15 deg turned -> 1 + 2 * 15 deg) lets the matcher fix it.
+    truth, scans, init = _turn_in_place()
+    err = {}
+    for k, yaw in (("tight", (1.0, 0.0)), ("proportional", (1.0, 2.0))):
+        cfg = slam.SlamConfig.for_scan_kind("2d", correlative=True, csm_prior_xy=(0.05, 0.2), csm_prior_yaw=yaw)
+        r = slam.run_strategy(scans, init, "pairwise-icp", cfg)
+        err[k] = abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
+    assert err["tight"] > 5.0, err
+    assert err["proportional"] < 0.2, err
