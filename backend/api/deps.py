@@ -91,31 +91,47 @@ def get_db(request: Request, _slot: Annotated[None, Depends(_db_slot)]) -> Itera
 Db = Annotated[Session, Depends(get_db)]
 
 
+def _credential(request: Request) -> tuple[str, str] | None:
+    """("token", secret) for a bearer token (it wins), ("session", cookie), or None."""
+    auth = request.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        return "token", auth[7:].strip()
+    cookie = request.cookies.get(SESSION_COOKIE)
+    return ("session", cookie) if cookie else None
+
+
+def _unknown_token() -> ApiError:
+    return ApiError(401, "invalid or revoked API token", "unauthenticated", headers={"WWW-Authenticate": "Bearer"})
+
+
+def _check_csrf(request: Request, csrf_token: str) -> None:
+    """A cookie-authenticated state-changing request must echo the session's CSRF token."""
+    if request.method not in SAFE_METHODS and not secrets.compare_digest(
+            request.headers.get(CSRF_HEADER, "").encode(), csrf_token.encode()):
+        raise ApiError(403, f"missing or wrong {CSRF_HEADER} header for a cookie-authenticated request", "csrf")
+
+
 def optional_user(request: Request, db: Db) -> User | None:
     from .auth import service
 
-    auth = request.headers.get("authorization", "")
-    if auth.lower().startswith("bearer "):
-        user = service.user_for_token(db, auth[7:].strip())
+    cred = _credential(request)
+    if cred is None:
+        return None
+    kind, secret = cred
+    if kind == "token":
+        user = service.user_for_token(db, secret)
         if user is None:
-            raise ApiError(401, "invalid or revoked API token", "unauthenticated",
-                           headers={"WWW-Authenticate": "Bearer"})
+            raise _unknown_token()
         request.state.auth = "token"
         return user
-    cookie = request.cookies.get(SESSION_COOKIE)
-    if cookie:
-        found = service.session_for_cookie(db, cookie)
-        if found is None:
-            return None
-        sess, user = found
-        if request.method not in SAFE_METHODS and not secrets.compare_digest(
-                request.headers.get(CSRF_HEADER, "").encode(), sess.csrf_token.encode()):
-            raise ApiError(403, f"missing or wrong {CSRF_HEADER} header for a cookie-authenticated request",
-                           "csrf")
-        request.state.auth = "session"
-        request.state.session = sess
-        return user
-    return None
+    found = service.session_for_cookie(db, secret)
+    if found is None:
+        return None
+    sess, user = found
+    _check_csrf(request, sess.csrf_token)
+    request.state.auth = "session"
+    request.state.session = sess
+    return user
 
 
 def authorize(user: User | None, *roles: str) -> User:
@@ -175,26 +191,22 @@ async def cached_caller(request: Request):
     long a revocation elsewhere takes)."""
     from .auth.principals import session_principal, token_principal
 
-    auth = request.headers.get("authorization", "")
-    if auth.lower().startswith("bearer "):
-        found = await _cached_principal(request, token_principal, auth[7:].strip())
+    cred = _credential(request)
+    if cred is None:
+        return None
+    kind, secret = cred
+    if kind == "token":
+        found = await _cached_principal(request, token_principal, secret)
         if found is None:
-            raise ApiError(401, "invalid or revoked API token", "unauthenticated",
-                           headers={"WWW-Authenticate": "Bearer"})
+            raise _unknown_token()
         request.state.auth = "token"
         return found
-    cookie = request.cookies.get(SESSION_COOKIE)
-    if cookie:
-        found = await _cached_principal(request, session_principal, cookie)
-        if found is None or found.expires_at < utcnow():
-            return None
-        if request.method not in SAFE_METHODS and not secrets.compare_digest(
-                request.headers.get(CSRF_HEADER, "").encode(), found.csrf_token.encode()):
-            raise ApiError(403, f"missing or wrong {CSRF_HEADER} header for a cookie-authenticated request",
-                           "csrf")
-        request.state.auth = "session"
-        return found
-    return None
+    found = await _cached_principal(request, session_principal, secret)
+    if found is None or found.expires_at < utcnow():
+        return None
+    _check_csrf(request, found.csrf_token)
+    request.state.auth = "session"
+    return found
 
 
 def require_cached(*roles: str):
