@@ -59,6 +59,7 @@ class LumResult:
     solve_seconds: float = 0.0  # time in the sparse factorisation/solve
     corr_seconds: float = 0.0  # time in the closest-point search
     last_estimates: list = field(default_factory=list)  # EdgeEstimate of the final iteration
+    weights: dict = field(default_factory=dict)  # (j, k) -> robust weight of the final iteration (robust > 0)
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -300,6 +301,52 @@ def batch_point_estimates(T: np.ndarray, edges: Sequence[tuple[int, int]], point
     return out
 
 
+def misalignment(est: EdgeEstimate, d: np.ndarray) -> float:
+    """RMS displacement (m) of a point-pair edge's pairs under the small motion d (6,).
+
+    For point pairs MᵀM = n·C⁻¹·s² with n on the diagonal of its translation block, so
+    |M d|²/n = dᵀ C⁻¹ d / C⁻¹[0, 0], whatever the edge's noise estimate s².
+    """
+    return float(np.sqrt(max(d @ est.info @ d, 0.0) / est.info[0, 0]))
+
+
+def cauchy_weights(ests: Sequence[EdgeEstimate], delta: np.ndarray, scale: float,
+                   skip: set) -> np.ndarray:
+    """Per edge the Cauchy weight 1 / (1 + (m / scale)²) of its misalignment m (m) with the
+    solved motions delta (n, 6): m is what the edge's pairs would still have to move to agree
+    with the graph's solution, D̄ - (delta_j - delta_k) (see `misalignment`). Edges in `skip`
+    keep weight 1."""
+    if not ests:
+        return np.ones(0)
+    J = np.fromiter((e.j for e in ests), np.int64, len(ests))
+    K = np.fromiter((e.k for e in ests), np.int64, len(ests))
+    C = np.stack([e.info for e in ests])
+    r = np.stack([e.dbar for e in ests]) - (delta[J] - delta[K])
+    m2 = np.maximum(np.einsum("ei,eij,ej->e", r, C, r), 0.0) / C[:, 0, 0]
+    w = 1.0 / (1.0 + m2 / scale ** 2)
+    w[[(e.j, e.k) in skip for e in ests]] = 1.0
+    return w
+
+
+def solve_robust(n: int, ests: Sequence[EdgeEstimate], fixed: int, scale: float, skip: set,
+                 rounds: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """`solve_graph` with the edges not in `skip` re-weighted by `cauchy_weights`
+    (iteratively re-weighted least squares on the linearised system, `rounds` solves).
+
+    A loop edge between scans of different places (a loop closed at the wrong place, or a
+    few pairs that matched by chance) disagrees with what the rest of the graph says about
+    its two poses; at full weight its information s²(MᵀM)⁻¹ pulls the graph as hard as a
+    true match. Returns the motions and the final weights."""
+    w = np.ones(len(ests))
+    delta = None
+    for _ in range(max(1, rounds)):
+        scaled = [e if wi == 1.0 else EdgeEstimate(e.j, e.k, e.dbar, e.info * wi, e.pairs, e.rmse)
+                  for e, wi in zip(ests, w)]
+        delta, _ = solve_graph(n, scaled, fixed=fixed)
+        w = cauchy_weights(ests, delta, scale, skip)
+    return delta, w
+
+
 def _moved_by(rel0: np.ndarray, Tj: np.ndarray, Tk: np.ndarray, reach) -> np.ndarray | float:
     """Largest displacement (bound) in j's frame of a point of k within `reach` of k's origin
     between the relative pose rel0 and the current inv(Tj) Tk (single or stacked (e, 4, 4))."""
@@ -313,7 +360,7 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
           fixed: int = 0, min_pairs: int = 30, threads: int | None = None,
           keep_edges: set | None = None, min_sigma: float = 1e-3, max_dist_start: float | None = None,
           normals: Sequence[np.ndarray | None] | None = None, reuse_dist: float = 0.0,
-          min_overlap: float = 0.0) -> LumResult:
+          min_overlap: float = 0.0, robust: float = 0.0, robust_rounds: int = 3) -> LumResult:
     """Relax the poses (n, 4, 4) over the graph `edges` (pairs (j, k), j != k).
 
     `points[k]` are scan k's (reduced) points in its own frame, `trees[j]` a cKDTree
@@ -341,7 +388,14 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
     (scans of one place seen from another heading, or a loop closed at the wrong place), and
     its information, s^2 (M^T M)^-1 from those few pairs, would pin the wrong alignment as
     firmly as a good match.
+
+    `robust` > 0 (point pairs only): each iteration's linear system is solved by iteratively
+    re-weighted least squares (`solve_robust`, `robust_rounds` solves), every edge not in
+    `keep_edges` weighted by a Cauchy kernel of its misalignment with the solution (the RMS
+    motion its pairs would still need, m) at scale `robust`. 0: the plain Lu/Milios system.
     """
+    if robust > 0 and normals is not None:
+        raise ValueError("relax: robust re-weighting is for point-pair edges (normals=None)")
     T = np.array(poses, dtype=np.float64)
     n = len(T)
     edges = [(int(j), int(k)) for j, k in edges]
@@ -409,7 +463,11 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
             if not used:
                 break
             t0 = time.perf_counter()
-            delta, _ = solve_graph(n, used, fixed=fixed)
+            if robust > 0:
+                delta, wts = solve_robust(n, used, fixed, robust, keep_edges, robust_rounds)
+                res.weights = {(e.j, e.k): float(w) for e, w in zip(used, wts)}
+            else:
+                delta, _ = solve_graph(n, used, fixed=fixed)
             res.solve_seconds += time.perf_counter() - t0
             T = apply_delta(T, delta, centre)
             for e, (est, rel) in carried.items():  # the pairs' offset after this motion

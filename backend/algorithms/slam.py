@@ -85,6 +85,7 @@ class SlamConfig:
     lum_method: str = "auto"  # LUM edges: "point" (Borrmann et al.), "plane", or "auto" = ICP's method
     lum_reuse_dist: float = 0.002  # LUM keeps an edge's pairs while its scans' relative motion moves no point more, m (0 = search all)
     lum_min_overlap: float = 0.0  # a loop edge needs this fraction of its scan's LUM points paired, else dropped (0 = off)
+    lum_robust: float = 0.0  # Cauchy scale (m) re-weighting loop edges by their misalignment with the solution (0 = off)
     min_pairs: int = 20  # below this ICP is not trusted: keep the odometry prediction
     min_move: float = 0.0  # a scan becomes a graph node after this much motion (m) ...
     min_turn: float = 0.0  # ... or turn (rad) from the last node; 0/0 = every scan (paper)
@@ -418,7 +419,7 @@ def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, h
                   tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges,
                   max_dist_start=cfg.lum_max_dist_start,
                   normals=model_normals if _lum_method(cfg) == "plane" else None, reuse_dist=cfg.lum_reuse_dist,
-                  min_overlap=cfg.lum_min_overlap)
+                  min_overlap=cfg.lum_min_overlap, robust=cfg.lum_robust)
     relaxations.append({"step": int(step), "nodes": len(Tn), "edges": len(edges), "edges_used": r.edges_used,
                         "iterations": r.iterations, "converged": r.converged, "changes": r.changes,
                         "seconds": time.perf_counter() - t0, "solve_seconds": r.solve_seconds,

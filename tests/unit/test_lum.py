@@ -177,3 +177,62 @@ def test_min_overlap_drops_a_loop_edge_with_few_pairs(loop, batched):
     kw = dict(max_dist=1.0, max_iter=2, threads=1, keep_edges={(0, 1), (1, 2)}, min_pairs=5, normals=nrm)
     assert lum.relax(T, edges, pts, trees, **kw).edges_dropped == 0
     assert lum.relax(T, edges, pts, trees, min_overlap=0.3, **kw).edges_dropped == 1
+
+
+def test_misalignment_is_the_rms_motion_of_the_pairs():
+    rng = np.random.default_rng(5)
+    a = rng.uniform(-5, 5, (200, 3))
+    b = a + rng.normal(0, 0.01, a.shape)
+    c = np.array([0.5, -1.0, 0.0])
+    dbar, info, _ = lum.edge_estimate(a, b, c)
+    est = lum.EdgeEstimate(0, 1, dbar, info, len(a), 0.0)
+    d = np.array([0.03, -0.02, 0.01, 0.002, -0.001, 0.004])
+    m = 0.5 * (a + b) - c
+    moved = d[:3] + np.cross(d[3:], m)  # M_i d = t + w x m_i
+    expect = np.sqrt(np.mean(np.sum(moved ** 2, axis=1)))
+    assert lum.misalignment(est, d) == pytest.approx(expect, rel=1e-9)
+
+
+def _info(rng, n=150, sigma=0.02):
+    a = rng.uniform(-5, 5, (n, 3))
+    _, A, _ = lum._point_system(a, np.zeros_like(a))
+    return A / sigma ** 2
+
+
+def test_solve_robust_down_weights_a_wrong_loop_edge():
+    """Five poses that agree (every edge D̄ = 0) and one loop edge that claims poses 0 and 4
+    are 0.5 m apart: the plain system moves pose 4 towards it, the re-weighted one keeps it,
+    and only that edge loses its weight."""
+    rng = np.random.default_rng(6)
+    seq = [(i, i + 1) for i in range(4)]
+    good = seq + [(0, 2), (1, 3), (2, 4), (0, 4)]
+    ests = [lum.EdgeEstimate(j, k, np.zeros(6), _info(rng), 150, 0.02) for j, k in good]
+    wrong = np.array([0.5, 0, 0, 0, 0, 0])
+    ests.append(lum.EdgeEstimate(0, 4, wrong, _info(rng), 150, 0.02))
+    plain, _ = lum.solve_graph(5, ests, fixed=0)
+    assert np.linalg.norm(plain[4, :3]) > 0.05
+    delta, w = lum.solve_robust(5, ests, 0, 0.05, set(seq))
+    assert np.linalg.norm(delta[4, :3]) < 0.01
+    assert w[-1] < 0.05 and np.all(w[:-1] > 0.9)
+    assert np.all(w[:4] == 1.0)  # the sequential edges are not re-weighted
+
+
+def test_relax_robust_keeps_a_clean_loop_and_rejects_normals(loop):
+    P, scans = loop
+    T_true = g.pose_to_matrix(P)
+    T = T_true.copy()
+    for i in range(1, len(T)):
+        T[i] = T[i] @ g.pose_to_matrix([0.02 * i, 0.01 * i, 0.005 * i, 0.0, 0.0, 0.003 * i])
+    pts = [voxel_reduce(s, 0.3) for s in scans]
+    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    n = len(T)
+    seq = {(i, i + 1) for i in range(n - 1)}
+    edges = sorted(seq) + [(i, j) for i in range(n) for j in range(i + 2, n)
+                           if np.linalg.norm(T[i, :3, 3] - T[j, :3, 3]) < 8.0]
+    kw = dict(max_dist=1.0, max_iter=30, tol=1e-5, threads=2, keep_edges=seq)
+    r = lum.relax(T, edges, pts, trees, robust=0.1, **kw)
+    after = np.linalg.norm(r.poses[:, :3, 3] - T_true[:, :3, 3], axis=1).max()
+    assert after < 0.05, after  # a consistent loop still closes under the kernel
+    assert r.weights and min(r.weights.values()) > 0.5
+    with pytest.raises(ValueError):
+        lum.relax(T, edges, pts, trees, robust=0.1, normals=[None] * n, **kw)
