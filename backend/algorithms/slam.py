@@ -89,6 +89,7 @@ class SlamConfig:
     min_pairs: int = 20  # below this ICP is not trusted: keep the odometry prediction
     min_move: float = 0.0  # a scan becomes a graph node after this much motion (m) ...
     min_turn: float = 0.0  # ... or turn (rad) from the last node; 0/0 = every scan (paper)
+    node_min_overlap: float = 0.0  # ... or when ICP paired less than this fraction of its points (0 = off)
 
     @classmethod
     def for_scan_kind(cls, kind: str, **kw) -> SlamConfig:
@@ -360,8 +361,12 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             stats["fallback"][i] = True
         hist.append((i, i, Ti.copy(), FRAME_ICP))
         rel = np.linalg.solve(T[kf], Ti)
+        # Overlap: a scan that sees little of the last node's starts a new node before the next
+        # one would have too little to match (open space allows long gaps, rooms short ones).
+        overlap = res.pairs / max(len(src), 1) if res is not None else 0.0
         is_node = (np.linalg.norm(rel[:3, 3]) >= cfg.min_move
-                   or geometry.rotation_angle(rel[:3, :3]) >= cfg.min_turn)
+                   or geometry.rotation_angle(rel[:3, :3]) >= cfg.min_turn
+                   or (cfg.node_min_overlap > 0 and overlap < cfg.node_min_overlap))
         if not is_node:
             attached[i] = (len(nodes) - 1, rel)
         else:

@@ -45,3 +45,23 @@ def test_one_local_node_is_the_last_node_only():
     a = slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d"))
     b = slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", local_nodes=1))
     np.testing.assert_array_equal(a.poses, b.poses)
+
+
+def test_node_min_overlap_starts_a_node_where_the_scan_sees_little_of_the_last_node():
+    # Scans 0 and 1 see the same two walls; scan 2 sees one of them and a new one (half of its
+    # points unpaired). Distance and turn thresholds never trigger here.
+    xs = np.arange(-3.0, 3.0, 0.05)
+    wall_a = np.column_stack([xs, np.full_like(xs, 2.0)])
+    wall_b = np.column_stack([np.full_like(xs, 4.0), xs])
+    wall_c = np.column_stack([np.full_like(xs, -4.0), xs])
+    truth = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0]])
+    seen = [np.vstack([wall_a, wall_b]), np.vstack([wall_a, wall_b]), np.vstack([wall_a, wall_c])]
+    scans = [_robot_frame(w, p) for w, p in zip(seen, truth)]
+    init = np.zeros((3, 6))
+    init[:, :2] = truth[:, :2]
+    nodes = {}
+    for ov in (0.0, 0.8):
+        cfg = slam.SlamConfig.for_scan_kind("2d", min_move=100.0, min_turn=100.0, node_min_overlap=ov)
+        nodes[ov] = slam.run_strategy(scans, init, "pairwise-icp", cfg).nodes.tolist()
+    assert nodes[0.0] == [0]
+    assert nodes[0.8] == [0, 2]
