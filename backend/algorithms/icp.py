@@ -128,17 +128,24 @@ def smallest_eigenvector(C: np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------- closed forms
 
-def horn(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Horn (1987): the rigid 4x4 transform minimising sum |target - (R source + t)|^2.
+def horn(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Horn (1987): the rigid 4x4 transform minimising sum w |target - (R source + t)|^2.
 
     The rotation is the unit quaternion of the largest eigenvalue of Horn's symmetric
-    4x4 matrix built from the cross-covariance of the centred point sets.
+    4x4 matrix built from the cross-covariance of the centred point sets. `weights`:
+    per pair (None = all 1).
     """
     src = np.asarray(source, dtype=np.float64)
     dst = np.asarray(target, dtype=np.float64)
-    n = len(src)
-    cs, cd = src.sum(axis=0) / n, dst.sum(axis=0) / n
-    S = src.T @ dst - n * np.outer(cs, cd)  # centred cross-covariance, S[a, b] = sum src_a * dst_b
+    if weights is None:
+        n = len(src)
+        cs, cd = src.sum(axis=0) / n, dst.sum(axis=0) / n
+        S = src.T @ dst - n * np.outer(cs, cd)  # centred cross-covariance, S[a, b] = sum src_a * dst_b
+    else:
+        w = np.asarray(weights, dtype=np.float64)
+        n = float(w.sum())
+        cs, cd = w @ src / n, w @ dst / n
+        S = (src * w[:, None]).T @ dst - n * np.outer(cs, cd)
     sxx, sxy, sxz = S[0]
     syx, syy, syz = S[1]
     szx, szy, szz = S[2]
@@ -278,7 +285,7 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         max_dist: float = 0.5, max_iter: int = 50, tol: float = 1e-6, min_pairs: int = 6,
         method: str = "point", tree: cKDTree | None = None, target_normals: np.ndarray | None = None,
         workers: int | None = None, cache_k: int = 6, rel_tol: float = 1e-6,
-        degeneracy: float = 0.0) -> IcpResult:
+        degeneracy: float = 0.0, robust: float = 0.0) -> IcpResult:
     """Register `source` (N, 3) to `target` (M, 3); returns the transform source -> target.
 
     `tree`: a prebuilt cKDTree over `target` (then `target` may be None), so that a
@@ -288,9 +295,14 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
     Horn's closed form, the paper's) or "plane" (needs `target_normals` or computes them).
     `degeneracy` (plane only): eigenvalue per pair below which a direction keeps `init`
     (solution remapping, see `_point_to_plane_step`); 0 = off.
+    `robust` (point only): Cauchy scale c (m); each pair within the distance limit weighs
+    1 / (1 + (d / c)^2) instead of 1 (iteratively reweighted), so that pairs of points
+    the other scan does not see pull less than close ones; 0 = off (0/1 weights).
     """
     if method not in ("point", "plane"):
         raise ValueError(f"method: {method!r}, expected 'point' or 'plane'")
+    if robust > 0 and method != "point":
+        raise ValueError("icp: robust weights are implemented for method='point' only")
     src = np.ascontiguousarray(source, dtype=np.float64)
     if tree is None:
         if target is None or len(target) == 0:
@@ -326,7 +338,8 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
             break
         prev = (fit, rms)
         if method == "point":
-            dT = horn(moved[ok], model[idx[ok]])
+            w = 1.0 / (1.0 + (d_ok / robust) ** 2) if robust > 0 else None
+            dT = horn(moved[ok], model[idx[ok]], w)
         else:
             dT, held = _point_to_plane_step(moved[ok], model[idx[ok]], target_normals[idx[ok]], degeneracy)
         T = dT @ T

@@ -45,6 +45,7 @@ class SlamConfig:
     tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
     method: str = "point"  # "point" (paper) or "plane"
     degeneracy: float = 0.0  # plane ICP: eigenvalue per pair below which a direction keeps the odometry (0 = off)
+    icp_robust: float = 0.0  # point ICP: Cauchy scale of the pair weights, m (0 = all pairs within the limit weigh 1)
     yaw_seeds: tuple = ()  # extra ICP starts turned by these angles (deg) from the odometry; () = none
     yaw_seed_margin: float = 0.05  # a turned start must find this many more pairs (relative) to win
     yaw_seed_max_dist: float = 1.0  # distance limit that pulls each seed in before it is scored, m
@@ -199,7 +200,8 @@ def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig,
     res = None
     for dl, n in cfg.stages:
         res = icp(src, tree=tree, init=T, max_dist=dl, max_iter=n, tol=cfg.tol, method=cfg.method,
-                  min_pairs=cfg.min_pairs, target_normals=normals, degeneracy=cfg.degeneracy)
+                  min_pairs=cfg.min_pairs, target_normals=normals, degeneracy=cfg.degeneracy,
+                  robust=cfg.icp_robust)
         if res.pairs < cfg.min_pairs:
             return None, its
         T = res.transform
