@@ -360,7 +360,8 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
           fixed: int = 0, min_pairs: int = 30, threads: int | None = None,
           keep_edges: set | None = None, min_sigma: float = 1e-3, max_dist_start: float | None = None,
           normals: Sequence[np.ndarray | None] | None = None, reuse_dist: float = 0.0,
-          min_overlap: float = 0.0, robust: float = 0.0, robust_rounds: int = 3) -> LumResult:
+          min_overlap: float = 0.0, robust: float = 0.0, robust_rounds: int = 3,
+          settled: set | None = None) -> LumResult:
     """Relax the poses (n, 4, 4) over the graph `edges` (pairs (j, k), j != k).
 
     `points[k]` are scan k's (reduced) points in its own frame, `trees[j]` a cKDTree
@@ -393,6 +394,13 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
     re-weighted least squares (`solve_robust`, `robust_rounds` solves), every edge not in
     `keep_edges` weighted by a Cauchy kernel of its misalignment with the solution (the RMS
     motion its pairs would still need, m) at scale `robust`. 0: the plain Lu/Milios system.
+
+    `settled`: edges whose scans are already aligned (e.g. the sequential edges and the loop
+    edges an earlier relaxation used at its end) are paired at `max_dist` from the first
+    iteration; only the others follow the `max_dist_start` schedule. At the wide distance an
+    aligned edge pairs points of neighbouring structures too, and each relaxation would first
+    pull the whole graph away from its last solution (Intel: a 0.4 m step at every
+    relaxation's first iteration) and spend its iterations coming back.
     """
     if robust > 0 and normals is not None:
         raise ValueError("relax: robust re-weighting is for point-pair edges (normals=None)")
@@ -401,6 +409,7 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
     edges = [(int(j), int(k)) for j, k in edges]
     threads = threads or min(8, os.cpu_count() or 1)
     keep_edges = keep_edges or set()
+    settled = settled or set()
     res = LumResult(T, 0, False)
     # per edge: (estimate, relative pose inv(T_j) T_k at its search), for reuse_dist
     carried: dict = {}
@@ -418,6 +427,8 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
 
             def one(e, T=T, centre=centre, dl=dl):
                 j, k = e
+                if e in settled:
+                    dl = max_dist
                 nj = None if normals is None else normals[j]
                 c = correspondences(T[j], T[k], trees[j], points[k], dl, nj)
                 a, b = c[0], c[1]
@@ -439,8 +450,15 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
                 search = [e for e in edges if e not in reused]
             if normals is None:  # point pairs: all edges in one batch (grouped by tree, in parallel)
                 fresh = {}
-                for e, (npairs, dbar, info, rmse) in zip(search, batch_point_estimates(
-                        T, search, points, trees, dl, centre, min_sigma, pool)):
+                if dl > max_dist and settled:
+                    wide = [e for e in search if e not in settled]
+                    narrow = [e for e in search if e in settled]
+                    batch = (batch_point_estimates(T, wide, points, trees, dl, centre, min_sigma, pool)
+                             + batch_point_estimates(T, narrow, points, trees, max_dist, centre, min_sigma, pool))
+                    search = wide + narrow
+                else:
+                    batch = batch_point_estimates(T, search, points, trees, dl, centre, min_sigma, pool)
+                for e, (npairs, dbar, info, rmse) in zip(search, batch):
                     if dbar is not None and npairs >= (min_pairs if e in keep_edges else max(min_pairs, need[e[1]])):
                         fresh[e] = EdgeEstimate(e[0], e[1], dbar, info, npairs, rmse)
                     elif e in keep_edges:

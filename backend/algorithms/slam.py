@@ -87,6 +87,7 @@ class SlamConfig:
     lum_reuse_dist: float = 0.002  # LUM keeps an edge's pairs while its scans' relative motion moves no point more, m (0 = search all)
     lum_min_overlap: float = 0.0  # a loop edge needs this fraction of its scan's LUM points paired, else dropped (0 = off)
     lum_robust: float = 0.0  # Cauchy scale (m) re-weighting loop edges by their misalignment with the solution (0 = off)
+    lum_settled: bool = False  # pair already aligned edges (sequential, used at the last relaxation's end) at lum_max_dist from the start
     min_pairs: int = 20  # below this ICP is not trusted: keep the odometry prediction
     min_move: float = 0.0  # a scan becomes a graph node after this much motion (m) ...
     min_turn: float = 0.0  # ... or turn (rad) from the last node; 0/0 = every scan (paper)
@@ -261,6 +262,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     lum_pts: list[np.ndarray] = []
     edges: list[tuple[int, int]] = []  # node numbers
     seq_edges: set = set()
+    settled: set = set()  # loop edges the last relaxation used at its end (lum_settled)
     relaxations = []
     vmap = VoxelMap(cfg.map_voxel, cfg.max_per_voxel, cfg.tile) if metascan and not cfg.exact_metascan else None
     local_model = LocalModel(vmap, cfg.model_refresh) if vmap is not None else None
@@ -299,7 +301,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     def relax_now(step: int):
         nonlocal T
         Tn = _relax(T[nodes], edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes,
-                    model_normals)
+                    model_normals, settled)
         T[nodes] = Tn
         for s_, (k_, rel) in attached.items():
             T[s_] = Tn[k_] @ rel
@@ -419,14 +421,22 @@ def _lum_method(cfg: SlamConfig) -> str:
     return m
 
 
-def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes, model_normals):
-    """LUM over all nodes so far; records the relaxation and the moved node poses."""
+def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes, model_normals,
+           settled=None):
+    """LUM over all nodes so far; records the relaxation and the moved node poses.
+
+    With cfg.lum_settled, `settled` (updated here) holds the loop edges this relaxation used at
+    its end: with the sequential edges they start the next relaxation at lum_max_dist."""
     t0 = time.perf_counter()
     r = lum.relax(Tn, edges, lum_pts, model_trees, max_dist=cfg.lum_max_dist, max_iter=cfg.lum_max_iter,
                   tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges,
                   max_dist_start=cfg.lum_max_dist_start,
                   normals=model_normals if _lum_method(cfg) == "plane" else None, reuse_dist=cfg.lum_reuse_dist,
-                  min_overlap=cfg.lum_min_overlap, robust=cfg.lum_robust)
+                  min_overlap=cfg.lum_min_overlap, robust=cfg.lum_robust,
+                  settled=(seq_edges | settled) if cfg.lum_settled and settled is not None else None)
+    if cfg.lum_settled and settled is not None:
+        settled.clear()
+        settled.update((e.j, e.k) for e in r.last_estimates if np.isfinite(e.rmse))
     relaxations.append({"step": int(step), "nodes": len(Tn), "edges": len(edges), "edges_used": r.edges_used,
                         "iterations": r.iterations, "converged": r.converged, "changes": r.changes,
                         "seconds": time.perf_counter() - t0, "solve_seconds": r.solve_seconds,

@@ -236,3 +236,23 @@ def test_relax_robust_keeps_a_clean_loop_and_rejects_normals(loop):
     assert r.weights and min(r.weights.values()) > 0.5
     with pytest.raises(ValueError):
         lum.relax(T, edges, pts, trees, robust=0.1, normals=[None] * n, **kw)
+
+
+def test_settled_edges_skip_the_wide_start(loop):
+    P, scans = loop
+    T = g.pose_to_matrix(P)
+    for i in range(1, len(T)):
+        T[i] = T[i] @ g.pose_to_matrix([0.01 * i, 0.0, 0.0, 0.0, 0.0, 0.002 * i])
+    pts = [voxel_reduce(s, 0.3) for s in scans]
+    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    n = len(T)
+    edges = [(i, i + 1) for i in range(n - 1)] + [(0, n - 1)]
+    kw = dict(max_dist=0.5, max_iter=1, threads=2)
+    narrow = lum.relax(T, edges, pts, trees, **kw).poses
+    wide = lum.relax(T, edges, pts, trees, max_dist_start=3.0, **kw).poses
+    settled = lum.relax(T, edges, pts, trees, max_dist_start=3.0, settled=set(edges), **kw).poses
+    assert not np.allclose(wide, narrow)  # the first iteration pairs at 3 m ...
+    np.testing.assert_allclose(settled, narrow, atol=1e-12)  # ... except for settled edges
+    # one edge left unsettled follows the wide schedule
+    part = lum.relax(T, edges, pts, trees, max_dist_start=3.0, settled=set(edges[:-1]), **kw).poses
+    assert not np.allclose(part, narrow)
