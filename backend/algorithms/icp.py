@@ -43,6 +43,30 @@ class IcpResult:
 
 # ---------------------------------------------------------------- reduction, search
 
+def densify_line(points: np.ndarray, step: float, max_gap: float) -> np.ndarray:
+    """A 2D scan line (points in beam order) with points added every `step` m along each
+    segment between consecutive points at most `max_gap` apart (taken as one surface).
+
+    Point-to-point ICP between two scans of the same 1-deg beam pattern is drawn to turns by
+    whole beam steps (the points pair beam to beam); against the scan as a dense polyline
+    the closest point lies on the surface, not on the nearest beam. The given points come
+    first, in their order.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if step <= 0 or len(p) < 2:
+        return p
+    seg = p[1:] - p[:-1]
+    length = np.linalg.norm(seg, axis=1)
+    use = np.flatnonzero((length <= max_gap) & (length > step))
+    k = np.ceil(length[use] / step).astype(np.int64) - 1  # inner points per segment
+    if k.sum() == 0:
+        return p
+    which = np.repeat(use, k)
+    first = np.repeat(np.cumsum(k) - k, k)
+    frac = (np.arange(len(which)) - first + 1) / np.repeat(k + 1, k)
+    return np.vstack([p, p[which] + frac[:, None] * seg[which]])
+
+
 def voxel_reduce(points: np.ndarray, voxel: float, max_per_voxel: int = 1) -> np.ndarray:
     """Thin points on a voxel grid: the centroid of each occupied voxel (float64).
 

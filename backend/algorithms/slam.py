@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import correlative, geometry, lum
-from .icp import build_tree, estimate_normals, icp, voxel_reduce
+from .icp import build_tree, densify_line, estimate_normals, icp, voxel_reduce
 from .voxel_map import LocalModel, VoxelMap
 
 STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
@@ -41,6 +41,8 @@ FRAME_ICP, FRAME_LUM = 1, 3
 class SlamConfig:
     voxel: float = 0.25  # data (source) reduction, m; 0 = none
     model_voxel: float = 0.1  # reduction of each scan as a model (pairwise target, LUM, map), m
+    model_densify: float = 0.0  # 2D: model scan as a polyline, a point every this many m (0 = beams only)
+    model_densify_gap: float = 0.3  # ... along segments between consecutive beams at most this far apart, m
     stages: tuple = ((0.5, 50),)  # ICP (distance limit m, iteration cap), coarse to fine
     tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
     method: str = "point"  # "point" (paper) or "plane"
@@ -273,6 +275,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     def add_node(i: int):
         nodes.append(i)
         mp = voxel_reduce(scans[i], cfg.model_voxel)
+        if cfg.model_densify > 0:  # before any reduction reorders it, the scan is in beam order
+            mp = densify_line(scans[i], cfg.model_densify, cfg.model_densify_gap)
         model_pts.append(mp)
         tree = build_tree(mp) if (not metascan or use_lum or cfg.method == "plane") else None
         model_trees.append(tree)
