@@ -2,11 +2,12 @@
 the paper's metric (2D position and yaw error per scan, RMS and max) against the truth.
 
     .venv/bin/python -m bench.bench_slam_campus [--dataset /work/sim-data/campus] [--scans N]
-        [--strategies ...] [--set key=value ...] [--save DIR]
+        [--strategies ...] [--set key=value ...] [--save DIR] [--history]
 
 `pairwise-lum-2d` / `metascan-lum-2d` are the LUM strategies with the 2D loop criterion.
 Prints a markdown table with seconds per strategy and, for LUM, the scans at which a
-loop was detected and relaxed.
+loop was detected and relaxed. `--history` adds every scan's pose history to the saved
+arrays (bench_slam_paper reads the poses the loop detector saw from it).
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ def score(ds, tr, n):
     return metrics.paper_scores(ds.truth.subset(slice(0, n)), tr, align_method=how, by="index")
 
 
-def main(argv=None):
+def main(argv=None, return_runs=False):
+    """Prints the table; with return_runs, returns {strategy: scores, poses, edges, history} instead of 0."""
     ap = argparse.ArgumentParser()
     ap.add_argument("--dataset", default=DEFAULT)
     ap.add_argument("--scans", type=int, default=None)
@@ -41,6 +43,7 @@ def main(argv=None):
                              "metascan-lum", "pairwise-lum-2d"])
     ap.add_argument("--set", nargs="*", default=[], help="SlamConfig overrides key=value (python literal)")
     ap.add_argument("--save", default=None, help="folder for per-strategy poses/timings (.npz) and a JSON summary")
+    ap.add_argument("--history", action="store_true", help="save the pose history of every scan too")
     a = ap.parse_args(argv)
     overrides = {k: eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     store, name = resolve_dataset(a.dataset)
@@ -51,7 +54,7 @@ def main(argv=None):
         save.mkdir(parents=True, exist_ok=True)
     init = baselines.odometry_gyro(ds).poses[:n]
     scans = None
-    out = {}
+    out, runs = {}, {}
     print(f"dataset {name}, {n} scans")
     print("| method | sigma [m] | e_max [m] | sigma_theta [deg] | e_theta_max [deg] | seconds | s/scan median | loops relaxed at scan |")
     print("|---|---|---|---|---|---|---|---|")
@@ -78,14 +81,20 @@ def main(argv=None):
               f"{dt:.0f} | {med:.3f} | {loop_txt} |", flush=True)
         out[s] = {k: sc[k] for k in ("rms_pos", "max_pos", "rms_yaw_deg", "max_yaw_deg", "n")}
         out[s].update(seconds=dt, relaxed_at=loops)
+        hist = None
+        if res is not None:
+            hist = {k: getattr(res, k) for k in ("history_scan", "history_step", "history_poses")}
+        runs[s] = {"scores": out[s], "poses": tr.poses, "edges": None if res is None else res.edges, "history": hist}
         if save:
             arrays = {"poses": tr.poses, "e_pos": sc["e_pos"], "e_yaw": sc["e_yaw"]}
             if res is not None:
                 arrays.update({f"timing_{k}": v for k, v in res.timings.items()})
                 arrays["edges"] = res.edges
+                if a.history:
+                    arrays.update(hist)
             np.savez(save / f"{s}.npz", **arrays)
             (save / "summary.json").write_text(json.dumps(out, indent=2))
-    return 0
+    return runs if return_runs else 0
 
 
 if __name__ == "__main__":
