@@ -163,3 +163,21 @@ def test_slam_motion_prior_keeps_a_turn_the_odometry_reports():
         err[k] = abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
     assert err["tight"] > 5.0, err
     assert err["proportional"] < 0.2, err
+
+
+def test_recover_yaw_retries_a_failed_icp_from_a_wide_correlative_search():
+    # The odometry reports the turn 60 deg wrong: ICP from it pairs too few
+    # points and keeps the prediction; the wide search (no prior) finds the truth.
+    truth = np.array([[26.0, 26.0, 0.0], [26.2, 26.0, np.radians(10.0)]])
+    odo = truth.copy()
+    odo[1, 2] += np.radians(60.0)
+    scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
+    init = np.zeros((2, 6))
+    init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
+    out = {}
+    for rec in (0.0, 90.0):
+        cfg = slam.SlamConfig.for_scan_kind("2d", recover_yaw=rec)
+        r = slam.run_strategy(scans, init, "pairwise-icp", cfg)
+        out[rec] = (bool(r.icp_stats["fallback"][1]), abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2]))))
+    assert out[0.0] == (True, pytest.approx(60.0)), out
+    assert not out[90.0][0] and out[90.0][1] < 0.2, out
