@@ -71,13 +71,27 @@ def last_loop(xyz: np.ndarray, dist: float, min_gap: int) -> tuple[np.ndarray, n
     return loops[-1] if loops else None
 
 
-def loop_found(edges: np.ndarray, newer: np.ndarray, older: np.ndarray, margin: int) -> int:
-    """Number of graph edges between the newer scans and the older ones (+- margin scans)."""
+def loop_found(edges: np.ndarray, newer: np.ndarray, older: np.ndarray, margin: int,
+               truth_xy: np.ndarray | None = None, near: float = np.inf) -> int:
+    """Number of graph edges between the newer scans and the older ones (+- margin scans),
+    counting only edges whose scans are closer than `near` in the truth when truth_xy is given."""
     if edges is None or len(edges) == 0:
         return 0
     e = np.sort(np.asarray(edges).reshape(-1, 2), axis=1)
     lo, hi = older.min() - margin, older.max() + margin
-    return int(np.sum(np.isin(e[:, 1], newer) & (e[:, 0] >= lo) & (e[:, 0] <= hi)))
+    ok = np.isin(e[:, 1], newer) & (e[:, 0] >= lo) & (e[:, 0] <= hi)
+    if truth_xy is not None:
+        ok &= np.linalg.norm(truth_xy[e[:, 1]] - truth_xy[e[:, 0]], axis=1) < near
+    return int(ok.sum())
+
+
+def false_loop_edges(edges: np.ndarray, truth_xy: np.ndarray, min_gap: int, far: float) -> tuple[int, int]:
+    """(loop edges, of them between scans at least `far` apart in the truth): loops the drift made up."""
+    if edges is None or len(edges) == 0:
+        return 0, 0
+    e = np.sort(np.asarray(edges).reshape(-1, 2), axis=1)
+    e = e[e[:, 1] - e[:, 0] >= min_gap]
+    return len(e), int(np.sum(np.linalg.norm(truth_xy[e[:, 1]] - truth_xy[e[:, 0]], axis=1) >= far))
 
 
 def poses_at_registration(final: np.ndarray, history: dict | None, newer: np.ndarray, older: np.ndarray):
@@ -142,21 +156,30 @@ def _is_lum(s: str) -> bool:
     return s.endswith(("lum", "lum-2d"))
 
 
-def row(variant: str, s: str, r: dict, truth: np.ndarray, loops: list, margin: int) -> str:
-    """sigma, e_max, sigma_theta, e_theta_max, relaxations, truth loops closed, the last loop's geometry."""
+def row(variant: str, s: str, r: dict, truth: np.ndarray, loops: list, margin: int, cfg) -> str:
+    """sigma, e_max, sigma_theta, e_theta_max, relaxations, truth loops closed, the last loop's geometry.
+
+    A truth loop counts as closed by an edge between its passes whose scans are within twice
+    the loop distance in the truth (the drifted estimate also makes edges to the wrong part of
+    a pass); loop edges between scans farther apart than that are counted as false.
+    """
     sc = r["scores"]
     cells = [variant, s, f"{sc['rms_pos']:.2f}", f"{sc['max_pos']:.2f}", f"{sc['rms_yaw_deg']:.2f}",
              f"{sc['max_yaw_deg']:.2f}"]
     rel = sc.get("relaxed_at", [])
     cells.append(", ".join(map(str, rel[:16])) + (" ..." if len(rel) > 16 else "") if _is_lum(s) else "")
     if not loops:
-        return "| " + " | ".join(cells + ["", "no loop in truth", "", ""]) + " |"
+        return "| " + " | ".join(cells + ["", "", "no loop in truth", "", ""]) + " |"
+    xy, near = truth[:, :2], 2 * cfg.loop_dist
     if _is_lum(s):
-        found = [loop_found(r["edges"], new, old, margin) for new, old in loops]
+        found = [loop_found(r["edges"], new, old, margin, xy, near) for new, old in loops]
         cells.append(" ".join(str(k + 1) for k, f in enumerate(found) if f) or "none")
-        cells.append(f"yes ({found[-1]} edges)" if found[-1] else "no")
+        n_loop, n_false = false_loop_edges(r["edges"], xy, cfg.loop_min_gap, near)
+        cells.append(f"{n_false} of {n_loop}")
+        k_all = loop_found(r["edges"], *loops[-1], margin)
+        cells.append(f"yes ({found[-1]} of {k_all} edges)" if found[-1] else f"no ({k_all} edges)")
     else:
-        cells += ["-", "-"]
+        cells += ["-", "-", "-"]
     new, old = loops[-1]
     g = pass_geometry(truth, *poses_at_registration(r["poses"], r["history"], new, old), new, old)
     cells.append(f"{g['dz_err_min']:+.2f} .. {g['dz_err_max']:+.2f}")
@@ -202,12 +225,13 @@ def main(argv=None):
         print(f"  {k + 1}: scans {new.min()}-{new.max()} meet {old.min()}-{old.max()}, closest "
               f"{np.linalg.norm(truth[new, :2] - truth[old, :2], axis=1).min():.2f} m, true dz {dz.min():+.2f}..{dz.max():+.2f} m")
     print("\n| variant | strategy | sigma [m] | e_max [m] | sigma_theta [deg] | e_theta_max [deg] | relaxed at scan "
-          "| truth loops closed | last loop found | last loop: dz error [m] | last loop: closest est. 3D / 2D [m] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "| truth loops closed | false loop edges | last loop found (edges true) | last loop: dz error [m] "
+          "| last loop: closest est. 3D / 2D [m] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for v, runs in results.items():
         for s in a.strategies:
             if s in runs:
-                print(row(v, s, runs[s], truth, loops, a.margin), flush=True)
+                print(row(v, s, runs[s], truth, loops, a.margin, cfg), flush=True)
     print("\nPer truth loop, when its newer scans were registered: closest estimated 3D / 2D distance "
           "between the passes [m] (elevation error between them, m); the loop criterion is < "
           f"{cfg.loop_dist} m\n")

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from bench.bench_slam_paper import last_loop, loop_found, pass_geometry, poses_at_registration
+from bench.bench_slam_paper import false_loop_edges, last_loop, loop_found, pass_geometry, poses_at_registration
 
 
 def _route():
@@ -43,3 +43,12 @@ def test_poses_at_registration_ignore_the_relaxation_that_followed():
     assert np.allclose(b[1:], lifted[old[1:]])  # later scans saw the relaxed older poses
     g = pass_geometry(T, *poses_at_registration(lifted, None, new, old), new, old)
     assert abs(g["dz_err_max"]) < 1e-12 and abs(g["min_d2"] - 1.0) < 1e-12
+
+
+def test_edges_far_apart_in_the_truth_do_not_close_the_loop_and_count_as_false():
+    T = _route()
+    new, old = last_loop(T, dist=2.0, min_gap=5)
+    edges = np.array([[0, 1], [3, 35], [0, 31]])  # 3-35: 1.4 m apart in the truth; 0-31: 8.1 m
+    assert loop_found(edges, new, old, margin=2, truth_xy=T[:, :2], near=4.0) == 1
+    assert loop_found(edges, new, old, margin=2) == 2
+    assert false_loop_edges(edges, T[:, :2], min_gap=5, far=4.0) == (2, 1)
