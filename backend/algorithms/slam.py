@@ -64,7 +64,8 @@ class SlamConfig:
     csm_prior_xy: tuple = (0.0, 0.0)  # (m, m per m moved)
     csm_prior_yaw: tuple = (0.0, 0.0)  # (deg, deg per deg turned)
     # pairwise: where ICP fails (too few pairs), retry from the correlative matcher's best pose
-    # within +- this many deg (and csm_win_xy) of the prediction, without a motion prior (0 = keep the prediction)
+    # within +- this many deg (and csm_win_xy) of the prediction, with the motion prior if one is
+    # set (csm_prior_*) (0 = keep the prediction)
     recover_yaw: float = 0.0
     # pairwise model: the scans of the last N graph nodes, in the last node's frame (1 = the last node only)
     local_nodes: int = 1
@@ -197,13 +198,16 @@ def _correlative_start(src: np.ndarray, grid, init: np.ndarray, cfg: SlamConfig,
     return out
 
 
-def _recover(src: np.ndarray, grid, tree: cKDTree, normals, init: np.ndarray, cfg: SlamConfig, odo_turn: float):
+def _recover(src: np.ndarray, grid, tree: cKDTree, normals, init: np.ndarray, cfg: SlamConfig, odo_turn: float,
+             prior_sigma=None):
     """ICP from the correlative matcher's best pose in a wide yaw window, for a scan whose ICP
     from the prediction failed: there the odometry is doubtful (ACES, after a 3 s gap in the
-    log: -22 then -61 deg in 0.16 s), and keeping it puts a wrong turn into every later pose."""
+    log: -22 then -61 deg in 0.16 s), and keeping it puts a wrong turn into every later pose.
+    Without a motion prior a wide window can also pick a wrong match where the scan overlaps
+    the model little (ACES with nodes every 10 deg: a 72 deg error)."""
     if grid is None:
         grid = correlative.LikelihoodGrid(tree.data, cfg.csm_res, cfg.csm_sigma)
-    r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.recover_yaw)
+    r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.recover_yaw, prior_sigma=prior_sigma)
     start = init @ geometry.pose_to_matrix([0, 0, 0, 0, 0, r.yaw - np.arctan2(init[1, 0], init[0, 0])])
     start[0, 3], start[1, 3] = r.x, r.y
     res, _ = _register(src, tree, start, cfg, normals, odo_turn)
@@ -376,7 +380,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
                 rel0 = _correlative_start(src, m_grid, rel0, cfg, prev, _motion_sigma(cfg, odo_inc))
             res, _ = _register(src, m_tree, rel0, cfg, m_nrm, odo_turn)
             if res is None and cfg.recover_yaw > 0:
-                res = _recover(src, m_grid, m_tree, m_nrm, rel0, cfg, odo_turn)
+                res = _recover(src, m_grid, m_tree, m_nrm, rel0, cfg, odo_turn, _motion_sigma(cfg, odo_inc))
             Ti = T[kf] @ res.transform if res is not None else pred
         T[i] = Ti
         if res is not None:
