@@ -2,7 +2,8 @@
 
 Every strategy starts each scan at the previous corrected pose moved by the odometry
 increment, registers the scan with ICP (icp.py) against
-- pairwise: the previous scan;
+- pairwise: the previous scan (the last graph node; with `local_nodes` > 1 the scans of the
+  last few nodes, a sliding window, still without loop closing);
 - metascan: the union of all registered scans before it. To keep the cost per scan
   flat, the union lives in a voxel hash map (`VoxelMap`: tiles of `tile` metres, at
   most `max_per_voxel` points per `map_voxel` cell, as KISS-ICP keeps its map) and ICP
