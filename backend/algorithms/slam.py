@@ -107,7 +107,11 @@ class SlamConfig:
             base = dict(voxel=0.05, model_voxel=0.0, stages=((0.3, 50), (0.1, 50)), map_voxel=0.05,
                         max_per_voxel=5, tile=5.0, margin=1.0, loop_dist=3.0, lum_max_dist=0.2,
                         lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30, loop_2d=True, lum_max_dist_start=1.0,
-                        min_move=0.5, min_turn=np.radians(25.0), relax_every=20)
+                        min_move=0.5, min_turn=np.radians(25.0), relax_every=20,
+                        # Loop edges pairing < 50 % of their points are dropped, aligned edges skip
+                        # the wide first pairing: Radish pairwise LUM 0.146 -> 0.051 m (ACES) and
+                        # 0.125 -> 0.023 m (Intel); docs/benchmarks-radish-lum.md.
+                        lum_min_overlap=0.5, lum_settled=True)
             base.update(kw)
             return cls(**base)
         # 3D: point-to-plane, since point-to-point is biased by the scanner's sampling
