@@ -47,15 +47,21 @@ def loop():
     return P, scans
 
 
-def test_relax_closes_a_perturbed_loop(loop):
+def _drifted(loop, step):
+    """The loop's true poses, the same with a drift of `step` * i (x y z roll pitch yaw) at
+    pose i, as registration errors sum up, and per scan its LUM points and model tree."""
     P, scans = loop
     T_true = g.pose_to_matrix(P)
-    # A drift that grows along the loop, as registration errors sum up.
     T = T_true.copy()
     for i in range(1, len(T)):
-        T[i] = T[i] @ g.pose_to_matrix([0.02 * i, 0.01 * i, 0.005 * i, 0.0, 0.0, 0.003 * i])
+        T[i] = T[i] @ g.pose_to_matrix(np.asarray(step, float) * i)
     pts = [voxel_reduce(s, 0.3) for s in scans]
     trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    return T_true, T, pts, trees
+
+
+def test_relax_closes_a_perturbed_loop(loop):
+    T_true, T, pts, trees = _drifted(loop, [0.02, 0.01, 0.005, 0.0, 0.0, 0.003])
     n = len(T)
     edges = [(i, i + 1) for i in range(n - 1)] + [(i, j) for i in range(n) for j in range(i + 2, n)
                                                   if np.linalg.norm(T[i, :3, 3] - T[j, :3, 3]) < 8.0]
@@ -99,12 +105,7 @@ def test_carried_edges_keep_the_result(loop):
     """reuse_dist: edges whose scans barely moved keep their pairs (D̄ minus the motion since);
     the relaxed poses stay within 2 mm of searching every edge every iteration, and
     late iterations do carry edges over."""
-    P, scans = loop
-    T = g.pose_to_matrix(P)
-    for i in range(1, len(T)):
-        T[i] = T[i] @ g.pose_to_matrix([0.01 * i, 0.005 * i, 0.0, 0.0, 0.0, 0.002 * i])
-    pts = [voxel_reduce(s, 0.3) for s in scans]
-    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    _, T, pts, trees = _drifted(loop, [0.01, 0.005, 0.0, 0.0, 0.0, 0.002])
     edges = [(i, i + 1) for i in range(len(T) - 1)] + [(0, len(T) - 1), (1, len(T) - 2)]
     kw = dict(max_dist=1.0, max_iter=15, tol=1e-6, threads=2)
     full = lum.relax(T, edges, pts, trees, **kw)
@@ -136,12 +137,7 @@ def test_solve_graph_prior_and_apply_delta_batch():
 def test_batched_point_edges_match_the_per_edge_path(loop):
     """batch_point_estimates (grouped tree queries, segmented sums) gives the same pairs,
     D̄, information and rmse as correspondences + edge_estimate edge by edge."""
-    P, scans = loop
-    T = g.pose_to_matrix(P)
-    for i in range(1, len(T)):
-        T[i] = T[i] @ g.pose_to_matrix([0.02 * i, 0.01 * i, 0.005 * i, 0.0, 0.0, 0.003 * i])
-    pts = [voxel_reduce(s, 0.3) for s in scans]
-    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    _, T, pts, trees = _drifted(loop, [0.02, 0.01, 0.005, 0.0, 0.0, 0.003])
     n = len(T)
     far = T[0].copy()
     far[:3, 3] += 1000.0  # a node without overlap: no pairs
@@ -218,13 +214,7 @@ def test_solve_robust_down_weights_a_wrong_loop_edge():
 
 
 def test_relax_robust_keeps_a_clean_loop_and_rejects_normals(loop):
-    P, scans = loop
-    T_true = g.pose_to_matrix(P)
-    T = T_true.copy()
-    for i in range(1, len(T)):
-        T[i] = T[i] @ g.pose_to_matrix([0.02 * i, 0.01 * i, 0.005 * i, 0.0, 0.0, 0.003 * i])
-    pts = [voxel_reduce(s, 0.3) for s in scans]
-    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    T_true, T, pts, trees = _drifted(loop, [0.02, 0.01, 0.005, 0.0, 0.0, 0.003])
     n = len(T)
     seq = {(i, i + 1) for i in range(n - 1)}
     edges = sorted(seq) + [(i, j) for i in range(n) for j in range(i + 2, n)
@@ -239,12 +229,7 @@ def test_relax_robust_keeps_a_clean_loop_and_rejects_normals(loop):
 
 
 def test_settled_edges_skip_the_wide_start(loop):
-    P, scans = loop
-    T = g.pose_to_matrix(P)
-    for i in range(1, len(T)):
-        T[i] = T[i] @ g.pose_to_matrix([0.01 * i, 0.0, 0.0, 0.0, 0.0, 0.002 * i])
-    pts = [voxel_reduce(s, 0.3) for s in scans]
-    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
+    _, T, pts, trees = _drifted(loop, [0.01, 0.0, 0.0, 0.0, 0.0, 0.002])
     n = len(T)
     edges = [(i, i + 1) for i in range(n - 1)] + [(0, n - 1)]
     kw = dict(max_dist=0.5, max_iter=1, threads=2)
