@@ -74,7 +74,8 @@ def test_info_missing_and_unknown(tmp_path):
     p = tmp_path / "what.bin"
     p.write_bytes(b"\x00\x01\x02")
     r = runner.invoke(app, ["info", str(p)])
-    assert r.exit_code == 2 and "not a file format" in r.output
+    # rich wraps the message at 80 columns, and where depends on the length of tmp_path
+    assert r.exit_code == 2 and "not a file format" in " ".join(r.output.split())
 
 
 # ---------------------------------------------------------------- describe on hand-made inputs
