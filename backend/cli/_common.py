@@ -13,7 +13,9 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from ..errors import RefpathError
 from ..formats._textio import json_default
 
-err_console = Console(stderr=True)
+# soft_wrap: a message is one line (the terminal wraps it), so that logs and scripts can grep
+# it whole; rich would otherwise break it at 80 columns wherever a long path pushes it.
+err_console = Console(stderr=True, soft_wrap=True)
 
 app = typer.Typer(help="refpath: reference paths for urban 6D SLAM, and scores against them.",
                   no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
