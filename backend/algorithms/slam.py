@@ -299,9 +299,9 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
 
     def add_node(i: int):
         nodes.append(i)
-        mp = voxel_reduce(scans[i], cfg.model_voxel)
-        if cfg.model_densify > 0:  # before any reduction reorders it, the scan is in beam order
-            mp = densify_line(scans[i], cfg.model_densify, cfg.model_densify_gap)
+        # densify from the raw scan: before any reduction reorders it, it is in beam order
+        mp = (densify_line(scans[i], cfg.model_densify, cfg.model_densify_gap) if cfg.model_densify > 0
+              else voxel_reduce(scans[i], cfg.model_voxel))
         model_pts.append(mp)
         tree = build_tree(mp) if (not metascan or use_lum or cfg.method == "plane") else None
         model_trees.append(tree)
