@@ -56,16 +56,22 @@ def test_match_keeps_the_prior_along_a_corridor():
     assert abs(np.degrees(r.yaw)) < 0.3
 
 
-def _turn_in_place():
-    """A robot turning 40 deg in place whose odometry reports 25 deg too little: the truth, the
-    two scans (z = 0) and the 6-DoF start poses from the odometry."""
-    truth = np.array([[26.0, 26.0, 0.0], [26.0, 26.0, np.radians(40.0)]])
+def _two_scans(truth, odo_yaw_error_deg):
+    """The two scans (z = 0) taken at the 2D poses `truth`, and the 6-DoF start poses from an
+    odometry whose second heading is off by `odo_yaw_error_deg`."""
     odo = truth.copy()
-    odo[1, 2] -= np.radians(25.0)
+    odo[1, 2] += np.radians(odo_yaw_error_deg)
     scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
     init = np.zeros((2, 6))
     init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
-    return truth, scans, init
+    return scans, init
+
+
+def _turn_in_place():
+    """A robot turning 40 deg in place whose odometry reports 25 deg too little: the truth, the
+    two scans and the start poses."""
+    truth = np.array([[26.0, 26.0, 0.0], [26.0, 26.0, np.radians(40.0)]])
+    return (truth, *_two_scans(truth, -25.0))
 
 
 def test_pairwise_icp_with_correlative_start_recovers_a_turn_the_odometry_got_wrong():
@@ -107,11 +113,7 @@ def test_cover_prev_stretches_the_slam_window_over_the_previous_pose():
     # The odometry claims 45 deg more turn than the robot made (8 deg): only the window that
     # also covers "no motion" reaches the truth.
     truth = np.array([[26.0, 26.0, 0.0], [26.0, 26.0, np.radians(8.0)]])
-    odo = truth.copy()
-    odo[1, 2] += np.radians(45.0)
-    scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
-    init = np.zeros((2, 6))
-    init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
+    scans, init = _two_scans(truth, 45.0)
     err = {}
     for cover in (False, True):
         cfg = slam.SlamConfig.for_scan_kind("2d", correlative=True, csm_cover_prev=cover)
@@ -169,11 +171,7 @@ def test_recover_yaw_retries_a_failed_icp_from_a_wide_correlative_search():
     # The odometry reports the turn 60 deg wrong: ICP from it pairs too few
     # points and keeps the prediction; the wide search (no prior) finds the truth.
     truth = np.array([[26.0, 26.0, 0.0], [26.2, 26.0, np.radians(10.0)]])
-    odo = truth.copy()
-    odo[1, 2] += np.radians(60.0)
-    scans = [np.column_stack([s, np.zeros(len(s))]) for s in (_scan(p, seed=k) for k, p in enumerate(truth))]
-    init = np.zeros((2, 6))
-    init[:, :2], init[:, 5] = odo[:, :2], odo[:, 2]
+    scans, init = _two_scans(truth, 60.0)
     out = {}
     for rec in (0.0, 90.0):
         cfg = slam.SlamConfig.for_scan_kind("2d", recover_yaw=rec)
