@@ -19,6 +19,7 @@ def register(app: typer.Typer) -> None:
         path_file: Annotated[Path | None, typer.Option("--path", help="With --map: drive along this trajectory's x, y (tum, kitti, csv, ...).")] = None,
         seed: Annotated[int, typer.Option("--seed", help="Seed of all sensor noise (and of a --map world's clutter).")] = 0,
         scans: Annotated[int | None, typer.Option("--scans", help="Number of scans (default: the world's full run).")] = None,
+        vibration: Annotated[float, typer.Option("--vibration", help="Body roll/pitch vibration on rough pavement, deg RMS per axis at 1-6 Hz, which the 10 Hz odometry barely follows (0 = a smooth ride).")] = 0.0,
         overwrite: Annotated[bool, typer.Option("--overwrite", help="Replace an existing dataset folder.")] = False,
         json_out: Annotated[bool, typer.Option("--json", help="Print a JSON summary on stdout.")] = False,
         quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
@@ -38,7 +39,10 @@ def register(app: typer.Typer) -> None:
             store, name = Store(out.parent if str(out.parent) else "."), out.name
         if path_file is not None and map_file is None:
             fail("--path needs --map (the built-in worlds have their own path)")
+        if not (vibration >= 0 and vibration < 90):  # also rejects nan
+            fail(f"--vibration: {vibration} must be a number of degrees in [0, 90)")
         with user_errors():
+            config = sim.SimulationConfig(vibration=sim.VibrationConfig(rms_deg=vibration))
             if map_file is not None:
                 from ..formats.maps import read_map
                 from ..hardware.mapworld import DEFAULT_MAP_SCANS, map_scenario
@@ -58,12 +62,13 @@ def register(app: typer.Typer) -> None:
             if store.exists(name) and not overwrite:
                 fail(f"{store.path(name)}: dataset already exists (use --overwrite)")
             with progress_bar(f"simulating {name}", total, enabled=not quiet) as advance:
-                ds = sim.simulate(target, seed=seed, n_scans=total, progress=lambda done, n: advance(), name=name)
+                ds = sim.simulate(target, seed=seed, n_scans=total, progress=lambda done, n: advance(), name=name,
+                                  config=config)
             written = store.write_dataset(ds, overwrite=overwrite)
         counts = ds.scans.offsets[1:] - ds.scans.offsets[:-1]
         summary = {"path": str(written), "name": ds.manifest.name, "n_scans": ds.manifest.n_scans,
                    "points_per_scan": ds.manifest.extra["points_per_scan"],
-                   "valid_points_mean": float(counts.mean()), "seed": seed,
+                   "valid_points_mean": float(counts.mean()), "seed": seed, "vibration_deg": vibration,
                    "path_length_m": ds.manifest.extra["path_length_m"],
                    "n_buildings": ds.map.n_buildings, "n_segments": len(ds.map.segments)}
         if json_out:

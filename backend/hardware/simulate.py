@@ -22,6 +22,7 @@ from .gps import GpsConfig, gps_fixes
 from .odometry import GyroConfig, OdometryConfig, fuse_odometry_gyro, simulate_gyro, simulate_wheel_odometry
 from .path import SmoothPath
 from .scandrive import ScanDriveConfig, raw_to_points, simulate_raw_scan
+from .vibration import BodyVibration, VibrationConfig
 from .world import World
 
 BUILTIN = ("campus", "campus-mini")
@@ -34,6 +35,7 @@ class SimulationConfig:
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     gyro: GyroConfig = field(default_factory=GyroConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
+    vibration: VibrationConfig = field(default_factory=VibrationConfig)
 
 
 @dataclass
@@ -81,20 +83,20 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
     max_scans = int((sc.path.duration - 1e-6) // period)
     if n < 1 or n > max_scans:
         raise ValueError(f"n_scans: {n} outside 1..{max_scans} (the path of {sc.name!r} lasts {sc.path.duration:.0f} s)")
-    terrain = sc.world.terrain
     t_end = n * period
     scan_t = np.arange(n) * period
 
     # The true motion, densely sampled: every sensor derives from it.
     truth_t = np.arange(0.0, t_end + 1e-9, 1.0 / TRUTH_RATE)
-    truth_p = sc.path.poses_at(truth_t, terrain)
+    poses_at = _true_poses(sc, cfg, seed)
+    truth_p = poses_at(truth_t)
 
     odo, wheel_ds = simulate_wheel_odometry(truth_t, truth_p, _rng(seed, 1), cfg.odometry)
     imu = simulate_gyro(truth_t, truth_p, _rng(seed, 2), cfg.gyro)
     og = fuse_odometry_gyro(odo.timestamps, wheel_ds, imu, truth_t, truth_p, _rng(seed, 3), cfg.gyro)
 
     gps_t = np.arange(0.0, t_end + 1e-9, 1.0 / cfg.gps.rate)
-    gps_true = sc.path.poses_at(gps_t, terrain)
+    gps_true = poses_at(gps_t)
     blockage = sc.world.sky_blockage(gps_true[:, :2], gps_true[:, 2])
     gps = gps_fixes(gps_t, gps_true[:, :3], blockage, _rng(seed, 4), cfg.gps, sc.crs, sc.offset)
 
@@ -102,7 +104,7 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
     offs = cfg.scanner.line_time_offsets()
     for i in range(n if with_scans else 0):
         line_t = scan_t[i] + offs
-        raw = simulate_raw_scan(sc.world, sc.path.poses_at(line_t, terrain), scan_t[i], _rng(seed, 100 + i), cfg.scanner)
+        raw = simulate_raw_scan(sc.world, poses_at(line_t), scan_t[i], _rng(seed, 100 + i), cfg.scanner)
         # Motion compensation with the robot's own estimate (OdometryGyro), as on the real robot.
         est = og.at_times(np.r_[scan_t[i], line_t])
         pts, mask = raw_to_points(raw, est[1:], est[0])
@@ -111,7 +113,7 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
         if progress is not None:
             progress(i + 1, n)
 
-    truth = Trajectory(scan_t, sc.path.poses_at(scan_t, terrain), indices=np.arange(n), name="truth",
+    truth = Trajectory(scan_t, poses_at(scan_t), indices=np.arange(n), name="truth",
                        meta={"source": "simulation"})
     s_cfg = cfg.scanner
     manifest = Manifest(
@@ -121,12 +123,19 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
         extra={**sc.extra, "points_per_scan": s_cfg.n_beams_per_scan, "lines_per_scan": s_cfg.n_lines,
                "beams_per_line": s_cfg.n_beams, "scan_period": s_cfg.scan_period,
                "scan_reference": "start of the scan (first line)", "start_pose": truth.poses[0].tolist(),
-               "path_length_m": float(sc.path.s_at(t_end)), "scanner": _cfg_dict(s_cfg)},
+               "path_length_m": float(sc.path.s_at(t_end)), "scanner": _cfg_dict(s_cfg),
+               **({"vibration": _cfg_dict(cfg.vibration)} if cfg.vibration.rms_deg > 0 else {})},
     )
     ds = Dataset(manifest, scan_t.copy(), Scans.from_list(clouds, classes) if with_scans else None, odometry=odo, odometry_gyro=og,
                  imu=imu, gps=gps, map=sc.world.reference_map, truth=truth)
     ds.validate()
     return ds
+
+
+def _true_poses(sc: Scenario, cfg: SimulationConfig, seed: int):
+    """The true 6D robot pose at any times: the path on the terrain, plus the body's vibration."""
+    vib = BodyVibration(cfg.vibration, _rng(seed, 5))
+    return lambda t: vib.apply(t, sc.path.poses_at(t, sc.world.terrain))
 
 
 def _rng(seed: int, stream: int) -> np.random.Generator:
@@ -148,5 +157,5 @@ def raw_scan(world_name: str, seed: int, index: int, config: SimulationConfig | 
     cfg = config or SimulationConfig()
     sc = builtin_scenario(world_name)
     t0 = index * cfg.scanner.scan_period
-    poses = sc.path.poses_at(t0 + cfg.scanner.line_time_offsets(), sc.world.terrain)
+    poses = _true_poses(sc, cfg, seed)(t0 + cfg.scanner.line_time_offsets())
     return simulate_raw_scan(sc.world, poses, t0, _rng(seed, 100 + index), cfg.scanner), poses

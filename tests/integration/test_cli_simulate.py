@@ -56,7 +56,23 @@ def test_simulate_rejects_bad_arguments(tmp_path):
     assert r.exit_code == 2 and "exactly one" in r.output
     r = runner.invoke(app, ["simulate", "campus-mini", "--out", str(tmp_path / "x"), "--scans", "5000", "--quiet"])
     assert r.exit_code == 2 and "n_scans" in r.output
+    for bad in ("-0.5", "nan", "90"):
+        r = runner.invoke(app, ["simulate", "campus-mini", "--out", str(tmp_path / "x"), "--vibration", bad, "--quiet"])
+        assert r.exit_code == 2 and "--vibration" in r.output, r.output
     assert not (tmp_path / "x").exists()
+
+
+def test_simulate_with_body_vibration(tmp_path):
+    d = _json(runner.invoke(app, ["simulate", "campus-mini", "--out", str(tmp_path / "rough"), "--scans", "2",
+                                  "--vibration", "0.5", "--quiet", "--json"]))
+    assert d["vibration_deg"] == 0.5
+    rough = Store(tmp_path).read_dataset("rough")
+    assert rough.manifest.extra["vibration"]["rms_deg"] == 0.5
+    _json(runner.invoke(app, ["simulate", "campus-mini", "--out", str(tmp_path / "smooth"), "--scans", "2",
+                              "--quiet", "--json"]))
+    smooth = Store(tmp_path).read_dataset("smooth")
+    tilt = rough.truth.poses[:, 3:5] - smooth.truth.poses[:, 3:5]
+    assert np.abs(tilt).max() > 0 and np.array_equal(rough.truth.poses[:, :3], smooth.truth.poses[:, :3])
 
 
 def test_simulate_into_the_default_store(store_dir):

@@ -148,3 +148,45 @@ def test_raw_scan_reproduces_the_dataset_scan(mini3):
     assert exact.shape == stored.shape
     d = np.linalg.norm(exact - stored, axis=1)
     assert np.median(d) < 0.01 and np.percentile(d, 99) < 0.1
+
+
+def test_body_vibration_has_its_rms_and_band():
+    from backend.hardware.vibration import BodyVibration, VibrationConfig
+
+    vib = BodyVibration(VibrationConfig(rms_deg=0.5, band_hz=(1.0, 6.0)), np.random.default_rng(3))
+    t = np.arange(0.0, 600.0, 0.01)
+    off = np.degrees(vib.offsets(t))
+    assert off.shape == (len(t), 2)
+    np.testing.assert_allclose(off.std(axis=0), 0.5, rtol=0.2)
+    power = np.abs(np.fft.rfft(off, axis=0)) ** 2
+    f = np.fft.rfftfreq(len(t), 0.01)
+    inside = (f >= 1.0) & (f <= 6.0)
+    assert np.all(power[inside].sum(0) / power.sum(0) > 0.99)
+    # A fixed function of time: the same times give the same jitter, in any batch.
+    np.testing.assert_array_equal(vib.offsets(t[1000:1010]), vib.offsets(t)[1000:1010])
+    poses = np.zeros((3, 6))
+    assert vib.apply(t[:3], poses) is not poses and np.all(poses == 0)
+    with pytest.raises(ValueError, match="rms_deg"):
+        VibrationConfig(rms_deg=-1.0)
+    with pytest.raises(ValueError, match="band_hz"):
+        VibrationConfig(rms_deg=1.0, band_hz=(6.0, 1.0))
+
+
+def test_vibration_tilts_the_truth_and_warps_the_scans(mini3):
+    from backend.hardware.scandrive import raw_to_points
+    from backend.hardware.simulate import SimulationConfig, VibrationConfig, raw_scan
+
+    cfg = SimulationConfig(vibration=VibrationConfig(rms_deg=1.0))
+    shaken = simulate("campus-mini", seed=7, n_scans=3, config=cfg)
+    d = shaken.truth.poses - mini3.truth.poses
+    np.testing.assert_array_equal(d[:, [0, 1, 2, 5]], 0.0)  # the path is the same; only the body tilts
+    assert np.abs(d[:, 3:5]).max() > np.radians(0.1)
+    assert shaken.manifest.extra["vibration"]["rms_deg"] == 1.0 and "vibration" not in mini3.manifest.extra
+    # OdometryGyro at 10 Hz follows little of the jitter: the motion-compensated scan is warped
+    # against the exact compensation, where the smooth ride agrees to < 0.1 m (raw_scan test).
+    raw, line_poses = raw_scan("campus-mini", 7, 2, cfg)
+    exact, _ = raw_to_points(raw, line_poses, shaken.truth.poses[2])
+    err = np.linalg.norm(exact - shaken.scans[2], axis=1)
+    assert np.percentile(err, 99) > 0.1
+    two = simulate("campus-mini", seed=7, n_scans=2, config=cfg)
+    np.testing.assert_array_equal(two.scans.points, shaken.scans.points[: shaken.scans.offsets[2]])
