@@ -106,7 +106,7 @@ def run(log: str, strategies, n_scans=None, sel_move=0.1, sel_turn=SEL_TURN, ord
     for s in strategies:
         cfg = slam.SlamConfig.for_scan_kind("2d", **overrides)
         t0 = time.perf_counter()
-        res = slam.run_strategy(scans, init, s, cfg)
+        res = slam.run_strategy(scans, init, s, cfg, timestamps=ds.scan_timestamps[seq][sel])
         dt = time.perf_counter() - t0
         tr = Trajectory(t_all, attach_skipped(res.poses, sel, init_all)[back], name=s)
         rows.append((s, metrics.relation_errors(tr, rel), dt, res))

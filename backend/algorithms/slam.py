@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import correlative, geometry, lum
-from .icp import build_tree, densify_line, estimate_normals, icp, voxel_reduce
+from .icp import build_tree, densify_line, deskew_turn, estimate_normals, fov_edge_mask, icp, voxel_reduce
 from .voxel_map import LocalModel, VoxelMap
 
 STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
@@ -44,6 +44,10 @@ class SlamConfig:
     model_voxel: float = 0.1  # reduction of each scan as a model (pairwise target, LUM, map), m
     model_densify: float = 0.0  # 2D: model scan as a polyline, a point every this many m (0 = beams only)
     model_densify_gap: float = 0.3  # ... along segments between consecutive beams at most this far apart, m
+    # 2D: scans deskewed for the robot's turn during the laser's sweep (from -90 deg over 180 deg)
+    # lasting this many s, the turn rate from the odometry (needs timestamps; 0 = off)
+    deskew_sweep: float = 0.0
+    model_edge_deg: float = 0.0  # 2D pairwise: pairs with model points this close (deg) to the ends of its field of view are dropped (0 = off)
     stages: tuple = ((0.5, 50),)  # ICP (distance limit m, iteration cap), coarse to fine
     tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
     method: str = "point"  # "point" (paper) or "plane"
@@ -68,6 +72,31 @@ class SlamConfig:
     # within +- this many deg (and csm_win_xy) of the prediction, with the motion prior if one is
     # set (csm_prior_*) (0 = keep the prediction)
     recover_yaw: float = 0.0
+    # pairwise, in turns (the odometry turned >= hyp_min_turn deg since the last node; 0 = off):
+    # ICP from several starts, the result with the best fitness (fraction of the scan's points
+    # within hyp_inlier m of the model) wins; another start must beat the odometry start by
+    # hyp_margin (absolute fraction), so that ties keep the odometry start
+    hyp_min_turn: float = 0.0
+    hyp_win_yaw: float = 30.0  # a start from the correlative matcher's best pose in +- this (deg; 0 = none)
+    hyp_yaw_steps: tuple = ()  # starts from the odometry start's result turned by these deg (e.g. beam steps)
+    hyp_inlier: float = 0.05
+    hyp_margin: float = 0.02
+    hyp_max_overlap: float = 1.01  # ... only where the odometry start paired less than this fraction of the scan
+    # odometry consistency gate (with hyp_min_turn): a result whose heading differs from the
+    # prediction's by more than hyp_gate_k sigma (sigma = (deg, deg per deg turned by the
+    # odometry increment); (0, 0) = off) must fit better than the prediction's heading held
+    # (translation-only ICP) by hyp_gate_margin, else it is dropped; none left -> the held heading
+    hyp_gate_sigma: tuple = (0.0, 0.0)
+    hyp_gate_k: float = 2.0
+    hyp_gate_margin: float = 0.05
+    # nodes in turns in place: a scan also becomes a node after this much turn (rad) from the
+    # last node while it moved less than in_place_move (m) (0 = off)
+    in_place_turn: float = 0.0
+    in_place_move: float = 0.1
+    # pairwise: where the match against the last node pairs less than this fraction of the scan,
+    # the previous scan becomes a node and the scan is matched against it too; the match with
+    # more pairs is kept (0 = off; with local_nodes = 1 only)
+    node_prev_on_weak: float = 0.0
     # pairwise model: the scans of the last N graph nodes, in the last node's frame (1 = the last node only)
     local_nodes: int = 1
     # metascan model
@@ -204,7 +233,7 @@ def _correlative_start(src: np.ndarray, grid, init: np.ndarray, cfg: SlamConfig,
 
 
 def _recover(src: np.ndarray, grid, tree: cKDTree, normals, init: np.ndarray, cfg: SlamConfig, odo_turn: float,
-             prior_sigma=None):
+             prior_sigma=None, valid=None):
     """ICP from the correlative matcher's best pose in a wide yaw window, for a scan whose ICP
     from the prediction failed: there the odometry is doubtful (ACES, after a 3 s gap in the
     log: -22 then -61 deg in 0.16 s), and keeping it puts a wrong turn into every later pose.
@@ -215,12 +244,12 @@ def _recover(src: np.ndarray, grid, tree: cKDTree, normals, init: np.ndarray, cf
     r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.recover_yaw, prior_sigma=prior_sigma)
     start = init @ geometry.pose_to_matrix([0, 0, 0, 0, 0, r.yaw - np.arctan2(init[1, 0], init[0, 0])])
     start[0, 3], start[1, 3] = r.x, r.y
-    res, _ = _register(src, tree, start, cfg, normals, odo_turn)
+    res, _ = _register(src, tree, start, cfg, normals, odo_turn, valid)
     return res
 
 
 def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None,
-              odo_turn: float = 0.0):
+              odo_turn: float = 0.0, valid=None):
     """ICP through cfg.stages from init; yaw seeds only where the odometry turned (`odo_turn`, rad)."""
     seeded = cfg.yaw_seeds and odo_turn >= np.radians(cfg.yaw_seed_min_turn)
     T = _yaw_seeded(src, tree, init, cfg, normals) if seeded else init
@@ -229,13 +258,106 @@ def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig,
     for dl, n in cfg.stages:
         res = icp(src, tree=tree, init=T, max_dist=dl, max_iter=n, tol=cfg.tol, method=cfg.method,
                   min_pairs=cfg.min_pairs, target_normals=normals, degeneracy=cfg.degeneracy,
-                  robust=cfg.icp_robust)
+                  robust=cfg.icp_robust, target_valid=valid)
         if res.pairs < cfg.min_pairs:
             return None, its
         T = res.transform
         its += res.iterations
     res.iterations = its
     return res, its
+
+
+def _fitness(src: np.ndarray, tree: cKDTree, T: np.ndarray, inlier: float) -> float:
+    """Fraction of src's points (moved by T) within `inlier` m of the model."""
+    d, _ = tree.query(_moved(T, src), k=1, distance_upper_bound=inlier)
+    return float(np.mean(d < np.inf))
+
+
+def _yaw_of(T: np.ndarray) -> float:
+    return float(np.arctan2(T[1, 0], T[0, 0]))
+
+
+def _hypotheses(src: np.ndarray, tree: cKDTree, grid, normals, init: np.ndarray, res0, cfg: SlamConfig,
+                odo_turn: float, stats: dict | None = None, i: int = 0, valid=None):
+    """The best-fitting of several ICP results for a scan in a turn (cfg.hyp_*).
+
+    res0: ICP from `init` (the odometry's prediction), or None where it failed. Candidates:
+    res0, ICP from the correlative matcher's best pose in +-hyp_win_yaw (where consecutive
+    scans are whole-beam shifts of each other, single matches jump to an alias beam steps
+    away; the dense polyline model separates the aliases by fitness better than by pairs),
+    and ICP from res0 turned by each of hyp_yaw_steps. Another candidate must beat res0's
+    fitness by hyp_margin. With the gate (hyp_gate_sigma), a candidate whose heading is more
+    than hyp_gate_k sigma from init's must also beat the fitness of init's heading held
+    (translation-only ICP) by hyp_gate_margin; with none left the held heading is returned.
+    """
+    cands = []  # (result, is_odometry_start)
+    if res0 is not None:
+        cands.append((res0, True))
+    if cfg.hyp_win_yaw > 0:
+        if grid is None:
+            grid = correlative.LikelihoodGrid(tree.data, cfg.csm_res, cfg.csm_sigma)
+        r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.hyp_win_yaw)
+        start = init @ geometry.pose_to_matrix([0, 0, 0, 0, 0, r.yaw - _yaw_of(init)])
+        start[0, 3], start[1, 3] = r.x, r.y
+        rc, _ = _register(src, tree, start, cfg, normals, odo_turn, valid)
+        if rc is not None:
+            cands.append((rc, False))
+    if res0 is not None:
+        for deg in cfg.hyp_yaw_steps:
+            start = res0.transform @ geometry.pose_to_matrix([0, 0, 0, 0, 0, np.radians(deg)])
+            rs, _ = _register(src, tree, start, cfg, normals, odo_turn, valid)
+            if rs is not None:
+                cands.append((rs, False))
+    if not cands:
+        return None
+    fit = [_fitness(src, tree, c.transform, cfg.hyp_inlier) for c, _ in cands]
+    gate = cfg.hyp_gate_sigma[0] > 0 or cfg.hyp_gate_sigma[1] > 0
+    held = None
+    if gate:
+        sigma = np.radians(cfg.hyp_gate_sigma[0]) + cfg.hyp_gate_sigma[1] * odo_turn
+        ok = [True] * len(cands)
+        for k, (c, _) in enumerate(cands):
+            dev = abs(np.angle(np.exp(1j * (_yaw_of(c.transform) - _yaw_of(init)))))
+            if dev > cfg.hyp_gate_k * sigma:
+                if held is None:
+                    held = _held(src, tree, init, cfg)
+                ok[k] = held is None or fit[k] >= held[1] + cfg.hyp_gate_margin
+        if stats is not None:
+            stats["hyp_gated"][i] = not all(ok)
+        keep = [k for k in range(len(cands)) if ok[k]]
+        if not keep:
+            if stats is not None:
+                stats["hyp_held"][i] = held is not None and held[0] is not None
+            return held[0] if held is not None else None
+    else:
+        keep = list(range(len(cands)))
+    ref = next((k for k in keep if cands[k][1]), None)
+    best = ref
+    for k in keep:
+        if cands[k][1]:
+            continue
+        need = fit[ref] + cfg.hyp_margin if ref is not None else -1.0
+        if fit[k] > need and (best is None or best == ref or fit[k] > fit[best]):
+            best = k
+    if stats is not None:
+        stats["hyp_switch"][i] = not cands[best][1]
+        if ref is not None:
+            stats["hyp_dyaw"][i] = np.degrees(_yaw_of(cands[best][0].transform) - _yaw_of(cands[ref][0].transform))
+            stats["hyp_dfit"][i] = fit[best] - fit[ref]
+    return cands[best][0]
+
+
+def _held(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig):
+    """(translation-only ICP from init through cfg.stages, its fitness); (None, 0.0) where it fails."""
+    T = init
+    r = None
+    for dl, n in cfg.stages:
+        r = icp(src, tree=tree, init=T, max_dist=dl, max_iter=n, tol=cfg.tol, min_pairs=cfg.min_pairs,
+                robust=cfg.icp_robust, translation_only=True)
+        if r.pairs < cfg.min_pairs:
+            return None, 0.0
+        T = r.transform
+    return r, _fitness(src, tree, r.transform, cfg.hyp_inlier)
 
 
 def detect_loop_edges(T: np.ndarray, i: int, cfg: SlamConfig) -> list[tuple[int, int]]:
@@ -251,8 +373,27 @@ def detect_loop_edges(T: np.ndarray, i: int, cfg: SlamConfig) -> list[tuple[int,
 
 # ---------------------------------------------------------------- the strategies
 
+def turn_rates(poses: np.ndarray, timestamps: np.ndarray, max_dt: float = 1.0) -> np.ndarray:
+    """Turn rate (rad/s) at each pose from its neighbours' headings (central differences; one
+    side, or 0, where a neighbour is more than max_dt away or not later / earlier)."""
+    yaw = np.asarray(poses, float)[:, 5]
+    t = np.asarray(timestamps, float)
+    n = len(yaw)
+    w = np.zeros(n)
+    for i in range(n):
+        a, b = max(i - 1, 0), min(i + 1, n - 1)
+        if a < i and not (0 < t[i] - t[a] <= max_dt):
+            a = i
+        if b > i and not (0 < t[b] - t[i] <= max_dt):
+            b = i
+        if b > a:
+            w[i] = geometry.wrap_angle(yaw[b] - yaw[a]) / (t[b] - t[a])
+    return w
+
+
 def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strategy: str,
-                 config: SlamConfig | None = None, progress: Callable[[int], None] | None = None) -> SlamResult:
+                 config: SlamConfig | None = None, progress: Callable[[int], None] | None = None,
+                 timestamps: np.ndarray | None = None) -> SlamResult:
     """Run one strategy over scans (robot-frame (N, 3) arrays) from odometry poses (n, 6).
 
     The first pose stays at initial_poses[0]; each later scan starts from the previous
@@ -266,6 +407,11 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         raise ValueError(f"initial_poses: {len(initial_poses)} poses for {n} scans")
     if n == 0:
         raise ValueError("no scans")
+    if cfg.deskew_sweep > 0:
+        if timestamps is None:
+            raise ValueError("deskew_sweep needs the scans' timestamps")
+        w = turn_rates(initial_poses, timestamps)
+        scans = [deskew_turn(s_, w[k] * cfg.deskew_sweep) for k, s_ in enumerate(scans)]
     metascan = strategy.startswith("metascan")
     use_lum = strategy.endswith("lum")
     O = geometry.pose_to_matrix(np.asarray(initial_poses, dtype=np.float64))
@@ -276,6 +422,12 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     stats = {"iterations": np.zeros(n, np.int32), "pairs": np.zeros(n, np.int64),
              "rmse": np.full(n, np.nan), "converged": np.zeros(n, bool), "fallback": np.zeros(n, bool),
              "degenerate": np.zeros(n, np.int8)}
+    if cfg.hyp_min_turn > 0:
+        stats.update(hyp_used=np.zeros(n, bool), hyp_switch=np.zeros(n, bool), hyp_gated=np.zeros(n, bool),
+                     hyp_held=np.zeros(n, bool), hyp_dyaw=np.zeros(n), hyp_dfit=np.zeros(n))
+    if cfg.node_prev_on_weak > 0:
+        stats["weak_prev"] = np.zeros(n, bool)
+    hyp_grid: dict = {}
     max_dl = max(dl for dl, _ in cfg.stages)
     # Graph nodes: scans that moved at least min_move / min_turn from the last node (all
     # scans by default, as in the paper). Other scans are registered against the last node
@@ -284,6 +436,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     attached: dict[int, tuple[int, np.ndarray]] = {}  # scan -> (node number, pose relative to the node)
     model_pts: list[np.ndarray] = []  # per node: its scan as a model, own frame
     model_trees: list[cKDTree] = []
+    model_valid: list = []  # per node: model points that may pair (model_edge_deg), or None = all
     model_normals: list = []  # per node, own frame (point-to-plane only)
     model_grids: list = []  # per node: its likelihood grid (correlative start only)
     lum_pts: list[np.ndarray] = []
@@ -303,6 +456,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         mp = (densify_line(scans[i], cfg.model_densify, cfg.model_densify_gap) if cfg.model_densify > 0
               else voxel_reduce(scans[i], cfg.model_voxel))
         model_pts.append(mp)
+        model_valid.append(fov_edge_mask(mp, cfg.model_edge_deg) if cfg.model_edge_deg > 0 else None)
         tree = build_tree(mp) if (not metascan or use_lum or cfg.method == "plane") else None
         model_trees.append(tree)
         need_nrm = cfg.method == "plane" or (use_lum and _lum_method(cfg) == "plane")
@@ -353,6 +507,29 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             local_cache.update(n=len(nodes), model=(build_tree(pts), nrm, grid))
         return local_cache["model"]
 
+    def pair_match(i, kf, src, pred, odo_inc, odo_turn):
+        """ICP of scan i (src) against the pairwise model of node scan kf from the prediction."""
+        rel0 = np.linalg.solve(T[kf], pred)
+        m_tree, m_nrm, m_grid = pairwise_model()
+        if m_grid is not None:
+            prev = np.linalg.solve(T[kf], T[i - 1]) if cfg.csm_cover_prev else None
+            rel0 = _correlative_start(src, m_grid, rel0, cfg, prev, _motion_sigma(cfg, odo_inc))
+        valid = model_valid[-1] if cfg.local_nodes <= 1 else None
+        res, _ = _register(src, m_tree, rel0, cfg, m_nrm, odo_turn, valid)
+        if res is None and cfg.recover_yaw > 0:
+            res = _recover(src, m_grid, m_tree, m_nrm, rel0, cfg, odo_turn, _motion_sigma(cfg, odo_inc), valid)
+        elif (cfg.hyp_min_turn > 0 and cfg.method == "point"
+              and geometry.rotation_angle(np.linalg.solve(O[kf], O[i])[:3, :3]) >= np.radians(cfg.hyp_min_turn)
+              and (res is None or res.pairs < cfg.hyp_max_overlap * len(src))):
+            if m_grid is None and cfg.hyp_win_yaw > 0:
+                if hyp_grid.get("n") != len(nodes):
+                    hyp_grid.update(n=len(nodes), grid=correlative.LikelihoodGrid(m_tree.data, cfg.csm_res,
+                                                                                  cfg.csm_sigma))
+                m_grid = hyp_grid["grid"]
+            stats["hyp_used"][i] = True
+            res = _hypotheses(src, m_tree, m_grid, m_nrm, rel0, res, cfg, odo_turn, stats, i, valid)
+        return res
+
     t0 = time.perf_counter()
     add_node(0)
     t_tot[0] = time.perf_counter() - t0
@@ -378,15 +555,23 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
                 res, _ = _register(src, tree, pred, cfg, lnrm, odo_turn)
             Ti = res.transform if res is not None else pred
         else:
-            rel0 = np.linalg.solve(T[kf], pred)
-            m_tree, m_nrm, m_grid = pairwise_model()
-            if m_grid is not None:
-                prev = np.linalg.solve(T[kf], T[i - 1]) if cfg.csm_cover_prev else None
-                rel0 = _correlative_start(src, m_grid, rel0, cfg, prev, _motion_sigma(cfg, odo_inc))
-            res, _ = _register(src, m_tree, rel0, cfg, m_nrm, odo_turn)
-            if res is None and cfg.recover_yaw > 0:
-                res = _recover(src, m_grid, m_tree, m_nrm, rel0, cfg, odo_turn, _motion_sigma(cfg, odo_inc))
+            res = pair_match(i, kf, src, pred, odo_inc, odo_turn)
             Ti = T[kf] @ res.transform if res is not None else pred
+            if (cfg.node_prev_on_weak > 0 and cfg.local_nodes <= 1 and i - 1 in attached
+                    and (res is None or res.pairs < cfg.node_prev_on_weak * len(src))):
+                # A weak match against the last node: the previous scan (registered, riding on
+                # that node) becomes a node, and the scan is matched against it as well.
+                del attached[i - 1]
+                add_node(i - 1)
+                m = len(nodes) - 1
+                edges.append((m - 1, m))
+                seq_edges.add((m - 1, m))
+                old_kf, kf = kf, i - 1
+                res2 = pair_match(i, kf, src, pred, odo_inc, odo_turn)
+                if res2 is not None and (res is None or res2.pairs > res.pairs):
+                    res, Ti = res2, T[kf] @ res2.transform
+                    stats["weak_prev"][i] = True
+                del old_kf
         T[i] = Ti
         if res is not None:
             stats["iterations"][i], stats["pairs"][i] = res.iterations, res.pairs
@@ -399,8 +584,9 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         # Overlap: a scan that sees little of the last node's starts a new node before the next
         # one would have too little to match (open space allows long gaps, rooms short ones).
         overlap = res.pairs / max(len(src), 1) if res is not None else 0.0
-        is_node = (np.linalg.norm(rel[:3, 3]) >= cfg.min_move
-                   or geometry.rotation_angle(rel[:3, :3]) >= cfg.min_turn
+        dist_kf, turn_kf = np.linalg.norm(rel[:3, 3]), geometry.rotation_angle(rel[:3, :3])
+        is_node = (dist_kf >= cfg.min_move or turn_kf >= cfg.min_turn
+                   or (cfg.in_place_turn > 0 and turn_kf >= cfg.in_place_turn and dist_kf < cfg.in_place_move)
                    or (cfg.node_min_overlap > 0 and overlap < cfg.node_min_overlap))
         if not is_node:
             attached[i] = (len(nodes) - 1, rel)

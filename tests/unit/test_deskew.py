@@ -1,0 +1,79 @@
+"""Deskewing 2D scans for the robot's turn during the laser sweep (icp.deskew_turn, slam.turn_rates)."""
+
+import numpy as np
+import pytest
+
+from backend.algorithms import geometry as g
+from backend.algorithms import slam
+from backend.algorithms.icp import densify_line, deskew_turn, fov_edge_mask, icp
+
+WALLS = (-4.0, 6.0, -3.0, 5.0)  # a rectangular room x0, x1, y0, y1 (robot at the origin, off centre)
+
+
+def _range(theta):
+    c, s = np.cos(theta), np.sin(theta)
+    x0, x1, y0, y1 = WALLS
+    with np.errstate(divide="ignore"):
+        t = [x1 / c if c > 0 else x0 / c if c < 0 else np.inf, y1 / s if s > 0 else y0 / s if s < 0 else np.inf]
+    return min(t)
+
+
+def _sweep(h0, turn, n=180):
+    """A 180-beam scan (1 deg, from -90 deg) taken while the heading went from h0 to h0 + turn;
+    points at the nominal bearings (the skewed scan a laser reports)."""
+    phi = np.radians(-90.0 + np.arange(n))
+    f = np.arange(n) / n
+    r = np.array([_range(h0 + turn * fk + p) for fk, p in zip(f, phi)])
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), np.zeros(n)])
+
+
+def test_deskew_turn_gives_the_scan_from_the_mid_sweep_pose():
+    turn = np.radians(2.0)
+    skewed = _sweep(0.0, turn)
+    out = deskew_turn(skewed, turn)
+    # Each beam's point in the frame of the pose at mid-sweep (heading turn / 2): the world point
+    # of beam k (heading turn * k / n) rotated back by turn / 2.
+    phi = np.radians(-90.0 + np.arange(180))
+    hk = turn * np.arange(180) / 180 + phi - turn / 2
+    r = np.hypot(skewed[:, 0], skewed[:, 1])
+    truth = np.column_stack([r * np.cos(hk), r * np.sin(hk)])
+    np.testing.assert_allclose(out[:, :2], truth, atol=2e-3 * r.max() * np.radians(1.0) + 1e-9)
+    np.testing.assert_allclose(deskew_turn(skewed, 0.0), skewed)
+
+
+def test_skewed_scans_match_to_a_smaller_turn_and_deskewed_ones_do_not():
+    # Turning 30 deg at 60 deg/s with a 13 ms sweep: 0.8 deg of turn per sweep.
+    h1, per_sweep = np.radians(30.0), np.radians(0.8)
+    a, b = _sweep(0.0, per_sweep), _sweep(h1, per_sweep)
+    err = {}
+    for name, (pa, pb) in {"skewed": (a, b), "deskewed": (deskew_turn(a, per_sweep), deskew_turn(b, per_sweep))}.items():
+        model = densify_line(pa, 0.01, 0.5)
+        init = g.pose_to_matrix([0, 0, 0, 0, 0, h1])
+        r = icp(pb, model, init=init, max_dist=0.1, max_iter=100, tol=1e-10)
+        err[name] = np.degrees(np.arctan2(r.transform[1, 0], r.transform[0, 0]) - h1)
+    assert err["skewed"] < -0.05, err  # about -30 * 0.8 / 180 = -0.13 deg
+    assert abs(err["deskewed"]) < 0.02, err
+
+
+def test_turn_rates_from_neighbouring_headings():
+    t = np.array([0.0, 0.1, 0.2, 0.3, 5.0, 4.9])  # a gap, then a record stamped before its predecessor
+    yaw = np.radians([0.0, 1.0, 2.0, 3.0, 90.0, 91.0])
+    poses = np.zeros((6, 6))
+    poses[:, 5] = yaw
+    w = np.degrees(slam.turn_rates(poses, t))
+    np.testing.assert_allclose(w[:4], [10.0, 10.0, 10.0, 10.0])
+    assert w[4] == 0.0 and w[5] == 0.0  # neither neighbour usable
+
+
+def test_fov_edge_mask():
+    phi = np.radians(-90.0 + np.arange(180))
+    pts = np.column_stack([np.cos(phi), np.sin(phi)])
+    m = fov_edge_mask(pts, 2.5)
+    assert m.sum() == 180 - 6 and not m[:3].any() and not m[-3:].any()
+    assert fov_edge_mask(pts, 0.0).all()
+
+
+def test_deskew_needs_timestamps():
+    with pytest.raises(ValueError):
+        slam.run_strategy([np.zeros((5, 3))] * 2, np.zeros((2, 6)), "pairwise-icp",
+                          slam.SlamConfig.for_scan_kind("2d", deskew_sweep=0.01))
