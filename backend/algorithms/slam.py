@@ -47,6 +47,7 @@ class SlamConfig:
     # 2D: scans deskewed for the robot's turn during the laser's sweep (from -90 deg over 180 deg)
     # lasting this many s, the turn rate from the odometry (needs timestamps; 0 = off)
     deskew_sweep: float = 0.0
+    deskew_max_rate: float = 0.0  # a turn rate above this (deg/s) is a timing artefact: that scan is not deskewed (0 = no limit)
     model_edge_deg: float = 0.0  # 2D pairwise: pairs with model points this close (deg) to the ends of its field of view are dropped (0 = off)
     stages: tuple = ((0.5, 50),)  # ICP (distance limit m, iteration cap), coarse to fine
     tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
@@ -411,6 +412,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         if timestamps is None:
             raise ValueError("deskew_sweep needs the scans' timestamps")
         w = turn_rates(initial_poses, timestamps)
+        if cfg.deskew_max_rate > 0:
+            w[np.abs(w) > np.radians(cfg.deskew_max_rate)] = 0.0
         scans = [deskew_turn(s_, w[k] * cfg.deskew_sweep) for k, s_ in enumerate(scans)]
     metascan = strategy.startswith("metascan")
     use_lum = strategy.endswith("lum")

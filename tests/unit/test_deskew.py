@@ -77,3 +77,15 @@ def test_deskew_needs_timestamps():
     with pytest.raises(ValueError):
         slam.run_strategy([np.zeros((5, 3))] * 2, np.zeros((2, 6)), "pairwise-icp",
                           slam.SlamConfig.for_scan_kind("2d", deskew_sweep=0.01))
+
+
+def test_turn_rates_above_the_limit_leave_the_scan_as_it_is():
+    scans = [_sweep(np.radians(h), 0.0) for h in (0.0, 30.0, 60.0)]
+    poses = np.zeros((3, 6))
+    poses[:, 5] = np.radians([0.0, 30.0, 60.0])
+    t = np.array([0.0, 0.01, 0.02])  # 3000 deg/s: a timing artefact
+    run = lambda **kw: slam.run_strategy(scans, poses, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw),
+                                         timestamps=t)
+    plain = run()
+    np.testing.assert_allclose(run(deskew_sweep=0.0133, deskew_max_rate=100.0).poses, plain.poses, atol=1e-12)
+    assert not np.allclose(run(deskew_sweep=0.0133).poses, plain.poses, atol=1e-6)
