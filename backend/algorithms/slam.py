@@ -47,6 +47,7 @@ class SlamConfig:
     # 2D: scans deskewed for the robot's turn during the laser's sweep (from -90 deg over 180 deg)
     # lasting this many s, the turn rate from the odometry (needs timestamps; 0 = off)
     deskew_sweep: float = 0.0
+    deskew_fixed_period: bool = False  # turn rates from the heading change per scan over the mean time step (stamps unreliable)
     deskew_max_rate: float = 0.0  # a turn rate above this (deg/s) is a timing artefact: that scan is not deskewed (0 = no limit)
     model_edge_deg: float = 0.0  # 2D pairwise: pairs with model points this close (deg) to the ends of its field of view are dropped (0 = off)
     stages: tuple = ((0.5, 50),)  # ICP (distance limit m, iteration cap), coarse to fine
@@ -374,12 +375,20 @@ def detect_loop_edges(T: np.ndarray, i: int, cfg: SlamConfig) -> list[tuple[int,
 
 # ---------------------------------------------------------------- the strategies
 
-def turn_rates(poses: np.ndarray, timestamps: np.ndarray, max_dt: float = 1.0) -> np.ndarray:
+def turn_rates(poses: np.ndarray, timestamps: np.ndarray, max_dt: float = 1.0, fixed_period: bool = False) -> np.ndarray:
     """Turn rate (rad/s) at each pose from its neighbours' headings (central differences; one
-    side, or 0, where a neighbour is more than max_dt away or not later / earlier)."""
+    side, or 0, where a neighbour is more than max_dt away or not later / earlier).
+
+    fixed_period: the poses are taken as evenly spaced over the stamps' span, (max - min) / (n - 1)
+    (for logs whose stamps are unreliable but whose records are in order, e.g. Intel's bursts of
+    stamps 1 ms apart); the heading differences are then divided by that step.
+    """
     yaw = np.asarray(poses, float)[:, 5]
     t = np.asarray(timestamps, float)
     n = len(yaw)
+    if fixed_period and n > 1:
+        period = float(t.max() - t.min()) / (n - 1)
+        t = np.arange(n) * period if period > 0 else t
     w = np.zeros(n)
     for i in range(n):
         a, b = max(i - 1, 0), min(i + 1, n - 1)
@@ -411,7 +420,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     if cfg.deskew_sweep > 0:
         if timestamps is None:
             raise ValueError("deskew_sweep needs the scans' timestamps")
-        w = turn_rates(initial_poses, timestamps)
+        w = turn_rates(initial_poses, timestamps, fixed_period=cfg.deskew_fixed_period)
         if cfg.deskew_max_rate > 0:
             w[np.abs(w) > np.radians(cfg.deskew_max_rate)] = 0.0
         scans = [deskew_turn(s_, w[k] * cfg.deskew_sweep) for k, s_ in enumerate(scans)]

@@ -89,3 +89,12 @@ def test_turn_rates_above_the_limit_leave_the_scan_as_it_is():
     plain = run()
     np.testing.assert_allclose(run(deskew_sweep=0.0133, deskew_max_rate=100.0).poses, plain.poses, atol=1e-12)
     assert not np.allclose(run(deskew_sweep=0.0133).poses, plain.poses, atol=1e-6)
+
+
+def test_turn_rates_over_the_median_period_for_bunched_stamps():
+    t = np.array([0.0, 0.001, 0.2, 0.201, 0.4, 0.401])  # stamps in bursts 1 ms apart; mean step 0.0802 s
+    poses = np.zeros((6, 6))
+    poses[:, 5] = np.radians(np.arange(6) * 2.0)  # 2 deg per scan
+    w = np.degrees(slam.turn_rates(poses, t, fixed_period=True))
+    np.testing.assert_allclose(w, 2.0 / 0.0802)
+    assert not np.allclose(np.degrees(slam.turn_rates(poses, t)), 2.0 / 0.0802)
