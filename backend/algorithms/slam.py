@@ -45,7 +45,8 @@ class SlamConfig:
     model_densify: float = 0.0  # 2D: model scan as a polyline, a point every this many m (0 = beams only)
     model_densify_gap: float = 0.3  # ... along segments between consecutive beams at most this far apart, m
     # 2D: scans deskewed for the robot's turn during the laser's sweep (from -90 deg over 180 deg)
-    # lasting this many s, the turn rate from the odometry (needs timestamps; 0 = off)
+    # lasting this many s, the turn rate from the odometry (needs timestamps; 0 = off; negative = a
+    # sweep from +90 to -90 deg, e.g. a laser mounted upside down)
     deskew_sweep: float = 0.0
     deskew_fixed_period: bool = False  # turn rates from the heading change per scan over the mean time step (stamps unreliable)
     deskew_max_rate: float = 0.0  # a turn rate above this (deg/s) is a timing artefact: that scan is not deskewed (0 = no limit)
@@ -417,7 +418,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         raise ValueError(f"initial_poses: {len(initial_poses)} poses for {n} scans")
     if n == 0:
         raise ValueError("no scans")
-    if cfg.deskew_sweep > 0:
+    if cfg.deskew_sweep != 0:
         if timestamps is None:
             raise ValueError("deskew_sweep needs the scans' timestamps")
         w = turn_rates(initial_poses, timestamps, fixed_period=cfg.deskew_fixed_period)

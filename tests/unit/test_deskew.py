@@ -98,3 +98,24 @@ def test_turn_rates_over_the_median_period_for_bunched_stamps():
     w = np.degrees(slam.turn_rates(poses, t, fixed_period=True))
     np.testing.assert_allclose(w, 2.0 / 0.0802)
     assert not np.allclose(np.degrees(slam.turn_rates(poses, t)), 2.0 / 0.0802)
+
+
+def test_a_negative_sweep_deskews_a_laser_sweeping_the_other_way():
+    # A laser sweeping from +90 to -90 deg while the robot turns left at 60 deg/s records what a
+    # -90 -> +90 sweep records with the turn reversed.
+    per_sweep = np.radians(60.0) * 0.0133
+    truth = np.radians([0.0, 30.0, 60.0])
+    scans = [_sweep(h, -per_sweep) for h in truth]
+    poses = np.zeros((3, 6))
+    poses[:, 5] = truth
+    t = np.array([0.0, 0.5, 1.0])
+    err = {}
+    for sweep in (0.0133, 0.0, -0.0133):
+        cfg = slam.SlamConfig.for_scan_kind("2d", model_densify=0.01, min_turn=np.radians(20.0), deskew_sweep=sweep)
+        r = slam.run_strategy(scans, poses, "pairwise-icp", cfg, timestamps=t)
+        err[sweep] = np.degrees(r.poses[2, 5] - truth[2])
+    # Skewed the other way, the 60 deg (two node matches) come out too large (0.27 deg by the skew
+    # alone; the source voxel reduction adds its own ~0.1 deg here); deskewing with the wrong
+    # sweep direction doubles the skew, the right one removes it.
+    assert err[0.0133] > err[0.0] > 0.1, err
+    assert abs(err[-0.0133]) < err[0.0] / 1.5, err
