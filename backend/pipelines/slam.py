@@ -24,7 +24,7 @@ def run_slam_on_dataset(ds, strategy: str, n_scans: int | None = None, odometry:
     init = baselines.stream_at_scans(stream, ds.scan_timestamps, "odometry").poses[:n]
     cfg = slam.SlamConfig.for_scan_kind(ds.manifest.scan_kind, **overrides)
     scans = [np.asarray(ds.scans[i]) for i in range(n)]
-    res = slam.run_strategy(scans, init, strategy, cfg, progress=progress)
+    res = slam.run_strategy(scans, init, strategy, cfg, progress=progress, timestamps=ds.scan_timestamps[:n])
     tr = Trajectory(ds.scan_timestamps[:n], res.poses, indices=np.arange(n), name=strategy,
                     meta={"frame": "odometry", "strategy": strategy})
     return tr, res
