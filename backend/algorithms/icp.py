@@ -67,21 +67,6 @@ def densify_line(points: np.ndarray, step: float, max_gap: float) -> np.ndarray:
     return np.vstack([p, p[which] + frac[:, None] * seg[which]])
 
 
-def fov_edge_mask(points: np.ndarray, edge_deg: float) -> np.ndarray:
-    """False for the points of a 2D scan (own frame) whose bearing lies within `edge_deg` of
-    the smallest or largest bearing of the scan (the ends of its field of view), True elsewhere.
-
-    Matching a turned scan, its points beyond the model's field of view have no counterpart,
-    pair with the model's last beams and pull the turn back toward the model (ICP under-turns);
-    pairs with those model points are better dropped.
-    """
-    p = np.asarray(points, dtype=np.float64)
-    b = np.degrees(np.arctan2(p[:, 1], p[:, 0]))
-    if len(b) == 0 or edge_deg <= 0:
-        return np.ones(len(b), bool)
-    return (b > b.min() + edge_deg) & (b < b.max() - edge_deg)
-
-
 def deskew_turn(points: np.ndarray, turn: float, start: float = -np.pi / 2, fov: float = np.pi) -> np.ndarray:
     """A 2D scan (robot frame, laser at the origin) taken during a sweep from bearing `start`
     over `fov` while the robot turned by `turn` (rad), as seen from the pose at mid-sweep.
@@ -344,8 +329,7 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         max_dist: float = 0.5, max_iter: int = 50, tol: float = 1e-6, min_pairs: int = 6,
         method: str = "point", tree: cKDTree | None = None, target_normals: np.ndarray | None = None,
         workers: int | None = None, cache_k: int = 6, rel_tol: float = 1e-6,
-        degeneracy: float = 0.0, robust: float = 0.0, translation_only: bool = False,
-        target_valid: np.ndarray | None = None) -> IcpResult:
+        degeneracy: float = 0.0, robust: float = 0.0) -> IcpResult:
     """Register `source` (N, 3) to `target` (M, 3); returns the transform source -> target.
 
     `tree`: a prebuilt cKDTree over `target` (then `target` may be None), so that a
@@ -358,17 +342,11 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
     `robust` (point only): Cauchy scale c (m); each pair within the distance limit weighs
     1 / (1 + (d / c)^2) instead of 1 (iteratively reweighted), so that pairs of points
     the other scan does not see pull less than close ones; 0 = off (0/1 weights).
-    `translation_only` (point only): keep the rotation of `init`, fit the (weighted) mean
-    offset of the pairs each iteration (e.g. to score a heading held at the odometry's).
-    `target_valid`: per model point, False = a data point whose closest model point it is
-    pairs with nothing (e.g. the ends of a scan's field of view, see `fov_edge_mask`).
     """
     if method not in ("point", "plane"):
         raise ValueError(f"method: {method!r}, expected 'point' or 'plane'")
     if robust > 0 and method != "point":
         raise ValueError("icp: robust weights are implemented for method='point' only")
-    if translation_only and method != "point":
-        raise ValueError("icp: translation_only is implemented for method='point' only")
     src = np.ascontiguousarray(source, dtype=np.float64)
     if tree is None:
         if target is None or len(target) == 0:
@@ -393,8 +371,6 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         moved = src @ T[:3, :3].T + T[:3, 3]
         d, idx = search(moved)
         ok = d < np.inf
-        if target_valid is not None:
-            ok[ok] = target_valid[idx[ok]]
         d_ok = d[ok]
         if len(d_ok) < min_pairs:
             break
@@ -407,12 +383,7 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         prev = (fit, rms)
         if method == "point":
             w = 1.0 / (1.0 + (d_ok / robust) ** 2) if robust > 0 else None
-            if translation_only:
-                dT = np.eye(4)
-                diff = model[idx[ok]] - moved[ok]
-                dT[:3, 3] = diff.mean(axis=0) if w is None else w @ diff / w.sum()
-            else:
-                dT = horn(moved[ok], model[idx[ok]], w)
+            dT = horn(moved[ok], model[idx[ok]], w)
         else:
             dT, held = _point_to_plane_step(moved[ok], model[idx[ok]], target_normals[idx[ok]], degeneracy)
         T = dT @ T

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import correlative, geometry, lum
-from .icp import build_tree, densify_line, deskew_turn, estimate_normals, fov_edge_mask, icp, voxel_reduce
+from .icp import build_tree, densify_line, deskew_turn, estimate_normals, icp, voxel_reduce
 from .voxel_map import LocalModel, VoxelMap
 
 STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
@@ -50,7 +50,6 @@ class SlamConfig:
     deskew_sweep: float = 0.0
     deskew_fixed_period: bool = False  # turn rates from the heading change per scan over the mean time step (stamps unreliable)
     deskew_max_rate: float = 0.0  # a turn rate above this (deg/s) is a timing artefact: that scan is not deskewed (0 = no limit)
-    model_edge_deg: float = 0.0  # 2D pairwise: pairs with model points this close (deg) to the ends of its field of view are dropped (0 = off)
     stages: tuple = ((0.5, 50),)  # ICP (distance limit m, iteration cap), coarse to fine
     tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
     method: str = "point"  # "point" (paper) or "plane"
@@ -81,25 +80,9 @@ class SlamConfig:
     # hyp_margin (absolute fraction), so that ties keep the odometry start
     hyp_min_turn: float = 0.0
     hyp_win_yaw: float = 30.0  # a start from the correlative matcher's best pose in +- this (deg; 0 = none)
-    hyp_yaw_steps: tuple = ()  # starts from the odometry start's result turned by these deg (e.g. beam steps)
     hyp_inlier: float = 0.05
     hyp_margin: float = 0.02
     hyp_max_overlap: float = 1.01  # ... only where the odometry start paired less than this fraction of the scan
-    # odometry consistency gate (with hyp_min_turn): a result whose heading differs from the
-    # prediction's by more than hyp_gate_k sigma (sigma = (deg, deg per deg turned by the
-    # odometry increment); (0, 0) = off) must fit better than the prediction's heading held
-    # (translation-only ICP) by hyp_gate_margin, else it is dropped; none left -> the held heading
-    hyp_gate_sigma: tuple = (0.0, 0.0)
-    hyp_gate_k: float = 2.0
-    hyp_gate_margin: float = 0.05
-    # nodes in turns in place: a scan also becomes a node after this much turn (rad) from the
-    # last node while it moved less than in_place_move (m) (0 = off)
-    in_place_turn: float = 0.0
-    in_place_move: float = 0.1
-    # pairwise: where the match against the last node pairs less than this fraction of the scan,
-    # the previous scan becomes a node and the scan is matched against it too; the match with
-    # more pairs is kept (0 = off; with local_nodes = 1 only)
-    node_prev_on_weak: float = 0.0
     # pairwise model: the scans of the last N graph nodes, in the last node's frame (1 = the last node only)
     local_nodes: int = 1
     # metascan model
@@ -236,7 +219,7 @@ def _correlative_start(src: np.ndarray, grid, init: np.ndarray, cfg: SlamConfig,
 
 
 def _recover(src: np.ndarray, grid, tree: cKDTree, normals, init: np.ndarray, cfg: SlamConfig, odo_turn: float,
-             prior_sigma=None, valid=None):
+             prior_sigma=None):
     """ICP from the correlative matcher's best pose in a wide yaw window, for a scan whose ICP
     from the prediction failed: there the odometry is doubtful (ACES, after a 3 s gap in the
     log: -22 then -61 deg in 0.16 s), and keeping it puts a wrong turn into every later pose.
@@ -247,12 +230,12 @@ def _recover(src: np.ndarray, grid, tree: cKDTree, normals, init: np.ndarray, cf
     r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.recover_yaw, prior_sigma=prior_sigma)
     start = init @ geometry.pose_to_matrix([0, 0, 0, 0, 0, r.yaw - np.arctan2(init[1, 0], init[0, 0])])
     start[0, 3], start[1, 3] = r.x, r.y
-    res, _ = _register(src, tree, start, cfg, normals, odo_turn, valid)
+    res, _ = _register(src, tree, start, cfg, normals, odo_turn)
     return res
 
 
 def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None,
-              odo_turn: float = 0.0, valid=None):
+              odo_turn: float = 0.0):
     """ICP through cfg.stages from init; yaw seeds only where the odometry turned (`odo_turn`, rad)."""
     seeded = cfg.yaw_seeds and odo_turn >= np.radians(cfg.yaw_seed_min_turn)
     T = _yaw_seeded(src, tree, init, cfg, normals) if seeded else init
@@ -261,7 +244,7 @@ def _register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig,
     for dl, n in cfg.stages:
         res = icp(src, tree=tree, init=T, max_dist=dl, max_iter=n, tol=cfg.tol, method=cfg.method,
                   min_pairs=cfg.min_pairs, target_normals=normals, degeneracy=cfg.degeneracy,
-                  robust=cfg.icp_robust, target_valid=valid)
+                  robust=cfg.icp_robust)
         if res.pairs < cfg.min_pairs:
             return None, its
         T = res.transform
@@ -281,86 +264,35 @@ def _yaw_of(T: np.ndarray) -> float:
 
 
 def _hypotheses(src: np.ndarray, tree: cKDTree, grid, normals, init: np.ndarray, res0, cfg: SlamConfig,
-                odo_turn: float, stats: dict | None = None, i: int = 0, valid=None):
-    """The best-fitting of several ICP results for a scan in a turn (cfg.hyp_*).
+                odo_turn: float, stats: dict | None = None, i: int = 0):
+    """The better-fitting of two ICP results for a scan in a turn (cfg.hyp_*).
 
-    res0: ICP from `init` (the odometry's prediction), or None where it failed. Candidates:
-    res0, ICP from the correlative matcher's best pose in +-hyp_win_yaw (where consecutive
-    scans are whole-beam shifts of each other, single matches jump to an alias beam steps
-    away; the dense polyline model separates the aliases by fitness better than by pairs),
-    and ICP from res0 turned by each of hyp_yaw_steps. Another candidate must beat res0's
-    fitness by hyp_margin. With the gate (hyp_gate_sigma), a candidate whose heading is more
-    than hyp_gate_k sigma from init's must also beat the fitness of init's heading held
-    (translation-only ICP) by hyp_gate_margin; with none left the held heading is returned.
+    res0: ICP from `init` (the odometry's prediction), or None where it failed; the other
+    start is the correlative matcher's best pose in +-hyp_win_yaw. Where consecutive scans
+    are whole-beam shifts of each other, single matches jump to an alias beam steps away; the
+    dense polyline model separates the aliases by fitness better than by pairs. The other
+    result must beat res0's fitness by hyp_margin, so that ties keep the odometry start.
     """
-    cands = []  # (result, is_odometry_start)
-    if res0 is not None:
-        cands.append((res0, True))
+    cands = [res0] if res0 is not None else []
     if cfg.hyp_win_yaw > 0:
         if grid is None:
             grid = correlative.LikelihoodGrid(tree.data, cfg.csm_res, cfg.csm_sigma)
         r = correlative.match(grid, src, init, win_xy=cfg.csm_win_xy, win_yaw=cfg.hyp_win_yaw)
         start = init @ geometry.pose_to_matrix([0, 0, 0, 0, 0, r.yaw - _yaw_of(init)])
         start[0, 3], start[1, 3] = r.x, r.y
-        rc, _ = _register(src, tree, start, cfg, normals, odo_turn, valid)
+        rc, _ = _register(src, tree, start, cfg, normals, odo_turn)
         if rc is not None:
-            cands.append((rc, False))
-    if res0 is not None:
-        for deg in cfg.hyp_yaw_steps:
-            start = res0.transform @ geometry.pose_to_matrix([0, 0, 0, 0, 0, np.radians(deg)])
-            rs, _ = _register(src, tree, start, cfg, normals, odo_turn, valid)
-            if rs is not None:
-                cands.append((rs, False))
+            cands.append(rc)
     if not cands:
         return None
-    fit = [_fitness(src, tree, c.transform, cfg.hyp_inlier) for c, _ in cands]
-    gate = cfg.hyp_gate_sigma[0] > 0 or cfg.hyp_gate_sigma[1] > 0
-    held = None
-    if gate:
-        sigma = np.radians(cfg.hyp_gate_sigma[0]) + cfg.hyp_gate_sigma[1] * odo_turn
-        ok = [True] * len(cands)
-        for k, (c, _) in enumerate(cands):
-            dev = abs(np.angle(np.exp(1j * (_yaw_of(c.transform) - _yaw_of(init)))))
-            if dev > cfg.hyp_gate_k * sigma:
-                if held is None:
-                    held = _held(src, tree, init, cfg)
-                ok[k] = held is None or fit[k] >= held[1] + cfg.hyp_gate_margin
-        if stats is not None:
-            stats["hyp_gated"][i] = not all(ok)
-        keep = [k for k in range(len(cands)) if ok[k]]
-        if not keep:
-            if stats is not None:
-                stats["hyp_held"][i] = held is not None and held[0] is not None
-            return held[0] if held is not None else None
-    else:
-        keep = list(range(len(cands)))
-    ref = next((k for k in keep if cands[k][1]), None)
-    best = ref
-    for k in keep:
-        if cands[k][1]:
-            continue
-        need = fit[ref] + cfg.hyp_margin if ref is not None else -1.0
-        if fit[k] > need and (best is None or best == ref or fit[k] > fit[best]):
-            best = k
+    fit = [_fitness(src, tree, c.transform, cfg.hyp_inlier) for c in cands]
+    best = 1 if len(cands) == 2 and fit[1] > fit[0] + cfg.hyp_margin else 0
     if stats is not None:
-        stats["hyp_switch"][i] = not cands[best][1]
-        if ref is not None:
-            stats["hyp_dyaw"][i] = np.degrees(_yaw_of(cands[best][0].transform) - _yaw_of(cands[ref][0].transform))
-            stats["hyp_dfit"][i] = fit[best] - fit[ref]
-    return cands[best][0]
-
-
-def _held(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig):
-    """(translation-only ICP from init through cfg.stages, its fitness); (None, 0.0) where it fails."""
-    T = init
-    r = None
-    for dl, n in cfg.stages:
-        r = icp(src, tree=tree, init=T, max_dist=dl, max_iter=n, tol=cfg.tol, min_pairs=cfg.min_pairs,
-                robust=cfg.icp_robust, translation_only=True)
-        if r.pairs < cfg.min_pairs:
-            return None, 0.0
-        T = r.transform
-    return r, _fitness(src, tree, r.transform, cfg.hyp_inlier)
+        stats["hyp_switch"][i] = cands[best] is not res0
+        if res0 is not None:
+            stats["hyp_dyaw"][i] = np.degrees(_yaw_of(cands[best].transform) - _yaw_of(res0.transform))
+            stats["hyp_dfit"][i] = fit[best] - fit[0]
+    return cands[best]
 
 
 def detect_loop_edges(T: np.ndarray, i: int, cfg: SlamConfig) -> list[tuple[int, int]]:
@@ -436,10 +368,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
              "rmse": np.full(n, np.nan), "converged": np.zeros(n, bool), "fallback": np.zeros(n, bool),
              "degenerate": np.zeros(n, np.int8)}
     if cfg.hyp_min_turn > 0:
-        stats.update(hyp_used=np.zeros(n, bool), hyp_switch=np.zeros(n, bool), hyp_gated=np.zeros(n, bool),
-                     hyp_held=np.zeros(n, bool), hyp_dyaw=np.zeros(n), hyp_dfit=np.zeros(n))
-    if cfg.node_prev_on_weak > 0:
-        stats["weak_prev"] = np.zeros(n, bool)
+        stats.update(hyp_used=np.zeros(n, bool), hyp_switch=np.zeros(n, bool), hyp_dyaw=np.zeros(n),
+                     hyp_dfit=np.zeros(n))
     hyp_grid: dict = {}
     max_dl = max(dl for dl, _ in cfg.stages)
     # Graph nodes: scans that moved at least min_move / min_turn from the last node (all
@@ -449,7 +379,6 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     attached: dict[int, tuple[int, np.ndarray]] = {}  # scan -> (node number, pose relative to the node)
     model_pts: list[np.ndarray] = []  # per node: its scan as a model, own frame
     model_trees: list[cKDTree] = []
-    model_valid: list = []  # per node: model points that may pair (model_edge_deg), or None = all
     model_normals: list = []  # per node, own frame (point-to-plane only)
     model_grids: list = []  # per node: its likelihood grid (correlative start only)
     lum_pts: list[np.ndarray] = []
@@ -469,7 +398,6 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         mp = (densify_line(scans[i], cfg.model_densify, cfg.model_densify_gap) if cfg.model_densify > 0
               else voxel_reduce(scans[i], cfg.model_voxel))
         model_pts.append(mp)
-        model_valid.append(fov_edge_mask(mp, cfg.model_edge_deg) if cfg.model_edge_deg > 0 else None)
         tree = build_tree(mp) if (not metascan or use_lum or cfg.method == "plane") else None
         model_trees.append(tree)
         need_nrm = cfg.method == "plane" or (use_lum and _lum_method(cfg) == "plane")
@@ -527,10 +455,9 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         if m_grid is not None:
             prev = np.linalg.solve(T[kf], T[i - 1]) if cfg.csm_cover_prev else None
             rel0 = _correlative_start(src, m_grid, rel0, cfg, prev, _motion_sigma(cfg, odo_inc))
-        valid = model_valid[-1] if cfg.local_nodes <= 1 else None
-        res, _ = _register(src, m_tree, rel0, cfg, m_nrm, odo_turn, valid)
+        res, _ = _register(src, m_tree, rel0, cfg, m_nrm, odo_turn)
         if res is None and cfg.recover_yaw > 0:
-            res = _recover(src, m_grid, m_tree, m_nrm, rel0, cfg, odo_turn, _motion_sigma(cfg, odo_inc), valid)
+            res = _recover(src, m_grid, m_tree, m_nrm, rel0, cfg, odo_turn, _motion_sigma(cfg, odo_inc))
         elif (cfg.hyp_min_turn > 0 and cfg.method == "point"
               and geometry.rotation_angle(np.linalg.solve(O[kf], O[i])[:3, :3]) >= np.radians(cfg.hyp_min_turn)
               and (res is None or res.pairs < cfg.hyp_max_overlap * len(src))):
@@ -540,7 +467,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
                                                                                   cfg.csm_sigma))
                 m_grid = hyp_grid["grid"]
             stats["hyp_used"][i] = True
-            res = _hypotheses(src, m_tree, m_grid, m_nrm, rel0, res, cfg, odo_turn, stats, i, valid)
+            res = _hypotheses(src, m_tree, m_grid, m_nrm, rel0, res, cfg, odo_turn, stats, i)
         return res
 
     t0 = time.perf_counter()
@@ -570,21 +497,6 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         else:
             res = pair_match(i, kf, src, pred, odo_inc, odo_turn)
             Ti = T[kf] @ res.transform if res is not None else pred
-            if (cfg.node_prev_on_weak > 0 and cfg.local_nodes <= 1 and i - 1 in attached
-                    and (res is None or res.pairs < cfg.node_prev_on_weak * len(src))):
-                # A weak match against the last node: the previous scan (registered, riding on
-                # that node) becomes a node, and the scan is matched against it as well.
-                del attached[i - 1]
-                add_node(i - 1)
-                m = len(nodes) - 1
-                edges.append((m - 1, m))
-                seq_edges.add((m - 1, m))
-                old_kf, kf = kf, i - 1
-                res2 = pair_match(i, kf, src, pred, odo_inc, odo_turn)
-                if res2 is not None and (res is None or res2.pairs > res.pairs):
-                    res, Ti = res2, T[kf] @ res2.transform
-                    stats["weak_prev"][i] = True
-                del old_kf
         T[i] = Ti
         if res is not None:
             stats["iterations"][i], stats["pairs"][i] = res.iterations, res.pairs
@@ -597,9 +509,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         # Overlap: a scan that sees little of the last node's starts a new node before the next
         # one would have too little to match (open space allows long gaps, rooms short ones).
         overlap = res.pairs / max(len(src), 1) if res is not None else 0.0
-        dist_kf, turn_kf = np.linalg.norm(rel[:3, 3]), geometry.rotation_angle(rel[:3, :3])
-        is_node = (dist_kf >= cfg.min_move or turn_kf >= cfg.min_turn
-                   or (cfg.in_place_turn > 0 and turn_kf >= cfg.in_place_turn and dist_kf < cfg.in_place_move)
+        is_node = (np.linalg.norm(rel[:3, 3]) >= cfg.min_move
+                   or geometry.rotation_angle(rel[:3, :3]) >= cfg.min_turn
                    or (cfg.node_min_overlap > 0 and overlap < cfg.node_min_overlap))
         if not is_node:
             attached[i] = (len(nodes) - 1, rel)

@@ -5,7 +5,7 @@ import pytest
 
 from backend.algorithms import geometry as g
 from backend.algorithms import slam
-from backend.algorithms.icp import densify_line, deskew_turn, fov_edge_mask, icp
+from backend.algorithms.icp import densify_line, deskew_turn, icp
 
 WALLS = (-4.0, 6.0, -3.0, 5.0)  # a rectangular room x0, x1, y0, y1 (robot at the origin, off centre)
 
@@ -63,14 +63,6 @@ def test_turn_rates_from_neighbouring_headings():
     w = np.degrees(slam.turn_rates(poses, t))
     np.testing.assert_allclose(w[:4], [10.0, 10.0, 10.0, 10.0])
     assert w[4] == 0.0 and w[5] == 0.0  # neither neighbour usable
-
-
-def test_fov_edge_mask():
-    phi = np.radians(-90.0 + np.arange(180))
-    pts = np.column_stack([np.cos(phi), np.sin(phi)])
-    m = fov_edge_mask(pts, 2.5)
-    assert m.sum() == 180 - 6 and not m[:3].any() and not m[-3:].any()
-    assert fov_edge_mask(pts, 0.0).all()
 
 
 def test_deskew_needs_timestamps():
