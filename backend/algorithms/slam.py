@@ -75,9 +75,9 @@ class SlamConfig:
     # set (csm_prior_*) (0 = keep the prediction)
     recover_yaw: float = 0.0
     # pairwise, in turns (the odometry turned >= hyp_min_turn deg since the last node; 0 = off):
-    # ICP from several starts, the result with the best fitness (fraction of the scan's points
-    # within hyp_inlier m of the model) wins; another start must beat the odometry start by
-    # hyp_margin (absolute fraction), so that ties keep the odometry start
+    # ICP also from the correlative matcher's best pose; the result with the better fitness
+    # (fraction of the scan's points within hyp_inlier m of the model) wins, but it must beat the
+    # odometry start by hyp_margin (absolute fraction), so that ties keep the odometry start
     hyp_min_turn: float = 0.0
     hyp_win_yaw: float = 30.0  # a start from the correlative matcher's best pose in +- this (deg; 0 = none)
     hyp_inlier: float = 0.05
