@@ -117,11 +117,16 @@ def build_tree(points: np.ndarray) -> cKDTree:
 
 
 def estimate_normals(points: np.ndarray, k: int = 10, tree: cKDTree | None = None,
-                     at: np.ndarray | None = None) -> np.ndarray:
+                     at: np.ndarray | None = None, planarity: float = 0.0) -> np.ndarray:
     """Unit normals from the k nearest neighbours (smallest PCA axis), (N, 3).
 
     `at`: indices of the points whose normals are wanted (default all); the
-    neighbourhoods are still taken among all points.
+    neighbourhoods are still taken among all points. `planarity` > 0: a neighbourhood
+    whose smallest eigenvalue exceeds `planarity` times the middle one is no plane (an
+    edge, a corner, foliage, or points on one scan line, whose "normal" is any direction
+    across the line) and gets the zero vector: point-to-plane ICP and LUM's plane edges
+    skip such pairs. On exact campus scans those few % of normals, 20-80 deg off, bias
+    the yaw of point-to-plane ICP by +0.07 deg per match (docs/benchmarks-slam.md).
     """
     pts = np.asarray(points, dtype=np.float64)
     tree = tree or build_tree(pts)
@@ -136,7 +141,24 @@ def estimate_normals(points: np.ndarray, k: int = 10, tree: cKDTree | None = Non
         # A 2D scan (z = 0): normals lie in the plane, from the xy covariance only.
         _, vec = np.linalg.eigh(cov[:, :2, :2])
         return np.concatenate([vec[:, :, 0], np.zeros((len(q), 1))], axis=1)
-    return smallest_eigenvector(cov)
+    nrm = smallest_eigenvector(cov)
+    if planarity > 0:
+        lam = symmetric_eigenvalues(cov)
+        nrm[lam[:, 0] > planarity * lam[:, 1]] = 0.0
+    return nrm
+
+
+def symmetric_eigenvalues(C: np.ndarray) -> np.ndarray:
+    """Ascending eigenvalues of each symmetric 3x3 matrix, (N, 3), in closed form (Smith 1961)."""
+    a00, a11, a22 = C[:, 0, 0], C[:, 1, 1], C[:, 2, 2]
+    a01, a02, a12 = C[:, 0, 1], C[:, 0, 2], C[:, 1, 2]
+    q = (a00 + a11 + a22) / 3
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt((b00 * b00 + b11 * b11 + b22 * b22 + 2 * (a01 * a01 + a02 * a02 + a12 * a12)) / 6)
+    ps = np.where(p > 0, p, 1.0)
+    det = (b00 * (b11 * b22 - a12 * a12) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)) / ps ** 3
+    phi = np.arccos(np.clip(det / 2, -1, 1)) / 3
+    return q[:, None] + 2 * p[:, None] * np.cos(phi[:, None] + np.array([2, 4, 0]) * np.pi / 3)
 
 
 def smallest_eigenvector(C: np.ndarray) -> np.ndarray:
@@ -366,11 +388,19 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
     held = 0
     d_ok = np.zeros(0)
     search = ClosestPoints(tree, max_dist, workers, cache_k)
+    # Zero normals mark model points on no plane (estimate_normals' planarity): no pairs there.
+    planar = None
+    if method == "plane":
+        planar = np.any(target_normals != 0, axis=1)
+        if planar.all():
+            planar = None
     prev = None
     for it in range(1, max_iter + 1):
         moved = src @ T[:3, :3].T + T[:3, 3]
         d, idx = search(moved)
         ok = d < np.inf
+        if planar is not None:
+            ok[ok] = planar[idx[ok]]
         d_ok = d[ok]
         if len(d_ok) < min_pairs:
             break

@@ -195,7 +195,9 @@ def correspondences(Tj: np.ndarray, Tk: np.ndarray, tree_j: cKDTree, pts_k: np.n
     b = q[ok] @ Tj[:3, :3].T + Tj[:3, 3]
     if normals_j is None:
         return a, b
-    return a, b, normals_j[idx[ok]] @ Tj[:3, :3].T
+    n = normals_j[idx[ok]]
+    planar = np.any(n != 0, axis=1)  # zero normals: no plane there (icp.estimate_normals)
+    return a[planar], b[planar], n[planar] @ Tj[:3, :3].T
 
 
 def edge_estimate_plane(a: np.ndarray, b: np.ndarray, nrm: np.ndarray, centre: np.ndarray,

@@ -53,6 +53,8 @@ class SlamConfig:
     stages: tuple = ((0.5, 50),)  # ICP (distance limit m, iteration cap), coarse to fine
     tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
     method: str = "point"  # "point" (paper) or "plane"
+    normal_k: int = 10  # model normals (plane): neighbours per PCA
+    normal_planarity: float = 0.0  # ... no normal where eigenvalue 0 > this x eigenvalue 1 (0 = keep all)
     degeneracy: float = 0.0  # plane ICP: eigenvalue per pair below which a direction keeps the odometry (0 = off)
     icp_robust: float = 0.0  # point ICP: Cauchy scale of the pair weights, m (0 = all pairs within the limit weigh 1)
     yaw_seeds: tuple = ()  # extra ICP starts turned by these angles (deg) from the odometry; () = none
@@ -133,7 +135,10 @@ class SlamConfig:
         # (docs/benchmarks-slam.md); method="point" is the paper's variant. The map keeps
         # 2 points per 0.2 m voxel: over the first 100 campus scans within 6 mm / 0.02 deg
         # of the exact metascan at a quarter of its points (0.1 m / 20 kept them all).
-        base = dict(method="plane", voxel=0.5, map_voxel=0.2, max_per_voxel=2)
+        # Model normals from 20 neighbours, none where the neighbourhood is no plane (eigenvalue
+        # ratio 0.03): the few % of wrong normals (edges, foliage, single scan lines) biased each
+        # match's yaw by ~+0.07 deg; metascan ICP on 300 campus scans 0.13 -> 0.02 m.
+        base = dict(method="plane", voxel=0.5, map_voxel=0.2, max_per_voxel=2, normal_k=20, normal_planarity=0.03)
         base.update(kw)
         return cls(**base)
 
@@ -163,6 +168,10 @@ class SlamResult:
 
 def _moved(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
+
+
+def _normals(pts: np.ndarray, tree: cKDTree, cfg: SlamConfig, at: np.ndarray | None = None) -> np.ndarray:
+    return estimate_normals(pts, k=cfg.normal_k, tree=tree, at=at, planarity=cfg.normal_planarity)
 
 
 def _yaw_seeded(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None) -> np.ndarray:
@@ -403,7 +412,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         need_nrm = cfg.method == "plane" or (use_lum and _lum_method(cfg) == "plane")
         # metascan ICP needs normals only where the capped map keeps a point (LUM needs all).
         lazy = need_nrm and vmap is not None and not use_lum
-        nrm = estimate_normals(mp, tree=tree) if need_nrm and not lazy else None
+        nrm = _normals(mp, tree, cfg) if need_nrm and not lazy else None
         model_normals.append(nrm)
         model_grids.append(correlative.LikelihoodGrid(mp, cfg.csm_res, cfg.csm_sigma)
                            if cfg.correlative and not metascan and cfg.local_nodes <= 1 else None)
@@ -416,7 +425,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             g = _moved(T[i], mp)
             R = T[i][:3, :3]
             if lazy:
-                vmap.add(g, lambda at: estimate_normals(mp, tree=tree, at=at) @ R.T)
+                vmap.add(g, lambda at: _normals(mp, tree, cfg, at) @ R.T)
             elif vmap is not None:
                 vmap.add(g, None if nrm is None else nrm @ R.T)
             else:

@@ -94,3 +94,52 @@ def test_normals_at_some_points_equal_those_of_all():
     at = np.array([3, 10, 11, 200, 399])
     np.testing.assert_array_equal(icp.estimate_normals(P, at=at), icp.estimate_normals(P)[at])
     assert np.abs(icp.estimate_normals(P, at=at)[:, 2]).min() > 0.99
+
+
+def test_symmetric_eigenvalues_match_numpy():
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(2000, 3, 3))
+    C = A @ A.transpose(0, 2, 1)
+    C[:5] = np.diag([1.0, 1.0, 2.0])  # repeated eigenvalues
+    C[5] = 0.0
+    np.testing.assert_allclose(icp.symmetric_eigenvalues(C), np.linalg.eigvalsh(C), atol=1e-9)
+
+
+def test_planarity_drops_normals_of_lines_and_corners_and_keeps_planes():
+    rng = np.random.default_rng(8)
+    wall = np.c_[np.zeros(400), rng.uniform(0, 4, 400), rng.uniform(0, 4, 400)]  # plane x = 0
+    line = np.c_[np.full(60, 10.0), np.full(60, 10.0), np.linspace(0, 3, 60)]  # one vertical scan line
+    a = rng.uniform(0, 0.3, (200, 2))
+    corner = np.r_[np.c_[a[:100], np.zeros(100)] + [20, 0, 0], np.c_[np.zeros(100), a[100:]] + [20, 0, 0]]
+    P = np.r_[wall, line, corner] + rng.normal(0, 0.002, (660, 3))
+    n = icp.estimate_normals(P, planarity=0.1)
+    keep = np.any(n != 0, axis=1)
+    assert keep[:400].mean() > 0.97 and np.abs(n[:400][keep[:400], 0]).min() > 0.99
+    assert not keep[400:460].any()  # a line has no normal
+    d_edge = np.abs(P[460:, 0] - 20) + np.abs(P[460:, 2])
+    assert (d_edge < 0.05).sum() > 20 and keep[460:][d_edge < 0.05].mean() < 0.5  # mixed neighbourhoods
+    assert keep[460:][d_edge > 0.15].all()  # a face of the corner is a plane
+    # off: the line gets some normal anyway (any unit vector across it)
+    assert np.allclose(np.linalg.norm(icp.estimate_normals(P)[400:460], axis=1), 1.0)
+
+
+def test_point_to_plane_icp_skips_pairs_on_zero_normals():
+    rng = np.random.default_rng(9)
+    X = rng.uniform(-5, 5, (3000, 3)) * [1, 1, 0]  # floor
+    Y = np.c_[rng.uniform(-5, 5, 1500), np.full(1500, 5.0), rng.uniform(0, 3, 1500)]  # wall y = 5
+    Z = np.c_[np.full(1500, 5.0), rng.uniform(-5, 5, 1500), rng.uniform(0, 3, 1500)]  # wall x = 5
+    tgt = np.r_[X, Y, Z]
+    nrm = np.r_[np.tile([0, 0, 1.0], (3000, 1)), np.tile([0, 1.0, 0], (1500, 1)), np.tile([1.0, 0, 0], (1500, 1))]
+    T = g.pose_to_matrix([0.05, -0.03, 0.02, 0.0, 0.0, 0.01])
+    src = g.transform_points(g.invert(T), tgt)
+    full = icp.icp(src, tgt, method="plane", target_normals=nrm, max_dist=0.3)
+    e_t, e_r = _err(T, full.transform)
+    assert e_t < 1e-6 and e_r < 1e-6
+    # Wrong normals on one wall pull the result off; marked as "no plane" they are skipped.
+    bad = nrm.copy()
+    bad[3000:4500] = [1.0, 0, 0]
+    assert _err(T, icp.icp(src, tgt, method="plane", target_normals=bad, max_dist=0.3).transform)[0] > 1e-3
+    bad[3000:3500] = 0.0
+    bad[3500:4500] = [0, 1.0, 0]
+    r = icp.icp(src, tgt, method="plane", target_normals=bad, max_dist=0.3)
+    assert _err(T, r.transform)[0] < 1e-6 and r.pairs <= len(src) - 500

@@ -241,3 +241,16 @@ def test_settled_edges_skip_the_wide_start(loop):
     # one edge left unsettled follows the wide schedule
     part = lum.relax(T, edges, pts, trees, max_dist_start=3.0, settled=set(edges[:-1]), **kw).poses
     assert not np.allclose(part, narrow)
+
+
+def test_plane_correspondences_skip_model_points_without_normal():
+    rng = np.random.default_rng(12)
+    pts_j = rng.uniform(-5, 5, (500, 3))
+    nrm = np.tile([0.0, 0.0, 1.0], (500, 1))
+    nrm[:100] = 0.0  # no plane there (icp.estimate_normals with planarity)
+    Tj, Tk = np.eye(4), g.pose_to_matrix([0.01, 0.0, 0.0, 0.0, 0.0, 0.0])
+    a, b, n = lum.correspondences(Tj, Tk, build_tree(pts_j), pts_j, 0.5, nrm)
+    assert len(a) == len(b) == len(n) == 400
+    assert np.all(n[:, 2] == 1.0)
+    a_all, _, _ = lum.correspondences(Tj, Tk, build_tree(pts_j), pts_j, 0.5, np.tile([0.0, 0.0, 1.0], (500, 1)))
+    assert len(a_all) == 500
