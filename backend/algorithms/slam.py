@@ -133,7 +133,7 @@ class SlamConfig:
             return cls(**base)
         # 3D: point-to-plane, since point-to-point is biased by the scanner's sampling
         # (docs/benchmarks-slam.md); method="point" is the paper's variant. The map keeps
-        # 2 points per 0.2 m voxel: over the first 100 campus scans within 6 mm / 0.02 deg
+        # 2 points per 0.2 m voxel: over the first 100 campus scans within 8 mm / 0.02 deg
         # of the exact metascan at a quarter of its points (0.1 m / 20 kept them all).
         # Model normals from 20 neighbours, none where the neighbourhood is no plane (eigenvalue
         # ratio 0.03): the few % of wrong normals (edges, foliage, single scan lines) biased each
