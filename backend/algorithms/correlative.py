@@ -150,7 +150,10 @@ def match(grid: LikelihoodGrid, points: np.ndarray, init: np.ndarray, win_xy: fl
     off_c = np.stack(np.meshgrid(rx, ry, indexing="ij"), -1).reshape(-1, 2)
     sc = _lookup(grid.low, grid.origin, cres, _rotated(xy, yaws, x0, y0), off_c)  # (Y, K)
     sc = sc * _prior_weight(prior_sigma, off_c[None, :, 0] * cres, off_c[None, :, 1] * cres, (yaws - th0)[:, None])
-    order = np.argsort(sc, axis=None)[::-1][:max(1, keep)]
+    # Best first; equal scores (a corridor) nearest the initial pose first, so that the kept
+    # candidates do not depend on the sort's tie order (which differs between CPUs' SIMD sorts).
+    near = np.hypot(off_c[:, 0], off_c[:, 1])[None, :] * cres + np.abs(yaws - th0)[:, None]
+    order = np.lexsort((near.ravel(), -np.round(sc, 9).ravel()))[:max(1, keep)]
     # Fine pass around each kept candidate: the coarse cell (and half a cell around it) at full resolution.
     kf = grid.coarse
     off_f = _offsets(kf)
