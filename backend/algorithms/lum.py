@@ -210,6 +210,8 @@ def edge_estimate_plane(a: np.ndarray, b: np.ndarray, nrm: np.ndarray, centre: n
     Residual r_i = n_i.(Z_i - M_i D) with J_i = [n_i, m_i x n_i]. The directions the planes
     leave free (z, roll, pitch of a 2D scan; the axis of a corridor) are held by the
     point-to-point system with weight `point_weight`, so the information stays full rank.
+    Keep it small: the point pairs' offsets (voxel spacing, ~0.1-0.5 m) are biased, and at 1e-2
+    they still turned each campus edge's yaw by ~0.002 deg at the true poses (1e-4: 0.0005).
     """
     m = 0.5 * (a + b) - centre
     Z = b - a
@@ -363,7 +365,7 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
           keep_edges: set | None = None, min_sigma: float = 1e-3, max_dist_start: float | None = None,
           normals: Sequence[np.ndarray | None] | None = None, reuse_dist: float = 0.0,
           min_overlap: float = 0.0, robust: float = 0.0, robust_rounds: int = 3,
-          settled: set | None = None) -> LumResult:
+          settled: set | None = None, point_weight: float = 1e-2) -> LumResult:
     """Relax the poses (n, 4, 4) over the graph `edges` (pairs (j, k), j != k).
 
     `points[k]` are scan k's (reduced) points in its own frame, `trees[j]` a cKDTree
@@ -439,7 +441,7 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
                 if nj is None:
                     dbar, info, rmse = edge_estimate(a, b, centre, min_sigma)
                 else:
-                    dbar, info, rmse = edge_estimate_plane(a, b, c[2], centre, min_sigma)
+                    dbar, info, rmse = edge_estimate_plane(a, b, c[2], centre, min_sigma, point_weight)
                 return EdgeEstimate(j, k, dbar, info, len(a), rmse)
 
             search, reused = list(edges), {}

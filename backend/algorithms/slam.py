@@ -108,6 +108,7 @@ class SlamConfig:
     lum_tol: float = 1e-4
     lum_min_pairs: int = 30
     lum_method: str = "auto"  # LUM edges: "point" (Borrmann et al.), "plane", or "auto" = ICP's method
+    lum_point_weight: float = 1e-2  # plane edges: weight of the point-to-point terms that keep full rank
     lum_reuse_dist: float = 0.002  # LUM keeps an edge's pairs while its scans' relative motion moves no point more, m (0 = search all)
     lum_min_overlap: float = 0.0  # a loop edge needs this fraction of its scan's LUM points paired, else dropped (0 = off)
     lum_robust: float = 0.0  # Cauchy scale (m) re-weighting loop edges by their misalignment with the solution (0 = off)
@@ -582,7 +583,7 @@ def _relax(Tn, edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, h
                   tol=cfg.lum_tol, min_pairs=cfg.lum_min_pairs, keep_edges=seq_edges,
                   max_dist_start=cfg.lum_max_dist_start,
                   normals=model_normals if _lum_method(cfg) == "plane" else None, reuse_dist=cfg.lum_reuse_dist,
-                  min_overlap=cfg.lum_min_overlap, robust=cfg.lum_robust,
+                  min_overlap=cfg.lum_min_overlap, robust=cfg.lum_robust, point_weight=cfg.lum_point_weight,
                   settled=(seq_edges | settled) if cfg.lum_settled and settled is not None else None)
     if cfg.lum_settled and settled is not None:
         settled.clear()

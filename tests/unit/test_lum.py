@@ -254,3 +254,21 @@ def test_plane_correspondences_skip_model_points_without_normal():
     assert np.all(n[:, 2] == 1.0)
     a_all, _, _ = lum.correspondences(Tj, Tk, build_tree(pts_j), pts_j, 0.5, np.tile([0.0, 0.0, 1.0], (500, 1)))
     assert len(a_all) == 500
+
+
+def test_plane_edge_point_weight_limits_the_sampling_bias():
+    # Two walls seen with different sampling: the paired points sit on the same planes but are
+    # shifted along them (tangential offsets, as between two scans' beam patterns). The true
+    # relative motion is zero; the planes say so, the point-to-point terms do not.
+    rng = np.random.default_rng(13)
+    y = rng.uniform(-5, 5, 400)
+    z = rng.uniform(0, 3, 400)
+    a = np.r_[np.c_[np.full(200, 4.0), y[:200], z[:200]], np.c_[y[200:] + 10, np.full(200, 6.0), z[200:]]]
+    nrm = np.r_[np.tile([1.0, 0, 0], (200, 1)), np.tile([0, 1.0, 0], (200, 1))]
+    shift = np.r_[np.tile([0, 0.2, 0], (200, 1)) * np.sign(y[:200])[:, None],  # along wall 1, away from its centre
+                  np.tile([0.2, 0, 0], (200, 1))]  # along wall 2
+    b = a + shift
+    centre = np.zeros(3)
+    yaw = {w: abs(lum.edge_estimate_plane(a, b, nrm, centre, point_weight=w)[0][5]) for w in (1e-2, 1e-4)}
+    assert yaw[1e-2] > 1e-4  # rad: the point terms turn the edge
+    assert yaw[1e-4] < 0.02 * yaw[1e-2]
