@@ -116,8 +116,38 @@ def build_tree(points: np.ndarray) -> cKDTree:
     return cKDTree(np.asarray(points, dtype=np.float64), balanced_tree=False, compact_nodes=False)
 
 
-def estimate_normals(points: np.ndarray, k: int = 10, tree: cKDTree | None = None,
-                     at: np.ndarray | None = None, planarity: float = 0.0) -> np.ndarray:
+def knn_indices(points: np.ndarray, queries: np.ndarray, k: int) -> np.ndarray:
+    """(len(queries), k) indices of each query's k nearest points, nearest first.
+
+    Open3D's k-d tree (nanoflann, all cores): for k = 20 on a campus scan its index build
+    plus search take 5.5 ms where cKDTree's take 8.8 ms (k = 1 ICP queries are another
+    matter, see the module docstring).
+    """
+    import open3d.core as o3c
+
+    nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
+    nns.knn_index()
+    idx, _ = nns.knn_search(o3c.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
+    return idx.numpy()
+
+
+def neighbourhood_covariances(points: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) scatter matrices of the neighbourhoods points[idx] (idx: (N, k)).
+
+    Six dot products over the k neighbours per point: 4x faster than a batched
+    matmul of (N, 3, k) by (N, k, 3).
+    """
+    c = [points[:, a][idx] for a in range(3)]
+    c = [v - v.mean(axis=1, keepdims=True) for v in c]
+    C = np.empty((len(idx), 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            C[:, a, b] = C[:, b, a] = np.einsum("ij,ij->i", c[a], c[b])
+    return C
+
+
+def estimate_normals(points: np.ndarray, k: int = 10, at: np.ndarray | None = None,
+                     planarity: float = 0.0) -> np.ndarray:
     """Unit normals from the k nearest neighbours (smallest PCA axis), (N, 3).
 
     `at`: indices of the points whose normals are wanted (default all); the
@@ -129,14 +159,9 @@ def estimate_normals(points: np.ndarray, k: int = 10, tree: cKDTree | None = Non
     the yaw of point-to-plane ICP by +0.07 deg per match (docs/benchmarks-slam.md).
     """
     pts = np.asarray(points, dtype=np.float64)
-    tree = tree or build_tree(pts)
     k = min(k, len(pts))
     q = pts if at is None else pts[at]
-    # k-NN batches of a scan are too small for scipy's threads to pay off (2 cores).
-    _, idx = tree.query(q, k=k, workers=-1 if len(q) >= 10 * PARALLEL_MIN_POINTS else 1)
-    nb = pts[idx]  # (N, k, 3)
-    nb = nb - nb.mean(axis=1, keepdims=True)
-    cov = np.matmul(nb.transpose(0, 2, 1), nb)  # 4x faster than the einsum
+    cov = neighbourhood_covariances(pts, knn_indices(pts, q, k))
     if np.ptp(pts[:, 2]) < 1e-9:
         # A 2D scan (z = 0): normals lie in the plane, from the xy covariance only.
         _, vec = np.linalg.eigh(cov[:, :2, :2])
@@ -374,7 +399,7 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
         tree = build_tree(target)
     model = tree.data
     if method == "plane" and target_normals is None:
-        target_normals = estimate_normals(model, tree=tree)
+        target_normals = estimate_normals(model)
     T = np.eye(4) if init is None else np.array(init, dtype=np.float64)
     if len(src) == 0:
         raise ValueError("icp: empty source")
@@ -386,19 +411,16 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
     held = 0
     d_ok = np.zeros(0)
     search = ClosestPoints(tree, max_dist, workers, cache_k)
-    # Zero normals mark model points on no plane (estimate_normals' planarity): no pairs there.
-    planar = None
-    if method == "plane":
-        planar = np.any(target_normals != 0, axis=1)
-        if planar.all():
-            planar = None
     prev = None
     for it in range(1, max_iter + 1):
         moved = src @ T[:3, :3].T + T[:3, 3]
         d, idx = search(moved)
         ok = d < np.inf
-        if planar is not None:
-            ok[ok] = planar[idx[ok]]
+        if method == "plane":
+            # Zero normals mark model points on no plane (estimate_normals' planarity): no
+            # pairs there. Tested on the matched points only: the model can be 100x larger.
+            nrm = target_normals[idx[ok]]
+            ok[ok] = (nrm[:, 0] != 0) | (nrm[:, 1] != 0) | (nrm[:, 2] != 0)
         d_ok = d[ok]
         if len(d_ok) < min_pairs:
             break

@@ -174,8 +174,8 @@ def _moved(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
-def _normals(pts: np.ndarray, tree: cKDTree, cfg: SlamConfig, at: np.ndarray | None = None) -> np.ndarray:
-    return estimate_normals(pts, k=cfg.normal_k, tree=tree, at=at, planarity=cfg.normal_planarity)
+def _normals(pts: np.ndarray, cfg: SlamConfig, at: np.ndarray | None = None) -> np.ndarray:
+    return estimate_normals(pts, k=cfg.normal_k, at=at, planarity=cfg.normal_planarity)
 
 
 def _yaw_seeded(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None) -> np.ndarray:
@@ -411,12 +411,12 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         mp = (densify_line(scans[i], cfg.model_densify, cfg.model_densify_gap) if cfg.model_densify > 0
               else voxel_reduce(scans[i], cfg.model_voxel))
         model_pts.append(mp)
-        tree = build_tree(mp) if (not metascan or use_lum or cfg.method == "plane") else None
+        tree = build_tree(mp) if (not metascan or use_lum) else None
         model_trees.append(tree)
         need_nrm = cfg.method == "plane" or (use_lum and _lum_method(cfg) == "plane")
         # metascan ICP needs normals only where the capped map keeps a point (LUM needs all).
         lazy = need_nrm and vmap is not None and not use_lum
-        nrm = _normals(mp, tree, cfg) if need_nrm and not lazy else None
+        nrm = _normals(mp, cfg) if need_nrm and not lazy else None
         model_normals.append(nrm)
         model_grids.append(correlative.LikelihoodGrid(mp, cfg.csm_res, cfg.csm_sigma)
                            if cfg.correlative and not metascan and cfg.local_nodes <= 1 else None)
@@ -429,7 +429,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
             g = _moved(T[i], mp)
             R = T[i][:3, :3]
             if lazy:
-                vmap.add(g, lambda at: _normals(mp, tree, cfg, at) @ R.T)
+                vmap.add(g, lambda at: _normals(mp, cfg, at) @ R.T)
             elif vmap is not None:
                 vmap.add(g, None if nrm is None else nrm @ R.T)
             else:

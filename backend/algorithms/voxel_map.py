@@ -140,12 +140,15 @@ class VoxelMap:
 
 
 class TreeUnion:
-    """Two k-d trees queried as one over their concatenated points (cKDTree's query API)."""
+    """Two k-d trees queried as one over their concatenated points (cKDTree's query API).
 
-    def __init__(self, a: cKDTree, b: cKDTree):
+    `data`: the concatenated points when the caller already holds them (LocalModel's
+    buffer), so that no copy is made per scan."""
+
+    def __init__(self, a: cKDTree, b: cKDTree, data: np.ndarray | None = None):
         self.a, self.b = a, b
         self.n = a.n + b.n
-        self.data = np.concatenate([a.data, b.data])
+        self.data = np.concatenate([a.data, b.data]) if data is None else data
 
     def query(self, q, k: int = 1, distance_upper_bound: float = np.inf, workers: int = 1):
         da, ia = self.a.query(q, k=k, distance_upper_bound=distance_upper_bound, workers=workers)
@@ -169,12 +172,14 @@ class LocalModel:
     freshly cropped map would (points are never removed but by `VoxelMap.clear`, which
     forces a rebuild), so ICP finds the same closest points while the large tree is built
     every `refresh` scans instead of every scan (it was 40 % of the time per scan).
+    Points and normals live in one growing buffer, the large tree's first: the union's
+    points are a view of it, not a copy of some 10^5 points per scan.
     """
 
     def __init__(self, vmap: VoxelMap, refresh: int):
         self.vmap, self.refresh = vmap, refresh
         self.box = None
-        self.base = self.base_nrm = None
+        self.base = None
         self.age = 0
         self.generation = None
 
@@ -184,18 +189,26 @@ class LocalModel:
                  and np.all(lo >= self.box[0]) and np.all(hi <= self.box[1]))
         if not fresh:
             grow = self.vmap.tile if self.refresh > 1 else 0.0
-            self.box = (lo - grow, hi + grow)
-            pts, self.base_nrm = self.vmap.points_near(*self.box, with_normals=True)
-            self.base = build_tree(pts) if len(pts) else None
+            pts, nrm = self.vmap.points_near(lo - grow, hi + grow, with_normals=True)
+            # The tiles fetched hold every map point of their whole (tile-aligned) extent.
+            t = self.vmap.tile
+            self.box = (np.floor((lo - grow) / t) * t, np.nextafter((np.floor((hi + grow) / t) + 1) * t, -np.inf))
+            self.pts = _Tile(nrm is not None)
+            self.pts.append(pts, nrm)
+            self.nb = len(pts)
+            self.base = build_tree(self.pts.pts[:self.nb]) if self.nb else None
             self.vmap.mark()
+            self.taken = 0
             self.generation, self.age = self.vmap.generation, 0
         self.age += 1
-        recent = [r for r in self.vmap.recent if len(r[0])]
-        nrm = self.base_nrm if with_normals else None
-        if not recent:
+        buf = self.pts
+        for rp, rn in self.vmap.recent[self.taken:]:
+            buf.append(rp, rn)
+        self.taken = len(self.vmap.recent)
+        nrm = buf.nrm[:buf.n] if with_normals and buf.nrm is not None else None
+        if buf.n == self.nb:
             return self.base, nrm
-        rp = np.concatenate([r[0] for r in recent])
-        rn = None if (nrm is None or any(r[1] is None for r in recent)) else np.concatenate([r[1] for r in recent])
+        recent = build_tree(buf.pts[self.nb:buf.n])
         if self.base is None:
-            return build_tree(rp), rn
-        return TreeUnion(self.base, build_tree(rp)), None if rn is None else np.concatenate([nrm, rn])
+            return recent, nrm
+        return TreeUnion(self.base, recent, data=buf.pts[:buf.n]), nrm

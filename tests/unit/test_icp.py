@@ -96,6 +96,25 @@ def test_normals_at_some_points_equal_those_of_all():
     assert np.abs(icp.estimate_normals(P, at=at)[:, 2]).min() > 0.99
 
 
+def test_knn_indices_are_the_k_nearest_points_in_order():
+    from scipy.spatial import cKDTree
+    rng = np.random.default_rng(9)
+    P, q = rng.uniform(0, 10, (3000, 3)), rng.uniform(-1, 11, (500, 3))
+    got = icp.knn_indices(P, q, 20)
+    d, want = cKDTree(P).query(q, k=20)
+    assert got.shape == (500, 20)
+    np.testing.assert_array_equal(got, want)  # random points: no ties
+    np.testing.assert_allclose(np.linalg.norm(P[got] - q[:, None], axis=2), d, atol=1e-12)
+
+
+def test_neighbourhood_covariances_equal_the_scatter_matrices():
+    rng = np.random.default_rng(10)
+    P = rng.normal(size=(300, 3)) * [3, 1, 0.1]
+    idx = rng.integers(0, 300, (50, 12))
+    nb = P[idx] - P[idx].mean(axis=1, keepdims=True)
+    np.testing.assert_allclose(icp.neighbourhood_covariances(P, idx), nb.transpose(0, 2, 1) @ nb, atol=1e-12)
+
+
 def test_symmetric_eigenvalues_match_numpy():
     rng = np.random.default_rng(7)
     A = rng.normal(size=(2000, 3, 3))

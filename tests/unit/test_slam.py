@@ -170,3 +170,21 @@ def test_local_model_holds_every_point_a_fresh_crop_would():
             m.add(want[:5])
             tree, nrm = local.around(lo, hi)
             assert tree.n == 5 and nrm is None
+
+
+def test_local_model_is_kept_while_the_box_stays_in_its_tiles():
+    from backend.algorithms.voxel_map import LocalModel
+    rng = np.random.default_rng(8)
+    m = slam.VoxelMap(voxel=0.5, max_per_voxel=2, tile=5.0)
+    m.add(rng.uniform(0, 30, (3000, 3)), np.tile([0, 0, 1.0], (3000, 1)))
+    local = LocalModel(m, refresh=10)
+    local.around(np.array([11.0, 11, 11]), np.array([13.0, 13, 13]))
+    base = local.base  # tiles overlapping [6, 18]: the extent [5, 20) is covered
+    for lo in (5.2, 6.0, 7.5):  # beyond the grown box [6, 18], inside the tiles' extent
+        m.add(rng.uniform(0, 30, (50, 3)), np.tile([0, 0, 1.0], (50, 1)))
+        tree, nrm = local.around(np.full(3, lo), np.full(3, 19.5))
+        assert local.base is base and len(nrm) == tree.n
+        d, _ = tree.query(m.points_near(np.full(3, lo), np.full(3, 19.5)), k=1)
+        assert np.all(d == 0)
+    local.around(np.full(3, 6.0), np.full(3, 20.0))  # touches the next tile: rebuilt
+    assert local.base is not base
