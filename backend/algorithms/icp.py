@@ -5,7 +5,8 @@ distance limit (weights 0/1, Eq. 1 of the paper), then the rigid transform that
 minimises the squared distances by Horn's unit-quaternion method. Stops when the
 transform changes less than `tol` or after `max_iter` iterations. Closest points come
 from a k-d tree (scipy's cKDTree: it answers batch queries on all cores with
-`workers=-1` and beat Open3D's tensor NN search in bench/bench_slam_icp.py). Points are
+`workers=-1` and beat Open3D's tensor NN search in bench/bench_slam_icp.py; for the
+20 neighbours of a normal Open3D's is faster, see `knn_indices`). Points are
 thinned beforehand by a voxel grid (the octree reduction of 3DTK keeps one point per
 cell; the centroid per voxel is the same idea).
 
