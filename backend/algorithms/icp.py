@@ -229,7 +229,8 @@ def horn(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = No
     dst = np.asarray(target, dtype=np.float64)
     if weights is None:
         n = len(src)
-        cs, cd = src.sum(axis=0) / n, dst.sum(axis=0) / n
+        ones = np.ones(n)  # column sums by BLAS: 25x faster than sum(axis=0) on (n, 3)
+        cs, cd = ones @ src / n, ones @ dst / n
         S = src.T @ dst - n * np.outer(cs, cd)  # centred cross-covariance, S[a, b] = sum src_a * dst_b
     else:
         w = np.asarray(weights, dtype=np.float64)
@@ -337,7 +338,10 @@ class ClosestPoints:
         d, idx = self.tree.query(q, k=self.k, distance_upper_bound=self.bound, workers=self.workers)
         r = np.where(np.isfinite(d[:, -1]), d[:, -1], self.bound)
         idx = np.where(idx >= self.tree.n, 0, idx)  # padding: harmless, its distance is recomputed
-        self.cache = (q.copy(), idx, r, self.model[idx])
+        # Candidates by coordinate, (N, k) each: the distance test is then six whole-array
+        # operations (2x faster than an einsum over a trailing axis of 3).
+        cand = tuple(np.ascontiguousarray(self.model[:, a][idx]) for a in range(3))
+        self.cache = (q.copy(), idx, r, cand)
         best = d[:, 0]
         j = idx[:, 0]
         far = best > self.max_dist
@@ -349,22 +353,24 @@ class ClosestPoints:
             return self._full(q)
         if self.cache is None:
             return self._build(q)
-        q0, idx, r, cand = self.cache
-        delta = np.sqrt(np.einsum("ij,ij->i", q - q0, q - q0))
-        diff = cand - q[:, None, :]
-        dd = np.einsum("nkj,nkj->nk", diff, diff)
-        a = np.argmin(dd, axis=1)
-        rows = np.arange(len(q))
-        best = np.sqrt(dd[rows, a])
-        j = idx[rows, a]
+        q0, idx, r, (cx, cy, cz) = self.cache
+        m = q - q0
+        delta = np.sqrt(m[:, 0] ** 2 + m[:, 1] ** 2 + m[:, 2] ** 2)
+        dd = (cx - q[:, 0:1]) ** 2
+        dd += (cy - q[:, 1:2]) ** 2
+        dd += (cz - q[:, 2:3]) ** 2
+        flat = dd.argmin(axis=1)
+        flat += np.arange(0, dd.size, dd.shape[1])  # row-major index of each row's minimum
+        best = np.sqrt(dd.ravel().take(flat))
+        j = idx.ravel().take(flat)
         slack = r - delta
         sure = (best <= slack) | ((best > self.max_dist) & (slack >= self.max_dist))
         unsure = np.flatnonzero(~sure)
         if len(unsure) > self.refresh * len(q):
             return self._build(q)
         far = best > self.max_dist
-        best = np.where(far, np.inf, best)
-        j = np.where(far, self.tree.n, j)
+        best[far] = np.inf
+        j[far] = self.tree.n
         if len(unsure):
             d2, j2 = self.tree.query(q[unsure], k=1, distance_upper_bound=self.max_dist,
                                      workers=self.workers if len(unsure) >= PARALLEL_MIN_POINTS else 1)
@@ -416,13 +422,14 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
     for it in range(1, max_iter + 1):
         moved = src @ T[:3, :3].T + T[:3, 3]
         d, idx = search(moved)
-        ok = d < np.inf
+        # Pair rows by index and np.take: boolean masks of (N, 3) arrays gather 5x slower.
+        sel = np.flatnonzero(d < np.inf)
         if method == "plane":
             # Zero normals mark model points on no plane (estimate_normals' planarity): no
             # pairs there. Tested on the matched points only: the model can be 100x larger.
-            nrm = target_normals[idx[ok]]
-            ok[ok] = (nrm[:, 0] != 0) | (nrm[:, 1] != 0) | (nrm[:, 2] != 0)
-        d_ok = d[ok]
+            nrm = target_normals.take(idx[sel], axis=0)
+            sel = sel[(nrm[:, 0] != 0) | (nrm[:, 1] != 0) | (nrm[:, 2] != 0)]
+        d_ok = d[sel]
         if len(d_ok) < min_pairs:
             break
         # Also stop when the correspondences no longer improve (Open3D's criterion):
@@ -432,11 +439,12 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
             converged = True
             break
         prev = (fit, rms)
+        a, b = moved.take(sel, axis=0), model.take(idx[sel], axis=0)
         if method == "point":
             w = 1.0 / (1.0 + (d_ok / robust) ** 2) if robust > 0 else None
-            dT = horn(moved[ok], model[idx[ok]], w)
+            dT = horn(a, b, w)
         else:
-            dT, held = _point_to_plane_step(moved[ok], model[idx[ok]], target_normals[idx[ok]], degeneracy)
+            dT, held = _point_to_plane_step(a, b, target_normals.take(idx[sel], axis=0), degeneracy)
         T = dT @ T
         if transform_change(dT) < tol:
             converged = True
