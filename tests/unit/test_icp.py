@@ -162,3 +162,30 @@ def test_point_to_plane_icp_skips_pairs_on_zero_normals():
     bad[3500:4500] = [0, 1.0, 0]
     r = icp.icp(src, tgt, method="plane", target_normals=bad, max_dist=0.3)
     assert _err(T, r.transform)[0] < 1e-6 and r.pairs <= len(src) - 500
+
+
+def test_closest_points_cache_answers_as_a_full_search():
+    from scipy.spatial import cKDTree
+    rng = np.random.default_rng(11)
+    model = rng.uniform(0, 10, (4000, 3))
+    tree = cKDTree(model)
+    search = icp.ClosestPoints(tree, max_dist=0.3, workers=1, k=6)
+    q = rng.uniform(-1, 11, (1500, 3))
+    for step in (0.0, 0.002, 0.01, 0.05, 0.002, 0.4, 0.001):  # small moves keep the cache, large ones rebuild
+        q = q + rng.normal(0, step, q.shape)
+        d, j = search(q)
+        d0, j0 = tree.query(q, k=1, distance_upper_bound=0.3)
+        np.testing.assert_allclose(d, d0, atol=1e-12)
+        np.testing.assert_array_equal(np.where(np.isinf(d0), -1, j), np.where(np.isinf(d0), -1, j0))
+
+
+def test_icp_with_and_without_the_candidate_cache_agree():
+    rng = np.random.default_rng(12)
+    model = world_points(rng, size=30.0)
+    T = g.pose_to_matrix([0.2, -0.1, 0.0, 0.0, 0.0, np.radians(3.0)])
+    src = g.invert(T)[:3, :3] @ model[::3].T
+    src = src.T + g.invert(T)[:3, 3] + rng.normal(0, 0.005, (len(src.T), 3))
+    a = icp.icp(src, model, max_dist=0.5, max_iter=60, tol=1e-9, cache_k=6)
+    b = icp.icp(src, model, max_dist=0.5, max_iter=60, tol=1e-9, cache_k=0)
+    assert a.iterations == b.iterations and a.pairs == b.pairs
+    np.testing.assert_allclose(a.transform, b.transform, atol=1e-9)
