@@ -193,15 +193,15 @@ class LocalModel:
             # The tiles fetched hold every map point of their whole (tile-aligned) extent.
             t = self.vmap.tile
             self.box = (np.floor((lo - grow) / t) * t, np.nextafter((np.floor((hi + grow) / t) + 1) * t, -np.inf))
-            self.pts = _Tile(nrm is not None)
-            self.pts.append(pts, nrm)
+            self.buf = _Tile(nrm is not None)  # a growing buffer of points and normals
+            self.buf.append(pts, nrm)
             self.nb = len(pts)
-            self.base = build_tree(self.pts.pts[:self.nb]) if self.nb else None
+            self.base = build_tree(self.buf.pts[:self.nb]) if self.nb else None
             self.vmap.mark()
             self.taken = 0
             self.generation, self.age = self.vmap.generation, 0
         self.age += 1
-        buf = self.pts
+        buf = self.buf
         for rp, rn in self.vmap.recent[self.taken:]:
             buf.append(rp, rn)
         self.taken = len(self.vmap.recent)
