@@ -31,10 +31,7 @@ def lum_inputs(ds, n: int, cfg: slam.SlamConfig):
         mp = voxel_reduce(s, cfg.model_voxel)
         trees.append(build_tree(mp))
         nrms.append(slam._normals(mp, cfg))
-        lp = voxel_reduce(s, cfg.lum_voxel)
-        if len(lp) > cfg.lum_max_points:
-            lp = lp[np.linspace(0, len(lp) - 1, cfg.lum_max_points).astype(int)]
-        pts.append(lp)
+        pts.append(slam.lum_points(s, cfg))
     return pts, trees, nrms
 
 

@@ -147,6 +147,11 @@ def neighbourhood_covariances(points: np.ndarray, idx: np.ndarray) -> np.ndarray
     return C
 
 
+def has_normal(normals: np.ndarray) -> np.ndarray:
+    """Rows with a normal: estimate_normals gives zero where a neighbourhood is no plane."""
+    return (normals[:, 0] != 0) | (normals[:, 1] != 0) | (normals[:, 2] != 0)
+
+
 def estimate_normals(points: np.ndarray, k: int = 10, at: np.ndarray | None = None,
                      planarity: float = 0.0) -> np.ndarray:
     """Unit normals from the k nearest neighbours (smallest PCA axis), (N, 3).
@@ -428,7 +433,7 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
             # Zero normals mark model points on no plane (estimate_normals' planarity): no
             # pairs there. Tested on the matched points only: the model can be 100x larger.
             nrm = target_normals.take(idx[sel], axis=0)
-            sel = sel[(nrm[:, 0] != 0) | (nrm[:, 1] != 0) | (nrm[:, 2] != 0)]
+            sel = sel[has_normal(nrm)]
         d_ok = d[sel]
         if len(d_ok) < min_pairs:
             break

@@ -34,6 +34,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
+from .icp import has_normal
+
 
 @dataclass
 class EdgeEstimate:
@@ -196,7 +198,7 @@ def correspondences(Tj: np.ndarray, Tk: np.ndarray, tree_j: cKDTree, pts_k: np.n
     if normals_j is None:
         return a, b
     n = normals_j[idx[ok]]
-    planar = np.any(n != 0, axis=1)  # zero normals: no plane there (icp.estimate_normals)
+    planar = has_normal(n)
     return a[planar], b[planar], n[planar] @ Tj[:3, :3].T
 
 

@@ -174,6 +174,14 @@ def _moved(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
+def lum_points(scan: np.ndarray, cfg: SlamConfig) -> np.ndarray:
+    """A scan's LUM data points: reduced by lum_voxel, at most lum_max_points evenly spread."""
+    lp = voxel_reduce(scan, cfg.lum_voxel)
+    if len(lp) > cfg.lum_max_points:
+        lp = lp[np.linspace(0, len(lp) - 1, cfg.lum_max_points).astype(int)]
+    return lp
+
+
 def _normals(pts: np.ndarray, cfg: SlamConfig, at: np.ndarray | None = None) -> np.ndarray:
     return estimate_normals(pts, k=cfg.normal_k, at=at, planarity=cfg.normal_planarity)
 
@@ -421,10 +429,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         model_grids.append(correlative.LikelihoodGrid(mp, cfg.csm_res, cfg.csm_sigma)
                            if cfg.correlative and not metascan and cfg.local_nodes <= 1 else None)
         if use_lum:
-            lp = voxel_reduce(scans[i], cfg.lum_voxel)
-            if len(lp) > cfg.lum_max_points:
-                lp = lp[np.linspace(0, len(lp) - 1, cfg.lum_max_points).astype(int)]
-            lum_pts.append(lp)
+            lum_pts.append(lum_points(scans[i], cfg))
         if metascan:
             g = _moved(T[i], mp)
             R = T[i][:3, :3]
