@@ -108,6 +108,8 @@ def run(log: str, strategies, n_scans=None, sel_move=0.1, sel_turn=SEL_TURN, ord
         t0 = time.perf_counter()
         res = slam.run_strategy(scans, init, s, cfg, timestamps=ds.scan_timestamps[seq][sel])
         dt = time.perf_counter() - t0
+        for note in res.notes:
+            print(f"{log}, {s}: {note}", file=sys.stderr, flush=True)
         tr = Trajectory(t_all, attach_skipped(res.poses, sel, init_all)[back], name=s)
         rows.append((s, metrics.relation_errors(tr, rel), dt, res))
     return ds, rows

@@ -153,7 +153,7 @@ def has_normal(normals: np.ndarray) -> np.ndarray:
 
 
 def estimate_normals(points: np.ndarray, k: int = 10, at: np.ndarray | None = None,
-                     planarity: float = 0.0) -> np.ndarray:
+                     planarity: float | tuple[float, ...] = 0.0):
     """Unit normals from the k nearest neighbours (smallest PCA axis), (N, 3).
 
     `at`: indices of the points whose normals are wanted (default all); the
@@ -163,7 +163,9 @@ def estimate_normals(points: np.ndarray, k: int = 10, at: np.ndarray | None = No
     across the line) and gets the zero vector: point-to-plane ICP and LUM's plane edges
     skip such pairs. On exact campus scans those few % of normals, 20-80 deg off, bias
     the yaw of point-to-plane ICP by +0.07 deg per match (docs/benchmarks-slam.md).
+    A tuple of gates gives a tuple of arrays, one per gate, from one set of neighbourhoods.
     """
+    gates = planarity if isinstance(planarity, tuple) else (planarity,)
     pts = np.asarray(points, dtype=np.float64)
     k = min(k, len(pts))
     q = pts if at is None else pts[at]
@@ -171,13 +173,16 @@ def estimate_normals(points: np.ndarray, k: int = 10, at: np.ndarray | None = No
     if np.ptp(pts[:, 2]) < 1e-9:
         # A 2D scan (z = 0): normals lie in the plane, from the xy covariance only.
         _, vec = np.linalg.eigh(cov[:, :2, :2])
-        return np.concatenate([vec[:, :, 0], np.zeros((len(q), 1))], axis=1)
-    if planarity <= 0:
-        return smallest_eigenvector(cov)
-    lam = symmetric_eigenvalues(cov)
-    nrm = smallest_eigenvector(cov, lam[:, 0])
-    nrm[lam[:, 0] > planarity * lam[:, 1]] = 0.0
-    return nrm
+        out = [np.concatenate([vec[:, :, 0], np.zeros((len(q), 1))], axis=1)] * len(gates)
+    elif all(g <= 0 for g in gates):
+        out = [smallest_eigenvector(cov)] * len(gates)
+    else:
+        lam = symmetric_eigenvalues(cov)
+        nrm = smallest_eigenvector(cov, lam[:, 0])
+        by_gate = {g: nrm if g <= 0 else np.where((lam[:, 0] > g * lam[:, 1])[:, None], 0.0, nrm)
+                   for g in set(gates)}
+        out = [by_gate[g] for g in gates]
+    return tuple(out) if isinstance(planarity, tuple) else out[0]
 
 
 def symmetric_eigenvalues(C: np.ndarray) -> np.ndarray:

@@ -55,6 +55,7 @@ class SlamConfig:
     method: str = "point"  # "point" (paper) or "plane"
     normal_k: int = 10  # model normals (plane): neighbours per PCA
     normal_planarity: float = 0.0  # ... no normal where eigenvalue 0 > this x eigenvalue 1 (0 = keep all)
+    lum_normal_planarity: float = -1.0  # the same gate for LUM's plane edges (negative = normal_planarity)
     degeneracy: float = 0.0  # plane ICP: eigenvalue per pair below which a direction keeps the odometry (0 = off)
     icp_robust: float = 0.0  # point ICP: Cauchy scale of the pair weights, m (0 = all pairs within the limit weigh 1)
     yaw_seeds: tuple = ()  # extra ICP starts turned by these angles (deg) from the odometry; () = none
@@ -166,6 +167,7 @@ class SlamResult:
     relaxations: list = field(default_factory=list)  # per relaxation: step, iterations, seconds, ...
     config: dict = field(default_factory=dict)
     nodes: np.ndarray | None = None  # scan indices that are graph nodes (all, unless min_move > 0)
+    notes: list = field(default_factory=list)  # what the run did not do as configured, and why
 
 
 # ---------------------------------------------------------------- helpers
@@ -180,6 +182,10 @@ def lum_points(scan: np.ndarray, cfg: SlamConfig) -> np.ndarray:
     if len(lp) > cfg.lum_max_points:
         lp = lp[np.linspace(0, len(lp) - 1, cfg.lum_max_points).astype(int)]
     return lp
+
+
+def _lum_planarity(cfg: SlamConfig) -> float:
+    return cfg.normal_planarity if cfg.lum_normal_planarity < 0 else cfg.lum_normal_planarity
 
 
 def _normals(pts: np.ndarray, cfg: SlamConfig, at: np.ndarray | None = None) -> np.ndarray:
@@ -355,6 +361,25 @@ def turn_rates(poses: np.ndarray, timestamps: np.ndarray, max_dt: float = 1.0, f
     return w
 
 
+def _deskewed(scans, initial_poses, timestamps, cfg: SlamConfig) -> tuple[list, str | None]:
+    """The scans deskewed for the turn during the sweep (cfg.deskew_*), or unchanged with the
+    reason when the stamps cannot time them.
+
+    Stamps that go back in processing order are not the acquisition times (Intel: 631 of
+    13,631 records), and then even the fixed-period rates are wrong: every deskew of Intel
+    made it worse (docs/benchmarks-radish-icp.md)."""
+    if timestamps is None:
+        raise ValueError("deskew_sweep needs the scans' timestamps")
+    back = int(np.count_nonzero(np.diff(np.asarray(timestamps, float)) < 0))
+    if back:
+        return list(scans), (f"deskew skipped: {back} of {len(scans) - 1} timestamps go back in processing "
+                             "order, so they do not time the scans")
+    w = turn_rates(initial_poses, timestamps, fixed_period=cfg.deskew_fixed_period)
+    if cfg.deskew_max_rate > 0:
+        w[np.abs(w) > np.radians(cfg.deskew_max_rate)] = 0.0
+    return [deskew_turn(s_, w[k] * cfg.deskew_sweep) for k, s_ in enumerate(scans)], None
+
+
 def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strategy: str,
                  config: SlamConfig | None = None, progress: Callable[[int], None] | None = None,
                  timestamps: np.ndarray | None = None) -> SlamResult:
@@ -371,13 +396,10 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         raise ValueError(f"initial_poses: {len(initial_poses)} poses for {n} scans")
     if n == 0:
         raise ValueError("no scans")
+    notes: list[str] = []
     if cfg.deskew_sweep != 0:
-        if timestamps is None:
-            raise ValueError("deskew_sweep needs the scans' timestamps")
-        w = turn_rates(initial_poses, timestamps, fixed_period=cfg.deskew_fixed_period)
-        if cfg.deskew_max_rate > 0:
-            w[np.abs(w) > np.radians(cfg.deskew_max_rate)] = 0.0
-        scans = [deskew_turn(s_, w[k] * cfg.deskew_sweep) for k, s_ in enumerate(scans)]
+        scans, note = _deskewed(scans, initial_poses, timestamps, cfg)
+        notes += [note] if note else []
     metascan = strategy.startswith("metascan")
     use_lum = strategy.endswith("lum")
     O = geometry.pose_to_matrix(np.asarray(initial_poses, dtype=np.float64))
@@ -401,6 +423,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     model_pts: list[np.ndarray] = []  # per node: its scan as a model, own frame
     model_trees: list[cKDTree] = []
     model_normals: list = []  # per node, own frame (point-to-plane only)
+    lum_normals: list = []  # per node, own frame, for LUM's plane edges (the same arrays unless gated apart)
     model_grids: list = []  # per node: its likelihood grid (correlative start only)
     lum_pts: list[np.ndarray] = []
     edges: list[tuple[int, int]] = []  # node numbers
@@ -424,8 +447,11 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         need_nrm = cfg.method == "plane" or (use_lum and _lum_method(cfg) == "plane")
         # metascan ICP needs normals only where the capped map keeps a point (LUM needs all).
         lazy = need_nrm and vmap is not None and not use_lum
-        nrm = _normals(mp, cfg) if need_nrm and not lazy else None
+        nrm = lnrm = None
+        if need_nrm and not lazy:
+            nrm, lnrm = estimate_normals(mp, k=cfg.normal_k, planarity=(cfg.normal_planarity, _lum_planarity(cfg)))
         model_normals.append(nrm)
+        lum_normals.append(lnrm)
         model_grids.append(correlative.LikelihoodGrid(mp, cfg.csm_res, cfg.csm_sigma)
                            if cfg.correlative and not metascan and cfg.local_nodes <= 1 else None)
         if use_lum:
@@ -443,7 +469,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
     def relax_now(step: int):
         nonlocal T
         Tn = _relax(T[nodes], edges, lum_pts, model_trees, seq_edges, cfg, relaxations, step, hist, nodes,
-                    model_normals, settled)
+                    lum_normals, settled)
         T[nodes] = Tn
         for s_, (k_, rel) in attached.items():
             T[s_] = Tn[k_] @ rel
@@ -570,7 +596,7 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         history_type=np.array([h[3] for h in hist], np.int8),
         timings={"icp": t_icp, "lum": t_lum, "total": t_tot},
         edges=node_arr[np.array(edges, np.int64).reshape(-1, 2)], icp_stats=stats, relaxations=relaxations,
-        config=cfg.to_json(), nodes=node_arr)
+        config=cfg.to_json(), nodes=node_arr, notes=notes)
 
 
 def _lum_method(cfg: SlamConfig) -> str:

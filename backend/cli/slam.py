@@ -63,6 +63,10 @@ def register(app: typer.Typer) -> None:
                     "lum_seconds_total": float(res.timings["lum"].sum()),
                     "icp_fallbacks": int(res.icp_stats["fallback"].sum()),
                     "config": res.config})
+                if res.notes:
+                    summary["notes"] = res.notes
+                    for note in res.notes:
+                        err_console.print(f"note: {note}")
             if not no_store:
                 rid = run_id or f"{strategy}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S')}"
                 meta = {k: v for k, v in summary.items() if k != "out"}

@@ -83,6 +83,21 @@ def test_turn_rates_above_the_limit_leave_the_scan_as_it_is():
     assert not np.allclose(run(deskew_sweep=0.0133).poses, plain.poses, atol=1e-6)
 
 
+def test_stamps_that_go_back_skip_the_deskew_and_say_so():
+    scans = [_sweep(np.radians(h), np.radians(60.0) * 0.0133) for h in (0.0, 30.0, 60.0)]
+    poses = np.zeros((3, 6))
+    poses[:, 5] = np.radians([0.0, 30.0, 60.0])
+    run = lambda t, **kw: slam.run_strategy(scans, poses, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw),
+                                            timestamps=np.array(t))
+    plain = run([0.0, 0.5, 1.0])
+    ordered = run([0.0, 0.5, 1.0], deskew_sweep=0.0133, deskew_fixed_period=True)
+    assert not np.allclose(ordered.poses, plain.poses, atol=1e-6) and ordered.notes == []
+    back = run([0.0, 1.0, 0.5], deskew_sweep=0.0133, deskew_fixed_period=True)
+    np.testing.assert_allclose(back.poses, plain.poses, atol=1e-12)
+    assert back.notes == ["deskew skipped: 1 of 2 timestamps go back in processing order, so they do not "
+                          "time the scans"]
+
+
 def test_turn_rates_over_the_median_period_for_bunched_stamps():
     t = np.array([0.0, 0.001, 0.2, 0.201, 0.4, 0.401])  # stamps in bursts 1 ms apart; mean step 0.0802 s
     poses = np.zeros((6, 6))

@@ -142,6 +142,20 @@ def test_planarity_drops_normals_of_lines_and_corners_and_keeps_planes():
     assert np.allclose(np.linalg.norm(icp.estimate_normals(P)[400:460], axis=1), 1.0)
 
 
+def test_several_planarity_gates_give_what_each_gate_gives_alone():
+    rng = np.random.default_rng(10)
+    wall = np.c_[np.zeros(300), rng.uniform(0, 4, 300), rng.uniform(0, 4, 300)]
+    a = rng.uniform(0, 0.3, (200, 2))
+    corner = np.r_[np.c_[a[:100], np.zeros(100)] + [20, 0, 0], np.c_[np.zeros(100), a[100:]] + [20, 0, 0]]
+    P = np.r_[wall, corner] + rng.normal(0, 0.01, (500, 3))
+    loose, strict, off = icp.estimate_normals(P, k=20, planarity=(0.1, 0.01, 0.0))
+    np.testing.assert_array_equal(loose, icp.estimate_normals(P, k=20, planarity=0.1))
+    np.testing.assert_array_equal(strict, icp.estimate_normals(P, k=20, planarity=0.01))
+    np.testing.assert_array_equal(off, icp.estimate_normals(P, k=20))
+    kept = lambda n: int(np.any(n != 0, axis=1).sum())
+    assert kept(strict) < kept(loose) < kept(off) == len(P)
+
+
 def test_point_to_plane_icp_skips_pairs_on_zero_normals():
     rng = np.random.default_rng(9)
     X = rng.uniform(-5, 5, (3000, 3)) * [1, 1, 0]  # floor

@@ -108,6 +108,20 @@ def test_point_to_plane_lum_closes_the_loop_too(run):
         slam.run_strategy(scans[:3], O[:3], "pairwise-lum", slam.SlamConfig(lum_method="line"))
 
 
+def test_lum_edges_gate_their_normals_apart_from_icp(run):
+    """lum_normal_planarity gates the normals of LUM's plane edges only; ICP keeps normal_planarity's."""
+    P, O, scans, _ = run
+    go = lambda **kw: slam.run_strategy(scans, O, "pairwise-lum", slam.SlamConfig(
+        loop_min_gap=8, lum_voxel=0.25, method="plane", normal_planarity=0.05, **kw))
+    same, explicit, strict = go(), go(lum_normal_planarity=0.05), go(lum_normal_planarity=0.002)
+    np.testing.assert_array_equal(explicit.poses, same.poses)
+    first = same.relaxations[0]["step"]
+    assert strict.relaxations[0]["step"] == first
+    before = lambda r: r.history_poses[(r.history_type == slam.FRAME_ICP) & (r.history_step < first)]
+    np.testing.assert_array_equal(before(strict), before(same))  # ICP: the same normals
+    assert not np.allclose(strict.poses, same.poses, atol=1e-6)  # LUM: other normals
+
+
 def test_voxel_map_keeps_the_first_arrivals_batch_by_batch():
     """Adding in batches keeps the first max_per_voxel points of every voxel in arrival
     order, as one sort of all points would; normals are asked for the kept points only."""
