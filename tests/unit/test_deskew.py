@@ -94,8 +94,8 @@ def test_stamps_that_go_back_skip_the_deskew_and_say_so():
     assert not np.allclose(ordered.poses, plain.poses, atol=1e-6) and ordered.notes == []
     back = run([0.0, 1.0, 0.5], deskew_sweep=0.0133, deskew_fixed_period=True)
     np.testing.assert_allclose(back.poses, plain.poses, atol=1e-12)
-    assert back.notes == ["deskew skipped: 1 of 2 timestamps go back in processing order, so they do not "
-                          "time the scans"]
+    assert back.notes == [("deskew skipped: 1 of 2 timestamps go back in processing order, so they do not "
+                          "time the scans")]
 
 
 def test_turn_rates_over_the_median_period_for_bunched_stamps():

@@ -110,7 +110,7 @@ def test_point_to_plane_lum_closes_the_loop_too(run):
 
 def test_lum_edges_gate_their_normals_apart_from_icp(run):
     """lum_normal_planarity gates the normals of LUM's plane edges only; ICP keeps normal_planarity's."""
-    P, O, scans, _ = run
+    _P, O, scans, _ = run
     go = lambda **kw: slam.run_strategy(scans, O, "pairwise-lum", slam.SlamConfig(
         loop_min_gap=8, lum_voxel=0.25, method="plane", normal_planarity=0.05, **kw))
     same, explicit, strict = go(), go(lum_normal_planarity=0.05), go(lum_normal_planarity=0.002)
