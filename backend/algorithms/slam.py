@@ -138,12 +138,15 @@ class SlamConfig:
         # 2 points per 0.2 m voxel: over the first 100 campus scans within 8 mm / 0.02 deg
         # of the exact metascan at a quarter of its points (0.1 m / 20 kept them all).
         # Model normals from 20 neighbours, none where the neighbourhood is no plane (eigenvalue
-        # ratio 0.01): the few % of wrong normals (edges, foliage, single scan lines) biased each
-        # match's yaw by ~+0.07 deg (metascan ICP on campus 0.200 -> 0.021 m). LUM's plane edges
-        # with a weak point term (1e-4): pairwise LUM 0.21 -> 0.10 m. 30 neighbours did better on
-        # campus (0.06 m) but fail sparse scans (docs/benchmarks-slam.md).
-        base = dict(method="plane", voxel=0.5, map_voxel=0.2, max_per_voxel=2, normal_k=20, normal_planarity=0.01,
-                    lum_point_weight=1e-4)
+        # ratio): the few % of wrong normals (edges, foliage, single scan lines) biased each
+        # match's yaw by ~+0.07 deg (metascan ICP on campus 0.200 -> 0.02 m). ICP gates at 0.03,
+        # LUM's plane edges at 0.01: 0.01 for both left metascan ICP at 0.15 m on the rough ride
+        # (warped scans pass the strict gate less), 0.03 for both left pairwise LUM at 0.19 m on
+        # campus instead of 0.10 (docs/benchmarks-slam.md). LUM's plane edges with a weak point
+        # term (1e-4): pairwise LUM 0.21 -> 0.10 m. 30 neighbours did better on campus (0.06 m)
+        # but fail sparse scans.
+        base = dict(method="plane", voxel=0.5, map_voxel=0.2, max_per_voxel=2, normal_k=20, normal_planarity=0.03,
+                    lum_normal_planarity=0.01, lum_point_weight=1e-4)
         base.update(kw)
         return cls(**base)
 
