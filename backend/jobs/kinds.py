@@ -122,10 +122,12 @@ def slam(ctx, p: SlamParams) -> dict:
     with ctx.sessions() as db:
         row = dataset_row(db, ctx.store, p.dataset)
         t = save_trajectory(db, ctx.store, row, kind, p.strategy, run_id, tr, arrays,
-                            {"strategy": p.strategy, "n_scans": len(tr), **({"config": res.config} if res else {})},
+                            {"strategy": p.strategy, "n_scans": len(tr),
+                             **({"config": res.config, "notes": res.notes} if res else {})},
                             job_id=ctx.job_id)
         db.commit()
-        return {"trajectory_id": t.id, "run_id": run_id, "kind": kind, "n_poses": len(tr)}
+        out = {"trajectory_id": t.id, "run_id": run_id, "kind": kind, "n_poses": len(tr)}
+        return {**out, "notes": res.notes} if res is not None and res.notes else out
 
 
 class ScoreParams(BaseModel):
