@@ -21,6 +21,7 @@ timings are recorded, like 3DTK's .frames files.
 
 from __future__ import annotations
 
+import numbers
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -122,6 +123,7 @@ class SlamConfig:
     @classmethod
     def for_scan_kind(cls, kind: str, **kw) -> SlamConfig:
         """Defaults for 3D scans or 2D laser lines (z = 0, 180 beams, cm accuracy), as benchmarked."""
+        kw = cls.check_overrides(kw)
         if kind == "2d":
             base = dict(voxel=0.05, model_voxel=0.0, stages=((0.3, 50), (0.1, 50)), map_voxel=0.05,
                         max_per_voxel=5, tile=5.0, margin=1.0, loop_dist=3.0, lum_max_dist=0.2,
@@ -149,6 +151,28 @@ class SlamConfig:
                     lum_normal_planarity=0.01, lum_point_weight=1e-4)
         base.update(kw)
         return cls(**base)
+
+    @classmethod
+    def check_overrides(cls, overrides: dict) -> dict:
+        """overrides with each key a field and each value of its field's kind; a ValueError names the field."""
+        defaults = cls()
+        out = {}
+        for key, value in overrides.items():
+            if key not in cls.__dataclass_fields__:
+                raise ValueError(f"{key}: not a SLAM setting (SlamConfig has no such field)")
+            want = type(getattr(defaults, key))
+            if isinstance(value, bool) or want is bool:
+                pass
+            elif want is float and isinstance(value, numbers.Real):
+                value = float(value)
+            elif want is int and isinstance(value, numbers.Integral):
+                value = int(value)
+            elif want is tuple and isinstance(value, list):
+                value = tuple(value)
+            if not isinstance(value, want) or (want is not bool and isinstance(value, bool)):
+                raise ValueError(f"{key}: expected {want.__name__}, got {value!r}")
+            out[key] = value
+        return out
 
     def to_json(self) -> dict:
         d = asdict(self)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -11,6 +12,26 @@ import typer
 
 from ..pipelines.slam import ALL_STRATEGIES, result_arrays, run_slam_on_dataset
 from ._common import err_console, fail, print_json, progress_bar, run_app, user_errors
+
+
+def _parse_settings(items: list[str]) -> dict:
+    """--set KEY=VALUE items as SlamConfig overrides: VALUE a Python literal, or else a plain string."""
+    from ..algorithms.slam import SlamConfig
+
+    out = {}
+    for item in items:
+        key, eq, text = item.partition("=")
+        if not eq or not key.strip():
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        try:
+            value = ast.literal_eval(text.strip())
+        except (ValueError, SyntaxError):
+            value = text.strip()
+        try:
+            out.update(SlamConfig.check_overrides({key.strip(): value}))
+        except ValueError as e:
+            raise ValueError(f"--set {e}") from None
+    return out
 
 
 def register(app: typer.Typer) -> None:
@@ -25,6 +46,8 @@ def register(app: typer.Typer) -> None:
         loop_2d: bool = typer.Option(None, "--loop-2d/--loop-3d", help="Loop distance in the plane or in 3D (paper: 3D)."),
         relax: str = typer.Option(None, "--relax", help="LUM: 'loop' (each detected loop, paper) or 'end' (once)."),
         method: str = typer.Option(None, "--method", help="ICP: 'point' (paper) or 'plane'."),
+        settings: list[str] = typer.Option(None, "--set", help="A SLAM setting KEY=VALUE (a SlamConfig field; "
+                                           "repeatable), e.g. --set deskew_sweep=0.0067 --set method=point."),
         run_id: str = typer.Option(None, "--run-id", help="Artifact name (default: strategy and UTC time)."),
         no_store: bool = typer.Option(False, "--no-store", help="Do not store the run as an artifact."),
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -42,6 +65,7 @@ def register(app: typer.Typer) -> None:
         overrides = {k: v for k, v in {"loop_dist": loop_dist, "loop_2d": loop_2d, "relax": relax, "method": method}.items()
                      if v is not None}
         with user_errors():
+            overrides = {**_parse_settings(settings or []), **overrides}
             store, name = resolve_dataset(dataset)
             ds = store.read_dataset(name)
             n = ds.manifest.n_scans if scans is None else min(scans, ds.manifest.n_scans)

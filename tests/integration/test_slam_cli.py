@@ -88,3 +88,16 @@ def test_run_slam_refuses_unknown_strategy(synth_store):
     store, _, _ = synth_store
     r = run("run", "slam", store.path("synth"), "--strategy", "magic", ok=False)
     assert r.exit_code == 2 and "magic" in r.stderr
+
+
+def test_run_slam_takes_settings_and_names_a_bad_one(synth_store):
+    store, _, _ = synth_store
+    r = run("run", "slam", store.path("synth"), "--strategy", "pairwise-icp", "--json", "--quiet", "--no-store",
+            "--set", "method=point", "--set", "stages=((0.4, 30),)", "--set", "min_pairs=12")
+    cfg = json.loads(r.stdout)["config"]
+    assert cfg["method"] == "point" and cfg["stages"] == [[0.4, 30]] and cfg["min_pairs"] == 12
+    for bad, says in (("no_such=1", "no_such: not a SLAM setting"), ("normal_k=2.5", "normal_k: expected int"),
+                      ("deskew_sweep=fast", "deskew_sweep: expected float"), ("voxel", "expected KEY=VALUE")):
+        r = run("run", "slam", store.path("synth"), "--strategy", "pairwise-icp", "--quiet", "--no-store",
+                "--set", bad, ok=False)
+        assert r.exit_code == 2 and says in r.stderr, (bad, r.stderr)

@@ -202,3 +202,14 @@ def test_local_model_is_kept_while_the_box_stays_in_its_tiles():
         assert np.all(d == 0)
     local.around(np.full(3, 6.0), np.full(3, 20.0))  # touches the next tile: rebuilt
     assert local.base is not base
+
+
+def test_config_overrides_are_checked_by_field():
+    ok = slam.SlamConfig.check_overrides({"voxel": 1, "normal_k": np.int64(5), "stages": [[0.3, 10]],
+                                          "loop_2d": True, "min_turn": np.radians(10.0)})
+    assert ok["voxel"] == 1.0 and isinstance(ok["voxel"], float) and ok["normal_k"] == 5
+    assert ok["stages"] == ([0.3, 10],) and ok["loop_2d"] is True
+    for bad, says in (({"vox": 1.0}, "vox: not a SLAM setting"), ({"loop_2d": 1}, "loop_2d: expected bool"),
+                      ({"voxel": True}, "voxel: expected float"), ({"method": 3}, "method: expected str")):
+        with pytest.raises(ValueError, match=says):
+            slam.SlamConfig.for_scan_kind("3d", **bad)
