@@ -8,7 +8,7 @@ import os
 import time
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, field_validator
 
 from .registry import job_kind
 from .results import dataset_row, load_trajectory, register_dataset_parts, save_trajectory
@@ -105,6 +105,14 @@ class SlamParams(BaseModel):
     odometry: Literal["auto", "gyro", "wheel"] = "auto"
     run_id: str | None = None
     overrides: dict = Field(default_factory=dict, description="SlamConfig fields, e.g. loop_dist, relax, method")
+
+    @field_validator("overrides")
+    @classmethod
+    def _known_settings(cls, v: dict) -> dict:
+        from ..algorithms.slam import SlamConfig
+
+        SlamConfig.check_overrides(v)  # a bad field is refused at submission, not when the job runs
+        return v
 
 
 @job_kind("slam", SlamParams)

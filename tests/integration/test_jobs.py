@@ -61,6 +61,9 @@ def test_job_runs_on_cluster_with_progress_stream(server_settings, tokens, execu
         r = c.post("/api/jobs", headers=h, json={"kind": "selftest", "parameters": {"seconds": -1}})
         assert r.status_code == 422 and "seconds" in r.json()["detail"]
         assert c.post("/api/jobs", headers=h, json={"kind": "nope"}).status_code == 422
+        r = c.post("/api/jobs", headers=h, json={"kind": "slam", "parameters": {
+            "dataset": "campus-mini", "strategy": "pairwise-icp", "overrides": {"normal_k": 2.5}}})
+        assert r.status_code == 422 and "normal_k: expected int" in str(r.json()["detail"]), r.text
         assert c.post("/api/jobs", headers=bearer(tokens["submitter"]),
                       json={"kind": "selftest"}).status_code == 403
 
