@@ -476,7 +476,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         lazy = need_nrm and vmap is not None and not use_lum
         nrm = lnrm = None
         if need_nrm and not lazy:
-            nrm, lnrm = estimate_normals(mp, k=cfg.normal_k, planarity=(cfg.normal_planarity, _lum_planarity(cfg)))
+            lum_gate = _lum_planarity(cfg) if use_lum else cfg.normal_planarity  # no second gate unless LUM runs
+            nrm, lnrm = estimate_normals(mp, k=cfg.normal_k, planarity=(cfg.normal_planarity, lum_gate))
         model_normals.append(nrm)
         lum_normals.append(lnrm)
         model_grids.append(correlative.LikelihoodGrid(mp, cfg.csm_res, cfg.csm_sigma)
