@@ -134,8 +134,12 @@ class Dataset:
     gps: GpsFixes | None = None
     map: ReferenceMap | None = None
     truth: Trajectory | None = None  # simulated data only: true 6D pose at each scan time
+    # The recorder's own odometry pose of each scan (CARMEN's FLASER robot pose), in recording
+    # order: `indices` names each pose's scan. Logs whose stamps go back in recording order
+    # (Intel) are processed in this order, as the scans were taken.
+    scan_odometry: Trajectory | None = None
 
-    PARTS = ("scans", "odometry", "odometry_gyro", "imu", "gps", "map", "truth")
+    PARTS = ("scans", "odometry", "odometry_gyro", "imu", "gps", "map", "truth", "scan_odometry")
 
     def present_parts(self) -> list[str]:
         return [p for p in self.PARTS if getattr(self, p) is not None]
@@ -164,6 +168,8 @@ class Dataset:
                 _check(t.poses, f"{name}.poses", (len(t), 6))
         if self.truth is not None and len(self.truth) != n:
             raise DatasetError(f"truth: {len(self.truth)} poses for {n} scans")
+        if self.scan_odometry is not None:
+            _check_scan_odometry(self.scan_odometry, n)
         if self.imu is not None:
             k = len(self.imu.timestamps)
             _check(self.imu.angular_velocity, "imu.angular_velocity", (k, 3))
@@ -180,6 +186,13 @@ class Dataset:
             s = len(self.map.segments)
             _check(self.map.segments, "map.segments", (s, 4))
             _check(self.map.building_ids, "map.building_ids", (s,), kind="i")
+
+
+def _check_scan_odometry(t: Trajectory, n: int) -> None:
+    _check(t.timestamps, "scan_odometry.timestamps", (n,))
+    _check(t.poses, "scan_odometry.poses", (n, 6))
+    if t.indices is None or not np.array_equal(np.sort(t.indices), np.arange(n)):
+        raise DatasetError(f"scan_odometry.indices: must name each of the {n} scans once")
 
 
 def _check(a, name, shape, dtype=None, kind="f", finite=True):

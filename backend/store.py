@@ -10,6 +10,7 @@ Layout of one dataset (folder `<root>/<name>/`, or the same under an fsspec URL)
     scans/intensity.npy            (M,) float32      optional
     odometry/ odometry_gyro/ truth/   timestamps.npy (K,) float64, poses.npy (K, 6) float64,
                                       indices.npy (K,) int64 optional, meta.json (name, meta)
+    scan_odometry/                 the same, one pose per scan in recording order (indices required)
     imu/                           timestamps.npy, angular_velocity.npy (K, 3)
     gps/                           timestamps, xy, latlon, altitude, quality (int8), hdop
     map/                           segments.npy (S, 4) float64, building_ids.npy (S,) int32,
@@ -47,7 +48,7 @@ ARTIFACTS = "artifacts"
 _TMP_PREFIX = ".tmp-"
 _OLD_PREFIX = ".old-"
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.+@=-]{0,127}$")
-_TRAJECTORY_PARTS = ("odometry", "odometry_gyro", "truth")
+_TRAJECTORY_PARTS = ("odometry", "odometry_gyro", "truth", "scan_odometry")
 
 
 def validate_name(name: str, what: str = "dataset name") -> str:
@@ -597,7 +598,7 @@ class Store:
             ds.scans = Scans(pts, offsets, classes, inten)
         for part in _TRAJECTORY_PARTS:
             if part in wanted and part in have:
-                ts = load(f"{part}/timestamps.npy", np.float64, (n,) if part == "truth" else (None,))
+                ts = load(f"{part}/timestamps.npy", np.float64, (n,) if part in ("truth", "scan_odometry") else (None,))
                 k = len(ts)
                 poses = load(f"{part}/poses.npy", np.float64, (k, 6))
                 idx = load(f"{part}/indices.npy", np.int64, (k,)) if opt(f"{part}/indices.npy") else None

@@ -20,7 +20,8 @@ import numpy as np
 
 from backend.algorithms import metrics, slam
 from backend.algorithms.trajectory import Trajectory
-from backend.formats.carmen import carmen_to_dataset, read_carmen, read_relations
+from backend.formats.carmen import read_relations
+from backend.importers import import_carmen
 
 DATA = Path(os.environ.get("REFPATH_SHARED_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 # Kümmerle et al. 2009, Table I (mean translational error, m): scan matching, RBPF, graph mapping.
@@ -34,20 +35,18 @@ def load(log: str):
 
 
 def load_log(log: str):
-    """The dataset (scans in timestamp order), the relations, and per dataset scan its position
-    in the log file and the odometry embedded in its FLASER record (6D).
+    """The dataset as `refpath import carmen` makes it (scans in timestamp order, the log's
+    no-echo readings dropped), the relations, and per dataset scan its position in the log
+    file and the odometry embedded in its FLASER record (6D).
 
     Intel has 631 FLASER records stamped earlier than the record before them (ACES none); their
     content (and their embedded odometry, and the reference relations) belong to the file
     position, i.e. the timestamp order interleaves scans taken at other headings."""
-    clf = read_carmen(DATA / "radish" / f"{log}.clf.bz2")
-    ds = carmen_to_dataset(clf, log, kinds=("FLASER",))
+    ds = import_carmen(DATA / "radish" / f"{log}.clf.bz2", log)
     rel = read_relations(DATA / "radish" / f"{log}.relations")
-    sel = np.array([i for i, k in enumerate(clf.laser_kinds) if k == "FLASER"])
-    order = np.argsort(clf.laser_timestamps[sel], kind="stable")  # dataset scan d = FLASER record order[d]
-    emb = np.zeros((len(sel), 6))
-    emb[:, 0], emb[:, 1], emb[:, 5] = clf.robot_poses[sel][order].T
-    return ds, rel, {"file_pos": order, "embedded_odometry": emb}
+    rec = ds.scan_odometry  # recording order; indices name the dataset scans
+    order = np.argsort(rec.indices, kind="stable")  # dataset scan d = recorded scan order[d]
+    return ds, rel, {"file_pos": order, "embedded_odometry": rec.poses[order]}
 
 
 def odometry_at_scans(ds) -> np.ndarray:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numbers
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -195,6 +195,22 @@ class SlamResult:
     config: dict = field(default_factory=dict)
     nodes: np.ndarray | None = None  # scan indices that are graph nodes (all, unless min_move > 0)
     notes: list = field(default_factory=list)  # what the run did not do as configured, and why
+
+    def reindexed(self, scan_ids: np.ndarray) -> SlamResult:
+        """This result with processing position k renamed to scan scan_ids[k] (distinct ids):
+        scan indices in history, edges, nodes and relaxations mapped, per-scan arrays (poses,
+        timings, stats) sorted by scan id."""
+        ids = np.asarray(scan_ids, np.int64)
+        by_id = np.argsort(ids, kind="stable")
+
+        def per_scan(d: dict) -> dict:
+            return {k: np.asarray(v)[by_id] for k, v in d.items()}
+
+        return replace(self, poses=self.poses[by_id], history_scan=ids[self.history_scan],
+                       history_step=ids[self.history_step], timings=per_scan(self.timings),
+                       edges=ids[self.edges], icp_stats=per_scan(self.icp_stats),
+                       relaxations=[{**r, "step": int(ids[r["step"]])} for r in self.relaxations],
+                       nodes=None if self.nodes is None else ids[self.nodes])
 
 
 # ---------------------------------------------------------------- helpers

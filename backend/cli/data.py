@@ -149,8 +149,8 @@ def register(app: typer.Typer) -> None:
         if late:
             err_console.print(f"[yellow]warning:[/] {path}: {late['count']} laser records are stamped earlier than "
                               f"the record before them (first at line {late['first_line']}); the scans are stored "
-                              "in stamp order, so these land among scans taken elsewhere, and SLAM on this "
-                              "dataset can fail there", highlight=False)
+                              "in stamp order, and SLAM runs them in recording order from each record's own "
+                              "odometry pose (scan_odometry)", highlight=False)
         if json_out:
             print_json(info)
         else:

@@ -41,7 +41,7 @@ def register(app: typer.Typer) -> None:
         strategy: str = typer.Option(..., "--strategy", help="|".join(ALL_STRATEGIES)),
         out: Path = typer.Option(None, "--out", help="Also write the trajectory (.txt/.tum TUM, .kitti, .csv)."),
         scans: int = typer.Option(None, "--scans", help="Only the first N scans."),
-        odometry: str = typer.Option("auto", "--odometry", help="Start poses from: auto (gyro if present)|gyro|wheel."),
+        odometry: str = typer.Option("auto", "--odometry", help="Start poses from: auto (the recorder's pose per scan, else gyro, else wheel, as present)|scan|gyro|wheel."),
         loop_dist: float = typer.Option(None, "--loop-dist", help="Loop closing distance, m (default 5 m for 3D)."),
         loop_2d: bool = typer.Option(None, "--loop-2d/--loop-3d", help="Loop distance in the plane or in 3D (paper: 3D)."),
         relax: str = typer.Option(None, "--relax", help="LUM: 'loop' (each detected loop, paper) or 'end' (once)."),
@@ -60,8 +60,8 @@ def register(app: typer.Typer) -> None:
             fail(f"--strategy {strategy!r}: choose one of {', '.join(ALL_STRATEGIES)}")
         if relax is not None and relax not in ("loop", "end"):
             fail(f"--relax {relax!r}: choose loop or end")
-        if odometry not in ("auto", "gyro", "wheel"):
-            fail(f"--odometry {odometry!r}: choose auto, gyro or wheel")
+        if odometry not in ("auto", "scan", "gyro", "wheel"):
+            fail(f"--odometry {odometry!r}: choose auto, scan, gyro or wheel")
         overrides = {k: v for k, v in {"loop_dist": loop_dist, "loop_2d": loop_2d, "relax": relax, "method": method}.items()
                      if v is not None}
         with user_errors():

@@ -264,23 +264,40 @@ def read_relations(path) -> Relations:
 def carmen_to_dataset(log: CarmenLog, name: str, kinds=("FLASER", "RLASER", "ROBOTLASER1"),
                       max_range: float | None = None, provenance: dict | None = None):
     """A Dataset with one 2D scan (points z = 0, robot frame) per laser record of the given
-    kinds, stamped with the record's own timestamp, and the ODOM stream as odometry."""
+    kinds, stamped with the record's own timestamp; the ODOM stream as odometry, and each
+    record's own robot pose, in file order, as scan_odometry."""
     from ..dataset import Dataset, Manifest, Scans
 
-    sel = [i for i, k in enumerate(log.laser_kinds) if k in kinds]
-    late = out_of_order_records(log, sel)
-    sel.sort(key=lambda i: log.laser_timestamps[i])  # stable: log order for equal stamps
+    recorded = [i for i, k in enumerate(log.laser_kinds) if k in kinds]
+    late = out_of_order_records(log, recorded)
+    sel = sorted(recorded, key=lambda i: log.laser_timestamps[i])  # stable: log order for equal stamps
     clouds = [log.points(i, max_range) for i in sel]
     odo = log.odometry() if log.n_odometry else None
-    sensors = ["scans"] + (["odometry"] if odo is not None else [])
+    sensors = ["scans"] + (["odometry"] if odo is not None else []) + (["scan_odometry"] if recorded else [])
     man = Manifest(name=name, n_scans=len(sel), crs="local", offset=(0.0, 0.0), sensors=sensors,
                    provenance={"source": log.path, "format": "carmen", **(provenance or {}),
                                **({"out_of_order_records": late} if late["count"] else {})}, scan_kind="2d",
                    extra={"laser_kinds": sorted({log.laser_kinds[i] for i in sel}),
                           "max_range": max_range if max_range is not None else DEFAULT_MAX_RANGE})
-    ds = Dataset(man, log.laser_timestamps[sel].astype(np.float64), scans=Scans.from_list(clouds), odometry=odo)
+    ds = Dataset(man, log.laser_timestamps[sel].astype(np.float64), scans=Scans.from_list(clouds), odometry=odo,
+                 scan_odometry=_scan_odometry(log, recorded, sel) if recorded else None)
     ds.validate()
     return ds
+
+
+def _scan_odometry(log: CarmenLog, recorded, sel) -> Trajectory:
+    """The robot pose each laser record carries, in file order, naming its scan in `sel`.
+
+    The recorder wrote that pose with the scan, so it needs no interpolation of the ODOM
+    stream at a stamp that may be late or early (ACES pairwise ICP: 0.169 m with these poses
+    against 0.217 m from the stream; docs/benchmarks-radish-icp.md)."""
+    rec = np.asarray(recorded, np.int64)
+    where = np.empty(len(log.laser_timestamps), np.int64)
+    where[np.asarray(sel, np.int64)] = np.arange(len(sel))
+    poses = np.zeros((len(rec), 6))
+    poses[:, [0, 1, 5]] = log.robot_poses[rec]
+    return Trajectory(log.laser_timestamps[rec], poses, indices=where[rec], name="scan_odometry",
+                      meta={"frame": "odometry", "source": "laser records' robot pose, recording order"})
 
 
 def out_of_order_records(log: CarmenLog, sel) -> dict:

@@ -102,7 +102,7 @@ class SlamParams(BaseModel):
     dataset: str
     strategy: Literal[SLAM_STRATEGIES]  # type: ignore[valid-type]
     n_scans: int | None = Field(None, ge=1, description="only the first N scans")
-    odometry: Literal["auto", "gyro", "wheel"] = "auto"
+    odometry: Literal["auto", "scan", "gyro", "wheel"] = "auto"
     run_id: str | None = None
     overrides: dict = Field(default_factory=dict, description="SlamConfig fields, e.g. loop_dist, relax, method")
 

@@ -20,14 +20,33 @@ def run_slam_on_dataset(ds, strategy: str, n_scans: int | None = None, odometry:
         return tr, None
     if ds.scans is None:
         raise ValueError(f"dataset {ds.manifest.name!r} has no scans")
-    stream = _odometry_stream(ds, odometry)
-    init = baselines.stream_at_scans(stream, ds.scan_timestamps, "odometry").poses[:n]
+    order, init = start_poses(ds, odometry, n)
     cfg = slam.SlamConfig.for_scan_kind(ds.manifest.scan_kind, **overrides)
-    scans = [np.asarray(ds.scans[i]) for i in range(n)]
-    res = slam.run_strategy(scans, init, strategy, cfg, progress=progress, timestamps=ds.scan_timestamps[:n])
-    tr = Trajectory(ds.scan_timestamps[:n], res.poses, indices=np.arange(n), name=strategy,
+    scans = [np.asarray(ds.scans[i]) for i in order]
+    res = slam.run_strategy(scans, init, strategy, cfg, progress=progress, timestamps=ds.scan_timestamps[order])
+    scan_ids = np.sort(order)
+    if not np.array_equal(order, scan_ids):
+        res = res.reindexed(order)
+    tr = Trajectory(ds.scan_timestamps[scan_ids], res.poses, indices=scan_ids, name=strategy,
                     meta={"frame": "odometry", "strategy": strategy})
     return tr, res
+
+
+def start_poses(ds, odometry: str, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The scans to run, in processing order, and their start poses.
+
+    With the recorder's own pose per scan (`scan_odometry`, CARMEN logs) the first n scans
+    as recorded, in that order: a log whose stamps go back (Intel) then runs as it was taken.
+    Otherwise the first n scans in time, started from an odometry stream at their stamps."""
+    from ..algorithms import baselines
+
+    rec = ds.scan_odometry
+    if odometry == "scan" or (odometry == "auto" and rec is not None):
+        if rec is None:
+            raise ValueError(f"dataset {ds.manifest.name!r} has no scan_odometry (the recorder's pose per scan)")
+        return rec.indices[:n].copy(), rec.poses[:n]
+    stream = _odometry_stream(ds, odometry)
+    return np.arange(n), baselines.stream_at_scans(stream, ds.scan_timestamps, "odometry").poses[:n]
 
 
 def _odometry_stream(ds, which: str):

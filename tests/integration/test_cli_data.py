@@ -49,7 +49,7 @@ def aces(tmp_path_factory):
 def test_import_carmen_makes_one_scan_per_flaser_record(aces):
     store, info, log = aces
     assert info["name"] == "aces" and info["n_scans"] == 7374  # FLASER records (CARMEN-FORMAT.md stats)
-    assert info["sensors"] == ["scans", "odometry"] and info["scan_kind"] == "2d"
+    assert info["sensors"] == ["scans", "odometry", "scan_odometry"] and info["scan_kind"] == "2d"
     assert info["provenance"]["format"] == "carmen" and info["provenance"]["n_odom_records"] == 7375
     ds = store.read_dataset("aces")
     assert len(ds.odometry) == 7375
@@ -95,7 +95,7 @@ def test_datasets_json_lists_the_import(aces, tmp_path):
     d = run_json("datasets", "--store", store.root)
     assert d["store"] == store.root and d["broken"] == []
     (row,) = d["datasets"]
-    assert row["name"] == "aces" and row["n_scans"] == 7374 and row["sensors"] == ["scans", "odometry"]
+    assert row["name"] == "aces" and row["n_scans"] == 7374 and row["sensors"] == ["scans", "odometry", "scan_odometry"]
     assert row["simulated"] is False and row["source"].endswith("aces.clf.bz2") and row["format"] == "carmen"
     assert row["n_points"] == int(store.read_dataset("aces", parts=["scans"]).scans.offsets[-1])
     assert row["n_artifacts"] == 0 and row["bytes"] > row["n_points"] * 12

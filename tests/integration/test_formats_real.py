@@ -51,6 +51,10 @@ def test_intel_log_counts():
     late = ds.manifest.provenance["out_of_order_records"]
     k = int(np.flatnonzero(log.lines == late["first_line"])[0])
     assert late["count"] == 631 and log.laser_timestamps[k] < log.laser_timestamps[k - 1]
+    # recording order survives in scan_odometry: its stamps go back exactly where the file's do
+    rec = ds.scan_odometry
+    assert np.count_nonzero(np.diff(ds.scan_timestamps[rec.indices]) < 0) == 631
+    np.testing.assert_array_equal(rec.poses[:, [0, 1, 5]], log.robot_poses)
     assert np.max([r.max() for r in log.ranges]) == pytest.approx(81.83, abs=0.01)
 
 

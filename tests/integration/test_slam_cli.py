@@ -101,3 +101,26 @@ def test_run_slam_takes_settings_and_names_a_bad_one(synth_store):
         r = run("run", "slam", store.path("synth"), "--strategy", "pairwise-icp", "--quiet", "--no-store",
                 "--set", bad, ok=False)
         assert r.exit_code == 2 and says in r.stderr, (bad, r.stderr)
+
+
+def test_run_slam_on_imported_intel_runs_the_records_as_taken(tmp_path):
+    """Intel stamps 631 records before their predecessor. `refpath run slam` runs the scans in
+    recording order from each record's own odometry pose, so the strategy sees the stamps go
+    back (and skips the deskew it cannot time), and the TUM file is in time order."""
+    from backend.store import Store
+
+    log = real_file("radish/intel.clf.bz2")
+    store = Store(tmp_path / "store")
+    run("import", "carmen", log, "--name", "intel", "--store", store.root, "--json")
+    n = 400  # records 27, 133, 138, ... are stamped before their predecessor
+    out = tmp_path / "intel.txt"
+    r = run("run", "slam", store.path("intel"), "--strategy", "pairwise-icp", "--scans", n, "--set",
+            "deskew_sweep=0.0067", "--out", out, "--json", "--quiet", "--no-store")
+    summary = json.loads(r.stdout)
+    assert summary["n_scans"] == n
+    assert any("timestamps go back in processing order" in note for note in summary["notes"]), summary
+    rows = np.loadtxt(out)
+    assert np.all(np.diff(rows[:, 0]) >= 0)
+    # the first n records as taken, written in time order
+    ds = store.read_dataset("intel", parts=["scan_odometry"])
+    np.testing.assert_allclose(np.sort(ds.scan_odometry.timestamps[:n]), rows[:, 0])

@@ -158,3 +158,22 @@ def test_records_stamped_before_their_predecessor_are_counted_with_their_line(tm
     assert ds.manifest.provenance["out_of_order_records"] == {"count": 1, "first_line": 3}
     p.write_text(_odom(0, 0, 0, 1.0) + _flaser([1.0], t=1.1) + _flaser([2.0], t=1.2))
     assert "out_of_order_records" not in carmen_to_dataset(read_carmen(p), "ok").manifest.provenance
+
+
+def test_scan_odometry_keeps_each_records_own_pose_in_file_order(tmp_path):
+    p = tmp_path / "log.clf"
+    # file order: records at 1.2, 1.1 (late), 1.3 with their own robot poses; stored by stamp
+    poses = [(1.0, 0.0, 0.1), (2.0, 0.5, 0.2), (3.0, 1.0, 0.3)]  # laser = robot pose: points at their range
+    p.write_text(_odom(0, 0, 0, 1.0) + _flaser([1.0], pose=poses[0], odom=poses[0], t=1.2)
+                 + _flaser([2.0], pose=poses[1], odom=poses[1], t=1.1)
+                 + _flaser([3.0], pose=poses[2], odom=poses[2], t=1.3))
+    ds = carmen_to_dataset(read_carmen(p), "late")
+    rec = ds.scan_odometry
+    assert "scan_odometry" in ds.manifest.sensors
+    assert rec.indices.tolist() == [1, 0, 2]  # the first record is the second scan by stamp
+    assert rec.timestamps.tolist() == [1.2, 1.1, 1.3]
+    np.testing.assert_allclose(rec.poses[:, [0, 1, 5]], poses)
+    np.testing.assert_allclose(rec.poses[:, 2:5], 0.0)
+    # each pose belongs to its scan: scan 0 by stamp (t=1.1) is the record with 2.0 m readings
+    assert ds.scan_timestamps[rec.indices].tolist() == rec.timestamps.tolist()
+    assert np.linalg.norm(ds.scans[int(rec.indices[1])][0]) == pytest.approx(2.0)

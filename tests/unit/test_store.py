@@ -38,6 +38,7 @@ def make_dataset(name="campus", n=6, seed=0, parts=Dataset.PARTS) -> Dataset:
         map=ReferenceMap(rng.normal(size=(12, 4)), rng.integers(0, 3, 12).astype(np.int32),
                          np.array([10.0, np.nan, 14.5])),
         truth=Trajectory(t, rng.normal(size=(n, 6)), indices=np.arange(n)),
+        scan_odometry=Trajectory(t[perm := rng.permutation(n)], rng.normal(size=(n, 6)), indices=perm),
     )
     for p in Dataset.PARTS:
         if p not in parts:
@@ -64,7 +65,7 @@ def assert_same(a: Dataset, b: Dataset) -> None:
         for f in ("points", "offsets", "classes", "intensity"):
             eq(getattr(a.scans, f), getattr(b.scans, f), f"scans.{f}")
         assert b.scans.points.dtype == np.float32 and b.scans.classes.dtype == np.uint8
-    for p in ("odometry", "odometry_gyro", "truth"):
+    for p in ("odometry", "odometry_gyro", "truth", "scan_odometry"):
         ta, tb = getattr(a, p), getattr(b, p)
         if ta is not None:
             eq(ta.timestamps, tb.timestamps, p)
@@ -216,6 +217,8 @@ def _resave(store, rel, a):
     ("truth/poses.npy", lambda a: a[:-1], r"truth/poses\.npy: shape \(5, 6\), expected \(6, 6\)"),
     ("truth/timestamps.npy", lambda a: a[:-1], r"truth/timestamps\.npy: shape \(5,\), expected \(6,\)"),
     ("gps/quality.npy", lambda a: a.astype(np.float64), r"gps/quality\.npy: dtype float64, expected int8"),
+    ("scan_odometry/poses.npy", lambda a: a[:-1], r"scan_odometry/poses\.npy: shape \(5, 6\), expected \(6, 6\)"),
+    ("scan_odometry/indices.npy", lambda a: np.zeros_like(a), r"scan_odometry\.indices: must name each of the 6 scans"),
     ("map/building_ids.npy", lambda a: a[:3], r"map/building_ids\.npy: shape \(3,\), expected \(12,\)"),
     ("map/segments.npy", lambda a: a.reshape(-1), r"map/segments\.npy: shape \(48,\), expected \(\*, 4\)"),
     ("imu/angular_velocity.npy", lambda a: a.astype(np.float32), r"imu/angular_velocity\.npy: dtype float32"),
