@@ -305,7 +305,8 @@ def out_of_order_records(log: CarmenLog, sel) -> dict:
 
     The dataset stores scans in stamp order, so such a record lands among scans taken at
     another heading (Intel: 631 records, 40-50 deg jumps); its content and its embedded
-    odometry belong to its file position. Reported so that importers can warn."""
+    odometry belong to its file position, which scan_odometry keeps. Reported so that
+    importers can say so."""
     t = log.laser_timestamps[np.asarray(sel, np.int64)] if len(sel) else np.zeros(0)
     late = np.flatnonzero(np.diff(t) < 0) + 1
     first = int(log.lines[sel[late[0]]]) if len(late) and log.lines is not None else None
