@@ -81,7 +81,7 @@ def attach_skipped(poses_sel: np.ndarray, sel: np.ndarray, odo: np.ndarray) -> n
 SEL_TURN = np.radians(5.0)
 
 
-def run(log: str, strategies, n_scans=None, sel_move=0.1, sel_turn=SEL_TURN, order="file",
+def run(log: str, strategies, n_scans=None, sel_move=0.0, sel_turn=SEL_TURN, order="file",
         odometry="embedded", **overrides):
     """order: process the scans in timestamp ("time") or log-file ("file") order; odometry: the
     ODOM stream interpolated at the scan stamps ("stream") or the FLASER records' own ("embedded").
@@ -119,7 +119,7 @@ def main(argv=None):
     ap.add_argument("--logs", nargs="+", default=["intel", "aces"])
     ap.add_argument("--strategies", nargs="+", default=["pairwise-icp", "metascan-icp", "pairwise-lum"])
     ap.add_argument("--scans", type=int, default=None)
-    ap.add_argument("--min-move", type=float, default=0.1, help="scan selection by odometry motion, m (0 = all scans)")
+    ap.add_argument("--min-move", type=float, default=0.0, help="scan selection by odometry motion, m (0 = all scans, as `refpath run slam`)")
     ap.add_argument("--min-turn-deg", type=float, default=5.0)
     # File order with the records' own odometry is the physical order (Intel: 631 records are
     # stamped before their predecessor; in stamp order pairwise ICP is 4x worse, benchmarks-slam.md).

@@ -114,3 +114,15 @@ def errors(est, truth):
     e = np.hypot(est[:, 0] - truth[:, 0], est[:, 1] - truth[:, 1])
     ey = np.abs(wrap_angle(est[:, 2] - truth[:, 2]))
     return e, ey
+
+
+# The 2D defaults without the Radish options (polyline model, Cauchy weights, correlative
+# restart, weak-match hypotheses, sweep deskew): the base on which one option's tests turn it on.
+PLAIN_2D = dict(model_densify=0.0, icp_robust=0.0, recover_yaw=0.0, hyp_min_turn=0.0, hyp_max_overlap=1.01,
+                deskew_sweep=0.0, deskew_fixed_period=False)
+
+
+def plain_2d(**kw):
+    from backend.algorithms.slam import SlamConfig
+
+    return SlamConfig.for_scan_kind("2d", **{**PLAIN_2D, **kw})

@@ -79,11 +79,18 @@ def test_pairwise_icp_with_correlative_start_recovers_a_turn_the_odometry_got_wr
     truth, scans, init = _turn_in_place()
     err = {}
     for on in (False, True):
-        cfg = slam.SlamConfig.for_scan_kind("2d", correlative=on)
+        cfg = S.plain_2d(correlative=on)
         r = slam.run_strategy(scans, init, "pairwise-icp", cfg)
         err[on] = abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
     assert err[False] > 5.0
     assert err[True] < 0.2, err
+
+
+def test_the_2d_defaults_recover_that_turn_without_the_correlative_start():
+    # the restart where ICP pairs too few points and the weak-match start in turns do it
+    truth, scans, init = _turn_in_place()
+    r = slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d"))
+    assert abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2]))) < 0.2
 
 
 def test_match_window_stretched_to_cover_a_second_pose():
@@ -102,7 +109,7 @@ def test_match_window_stretched_to_cover_a_second_pose():
 
 def test_min_gain_keeps_the_prediction_unless_the_matcher_fits_clearly_better():
     truth, scans, init = _turn_in_place()
-    run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw))
+    run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", S.plain_2d(**kw))
     plain = run()
     np.testing.assert_allclose(run(correlative=True, csm_min_gain=1.0).poses, plain.poses, atol=1e-12)
     gated = run(correlative=True, csm_min_gain=0.05)  # 25 deg off: far more than 0.05 better
@@ -116,7 +123,7 @@ def test_cover_prev_stretches_the_slam_window_over_the_previous_pose():
     scans, init = _two_scans(truth, 45.0)
     err = {}
     for cover in (False, True):
-        cfg = slam.SlamConfig.for_scan_kind("2d", correlative=True, csm_cover_prev=cover)
+        cfg = S.plain_2d(correlative=True, csm_cover_prev=cover)
         r = slam.run_strategy(scans, init, "pairwise-icp", cfg)
         err[cover] = abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
     assert err[False] > 5.0, err
@@ -146,12 +153,12 @@ def test_motion_prior_prefers_a_match_near_the_prediction_over_a_slightly_better
 
 
 def test_slam_motion_sigma_grows_with_the_odometry_increment():
-    cfg = slam.SlamConfig.for_scan_kind("2d", csm_prior_xy=(0.05, 0.2), csm_prior_yaw=(1.0, 0.2))
+    cfg = S.plain_2d(csm_prior_xy=(0.05, 0.2), csm_prior_yaw=(1.0, 0.2))
     inc = g.pose_to_matrix([0.5, 0.0, 0.0, 0.0, 0.0, np.radians(30.0)])
     sxy, syaw = slam._motion_sigma(cfg, inc)
     assert sxy == pytest.approx(0.05 + 0.2 * 0.5)
     assert np.degrees(syaw) == pytest.approx(1.0 + 0.2 * 30.0)
-    assert slam._motion_sigma(slam.SlamConfig.for_scan_kind("2d"), inc) is None
+    assert slam._motion_sigma(S.plain_2d(), inc) is None
 
 
 def test_slam_motion_prior_keeps_a_turn_the_odometry_reports():
@@ -160,7 +167,7 @@ def test_slam_motion_prior_keeps_a_turn_the_odometry_reports():
     truth, scans, init = _turn_in_place()
     err = {}
     for k, yaw in (("tight", (1.0, 0.0)), ("proportional", (1.0, 2.0))):
-        cfg = slam.SlamConfig.for_scan_kind("2d", correlative=True, csm_prior_xy=(0.05, 0.2), csm_prior_yaw=yaw)
+        cfg = S.plain_2d(correlative=True, csm_prior_xy=(0.05, 0.2), csm_prior_yaw=yaw)
         r = slam.run_strategy(scans, init, "pairwise-icp", cfg)
         err[k] = abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
     assert err["tight"] > 5.0, err
@@ -174,7 +181,7 @@ def test_recover_yaw_retries_a_failed_icp_from_a_wide_correlative_search():
     scans, init = _two_scans(truth, 60.0)
     out = {}
     for rec in (0.0, 90.0):
-        cfg = slam.SlamConfig.for_scan_kind("2d", recover_yaw=rec)
+        cfg = S.plain_2d(recover_yaw=rec)
         r = slam.run_strategy(scans, init, "pairwise-icp", cfg)
         out[rec] = (bool(r.icp_stats["fallback"][1]), abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2]))))
     assert out[0.0] == (True, pytest.approx(60.0)), out

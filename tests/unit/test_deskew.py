@@ -1,7 +1,7 @@
 """Deskewing 2D scans for the robot's turn during the laser sweep (icp.deskew_turn, slam.turn_rates)."""
 
 import numpy as np
-import pytest
+import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 from backend.algorithms import geometry as g
 from backend.algorithms import slam
@@ -65,10 +65,15 @@ def test_turn_rates_from_neighbouring_headings():
     assert w[4] == 0.0 and w[5] == 0.0  # neither neighbour usable
 
 
-def test_deskew_needs_timestamps():
-    with pytest.raises(ValueError):
-        slam.run_strategy([np.zeros((5, 3))] * 2, np.zeros((2, 6)), "pairwise-icp",
-                          slam.SlamConfig.for_scan_kind("2d", deskew_sweep=0.01))
+def test_without_timestamps_the_deskew_is_skipped_and_says_so():
+    # the 2D defaults deskew; a caller with no stamps gets the scans as they are, and the reason
+    scans = [_sweep(np.radians(h), np.radians(60.0) * 0.0133) for h in (0.0, 30.0)]
+    poses = np.zeros((2, 6))
+    poses[1, 5] = np.radians(30.0)
+    r = slam.run_strategy(scans, poses, "pairwise-icp", S.plain_2d(deskew_sweep=0.0133))
+    assert r.notes == ["deskew skipped: the scans have no timestamps to time the sweep"]
+    np.testing.assert_allclose(r.poses, slam.run_strategy(scans, poses, "pairwise-icp", S.plain_2d()).poses,
+                               atol=1e-12)
 
 
 def test_turn_rates_above_the_limit_leave_the_scan_as_it_is():
@@ -76,7 +81,7 @@ def test_turn_rates_above_the_limit_leave_the_scan_as_it_is():
     poses = np.zeros((3, 6))
     poses[:, 5] = np.radians([0.0, 30.0, 60.0])
     t = np.array([0.0, 0.01, 0.02])  # 3000 deg/s: a timing artefact
-    run = lambda **kw: slam.run_strategy(scans, poses, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw),
+    run = lambda **kw: slam.run_strategy(scans, poses, "pairwise-icp", S.plain_2d(**kw),
                                          timestamps=t)
     plain = run()
     np.testing.assert_allclose(run(deskew_sweep=0.0133, deskew_max_rate=100.0).poses, plain.poses, atol=1e-12)
@@ -87,7 +92,7 @@ def test_stamps_that_go_back_skip_the_deskew_and_say_so():
     scans = [_sweep(np.radians(h), np.radians(60.0) * 0.0133) for h in (0.0, 30.0, 60.0)]
     poses = np.zeros((3, 6))
     poses[:, 5] = np.radians([0.0, 30.0, 60.0])
-    run = lambda t, **kw: slam.run_strategy(scans, poses, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw),
+    run = lambda t, **kw: slam.run_strategy(scans, poses, "pairwise-icp", S.plain_2d(**kw),
                                             timestamps=np.array(t))
     plain = run([0.0, 0.5, 1.0])
     ordered = run([0.0, 0.5, 1.0], deskew_sweep=0.0133, deskew_fixed_period=True)
@@ -118,7 +123,7 @@ def test_a_negative_sweep_deskews_a_laser_sweeping_the_other_way():
     t = np.array([0.0, 0.5, 1.0])
     err = {}
     for sweep in (0.0133, 0.0, -0.0133):
-        cfg = slam.SlamConfig.for_scan_kind("2d", model_densify=0.01, min_turn=np.radians(20.0), deskew_sweep=sweep)
+        cfg = S.plain_2d(model_densify=0.01, min_turn=np.radians(20.0), deskew_sweep=sweep)
         r = slam.run_strategy(scans, poses, "pairwise-icp", cfg, timestamps=t)
         err[sweep] = np.degrees(r.poses[2, 5] - truth[2])
     # Skewed the other way, the 60 deg (two node matches) come out too large (0.27 deg by the skew

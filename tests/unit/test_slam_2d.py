@@ -31,10 +31,10 @@ def test_yaw_seeds_recover_a_turn_the_odometry_got_wrong():
     odo = truth.copy()
     odo[1, 2] -= np.radians(25.0)
     scans = _scans(truth)
-    cfg = slam.SlamConfig.for_scan_kind("2d", yaw_seeds=())
+    cfg = S.plain_2d(yaw_seeds=())
     plain = slam.run_strategy(scans, _poses6(odo), "pairwise-icp", cfg)
     seeded = slam.run_strategy(scans, _poses6(odo), "pairwise-icp",
-                               slam.SlamConfig.for_scan_kind("2d", yaw_seeds=(-30, -20, -10, 10, 20, 30)))
+                               S.plain_2d(yaw_seeds=(-30, -20, -10, 10, 20, 30)))
     err = lambda r: abs(np.degrees(g.wrap_angle(r.poses[1, 5] - truth[1, 2])))
     assert err(plain) > 5.0  # the distance limit cannot pull 25 deg back
     assert err(seeded) < 0.2, err(seeded)
@@ -45,7 +45,7 @@ def test_yaw_seeds_keep_a_good_odometry_start():
     truth = S.loop_path(step=1.5)[:12]
     scans = _scans(truth, seed=1)
     runs = [slam.run_strategy(scans, _poses6(truth), "pairwise-icp",
-                              slam.SlamConfig.for_scan_kind("2d", yaw_seeds=seeds, min_move=0.0, min_turn=0.0))
+                              S.plain_2d(yaw_seeds=seeds, min_move=0.0, min_turn=0.0))
             for seeds in [(), (-30, -20, -10, 10, 20, 30)]]
     np.testing.assert_allclose(runs[1].poses, runs[0].poses, atol=1e-9)
     assert np.degrees(np.abs(g.wrap_angle(runs[1].poses[:, 5] - truth[:, 2]))).max() < 0.3

@@ -35,7 +35,7 @@ def _yaw_err(r, truth):
 
 def test_the_correlative_start_wins_by_fitness_where_the_odometry_start_fails():
     truth, scans, init = _turn(-25.0)
-    run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw))
+    run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", S.plain_2d(**kw))
     plain, hyp = run(), run(hyp_min_turn=2.0)
     assert _yaw_err(plain, truth) > 5.0
     assert _yaw_err(hyp, truth) < 0.2
@@ -46,7 +46,7 @@ def test_the_correlative_start_wins_by_fitness_where_the_odometry_start_fails():
 
 def test_ties_keep_the_odometry_start():
     _truth, scans, init = _turn(0.0)
-    run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", **kw))
+    run = lambda **kw: slam.run_strategy(scans, init, "pairwise-icp", S.plain_2d(**kw))
     plain, hyp = run(), run(hyp_min_turn=2.0)
     np.testing.assert_allclose(hyp.poses, plain.poses, atol=1e-12)
     assert not hyp.icp_stats["hyp_switch"][1]

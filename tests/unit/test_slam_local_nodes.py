@@ -1,6 +1,7 @@
 """Pairwise ICP against the last few graph nodes (`SlamConfig.local_nodes`)."""
 
 import numpy as np
+import synth2d as S  # tests/unit is on sys.path (pytest prepend import mode)
 
 from backend.algorithms import slam
 
@@ -27,7 +28,7 @@ def test_local_nodes_constrain_the_axis_the_last_node_leaves_free():
     init[2, 0] += 0.15
     err = {}
     for k in (1, 2):
-        r = slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", local_nodes=k))
+        r = slam.run_strategy(scans, init, "pairwise-icp", S.plain_2d(local_nodes=k))
         assert len(r.nodes) == 3
         err[k] = abs(r.poses[2, 0] - truth[2, 0])
     assert err[1] > 0.1, err
@@ -42,8 +43,8 @@ def test_one_local_node_is_the_last_node_only():
     scans = [_robot_frame(world, p) for p in truth]
     init = np.zeros((4, 6))
     init[:, :2], init[:, 5] = truth[:, :2] + 0.05, truth[:, 2]
-    a = slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d"))
-    b = slam.run_strategy(scans, init, "pairwise-icp", slam.SlamConfig.for_scan_kind("2d", local_nodes=1))
+    a = slam.run_strategy(scans, init, "pairwise-icp", S.plain_2d())
+    b = slam.run_strategy(scans, init, "pairwise-icp", S.plain_2d(local_nodes=1))
     np.testing.assert_array_equal(a.poses, b.poses)
 
 
@@ -61,7 +62,7 @@ def test_node_min_overlap_starts_a_node_where_the_scan_sees_little_of_the_last_n
     init[:, :2] = truth[:, :2]
     nodes = {}
     for ov in (0.0, 0.8):
-        cfg = slam.SlamConfig.for_scan_kind("2d", min_move=100.0, min_turn=100.0, node_min_overlap=ov)
+        cfg = S.plain_2d(min_move=100.0, min_turn=100.0, node_min_overlap=ov)
         nodes[ov] = slam.run_strategy(scans, init, "pairwise-icp", cfg).nodes.tolist()
     assert nodes[0.0] == [0]
     assert nodes[0.8] == [0, 2]
