@@ -161,15 +161,16 @@ class Dataset:
                 _check(s.classes, "scans.classes", (m,), dtype=np.uint8)
             if s.intensity is not None:
                 _check(s.intensity, "scans.intensity", (m,), dtype=np.float32)
-        for name in ("odometry", "odometry_gyro", "truth"):
+        for name in ("odometry", "odometry_gyro", "truth", "scan_odometry"):
             t = getattr(self, name)
             if t is not None:
                 _check(t.timestamps, f"{name}.timestamps", (len(t),))
                 _check(t.poses, f"{name}.poses", (len(t), 6))
         if self.truth is not None and len(self.truth) != n:
             raise DatasetError(f"truth: {len(self.truth)} poses for {n} scans")
-        if self.scan_odometry is not None:
-            _check_scan_odometry(self.scan_odometry, n)
+        rec = self.scan_odometry
+        if rec is not None and (rec.indices is None or not np.array_equal(np.sort(rec.indices), np.arange(n))):
+            raise DatasetError(f"scan_odometry.indices: must name each of the {n} scans once")
         if self.imu is not None:
             k = len(self.imu.timestamps)
             _check(self.imu.angular_velocity, "imu.angular_velocity", (k, 3))
@@ -186,13 +187,6 @@ class Dataset:
             s = len(self.map.segments)
             _check(self.map.segments, "map.segments", (s, 4))
             _check(self.map.building_ids, "map.building_ids", (s,), kind="i")
-
-
-def _check_scan_odometry(t: Trajectory, n: int) -> None:
-    _check(t.timestamps, "scan_odometry.timestamps", (n,))
-    _check(t.poses, "scan_odometry.poses", (n, 6))
-    if t.indices is None or not np.array_equal(np.sort(t.indices), np.arange(n)):
-        raise DatasetError(f"scan_odometry.indices: must name each of the {n} scans once")
 
 
 def _check(a, name, shape, dtype=None, kind="f", finite=True):
