@@ -24,8 +24,8 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ..dataset import CLASS_GROUND
 from . import icp as icp_mod
+from .classes import CLASS_GROUND
 from .geometry import matrix_to_pose, pose_to_matrix, wrap_angle
 from .pointcloud import ClassifyConfig, classify, voxel_reduce
 from .refmap import extrude_points, point_segment_distance

@@ -24,7 +24,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
-from ..dataset import CLASS_GROUND, CLASS_OTHER, CLASS_WALL
+from .classes import CLASS_GROUND, CLASS_OTHER, CLASS_WALL
 
 
 def voxel_reduce(points, voxel: float):

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..dataset import CLASS_WALL
+from .classes import CLASS_WALL
 from .geometry import rot_from_euler
 from .pointcloud import ClassifyConfig, classify
 
