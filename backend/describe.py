@@ -1,5 +1,8 @@
 """What a file or folder holds, for `refpath info`: format, counts, extent, CRS.
 
+Inspection above the readers: it sniffs with `formats/` and asks the store about dataset
+folders and names, so it lives outside `formats/`, which never imports the store.
+
 `describe(path)` recognises every format refpath reads. Its dict always has `format` and
 `path`; where they apply: n_points, n_poses, n_segments, n_buildings, n_scans, n_laser,
 n_odometry, points_per_scan, extent ({"min": [...], "max": [...]}), crs, offset.
@@ -13,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FormatError
+from .errors import FormatError
 
 _UOS_SCAN = re.compile(r"^scan(\d+)\.3d$", re.IGNORECASE)
 _RTS_SCAN = re.compile(r"^scan3d_(\d+)_(\d+)\.3d$", re.IGNORECASE)
@@ -46,14 +49,14 @@ def describe(path) -> dict:
 
 def _is_dataset_dir(p) -> bool:
     try:
-        from ..store import is_dataset_dir
+        from .store import is_dataset_dir
     except ImportError:
         return (Path(p) / "manifest.json").is_file()
     return is_dataset_dir(p)
 
 
 def _describe_dataset(s: str) -> dict:
-    from ..store import resolve_dataset
+    from .store import resolve_dataset
 
     store, name = resolve_dataset(s)
     return _dataset_summary(store.describe(name), store, name)
@@ -61,7 +64,7 @@ def _describe_dataset(s: str) -> dict:
 
 def _describe_store_name(name: str) -> dict | None:
     try:
-        from ..store import open_store
+        from .store import open_store
 
         store = open_store()
         if not store.exists(name):
@@ -96,7 +99,7 @@ def _dataset_summary(d: dict, store, name) -> dict:
         try:
             ds = store.read_dataset(name, parts=["map"])
             out["n_buildings"] = int(ds.map.n_buildings) if ds.map is not None else 0
-            from .maps import map_extent
+            from .formats.maps import map_extent
 
             out["extent"] = map_extent(ds.map) if ds.map is not None else None
         except Exception:  # noqa: BLE001, S110 - the summary still stands without the map details
@@ -107,7 +110,7 @@ def _dataset_summary(d: dict, store, name) -> dict:
 # ---------------------------------------------------------------- folders
 
 def _describe_dir(p: Path) -> dict:
-    from . import rosbag
+    from .formats import rosbag
 
     if rosbag.is_bag(p):
         return _describe_bag(p)
@@ -152,7 +155,7 @@ def _describe_scan_folder(p: Path, files: list[str], fmt: str, cloud_fmt: str) -
         odo = p / _RTS_ODOMETRY
         if odo.is_file():
             try:
-                from .trajectories import describe_trajectory
+                from .formats.trajectories import describe_trajectory
 
                 out["n_odometry"] = int(describe_trajectory(odo, "rts")["n_poses"])
             except ImportError:
@@ -176,7 +179,7 @@ def _count_point_lines(f: Path) -> int:
 
 def _try_trajectory(p: Path) -> dict | None:
     try:
-        from .trajectories import describe_trajectory, detect_trajectory_format
+        from .formats.trajectories import describe_trajectory, detect_trajectory_format
     except ImportError:
         return None
     fmt = detect_trajectory_format(p)
@@ -187,14 +190,14 @@ def _try_trajectory(p: Path) -> dict | None:
 
 def _have_pointclouds() -> bool:
     try:
-        from .pointclouds import describe_pointcloud  # noqa: F401
+        from .formats.pointclouds import describe_pointcloud  # noqa: F401
     except ImportError:
         return False
     return True
 
 
 def _pointcloud_description(f: Path, fmt: str | None = None) -> dict:
-    from .pointclouds import describe_pointcloud
+    from .formats.pointclouds import describe_pointcloud
 
     return describe_pointcloud(f, fmt)
 
@@ -202,7 +205,7 @@ def _pointcloud_description(f: Path, fmt: str | None = None) -> dict:
 # ---------------------------------------------------------------- files
 
 def _describe_file(p: Path) -> dict:
-    from . import maps, rosbag
+    from .formats import maps, rosbag
 
     name = p.name.lower()
     if rosbag.is_bag(p):
@@ -223,7 +226,7 @@ def _describe_file(p: Path) -> dict:
     if traj is not None:
         return traj
     if _have_pointclouds():
-        from .pointclouds import detect_pointcloud_format
+        from .formats.pointclouds import detect_pointcloud_format
 
         if detect_pointcloud_format(p) is not None:
             return _pointcloud_description(p)
@@ -235,7 +238,7 @@ def _describe_file(p: Path) -> dict:
 
 def _quick_format(p: Path) -> str | None:
     """The format of a file from its name and first lines only (for folder listings)."""
-    from . import maps, rosbag
+    from .formats import maps, rosbag
 
     name = p.name.lower()
     if rosbag.is_bag(p):
@@ -251,11 +254,11 @@ def _quick_format(p: Path) -> str | None:
     try:
         fmt = maps.detect_map_format(p)
         if fmt is None and not _is_pointcloud_name(p):
-            from .trajectories import detect_trajectory_format
+            from .formats.trajectories import detect_trajectory_format
 
             fmt = detect_trajectory_format(p)
         if fmt is None:
-            from .pointclouds import detect_pointcloud_format
+            from .formats.pointclouds import detect_pointcloud_format
 
             fmt = detect_pointcloud_format(p)
     except (ImportError, OSError, UnicodeDecodeError, ValueError):
@@ -268,7 +271,7 @@ def _is_pointcloud_name(p: Path) -> bool:
 
 
 def _head_lines(p: Path, k: int = 20) -> list[str]:
-    from .carmen import open_text
+    from .formats.carmen import open_text
 
     out = []
     try:
@@ -324,7 +327,7 @@ def _sniff_relations(p: Path) -> bool:
 
 
 def _describe_bag(p: Path) -> dict:
-    from . import rosbag
+    from .formats import rosbag
 
     info = rosbag.describe_bag(p)
     types, counts = info["msgtypes"], info["counts"]
@@ -345,7 +348,7 @@ def _describe_bag(p: Path) -> dict:
 
 
 def _describe_carmen(p: Path) -> dict:
-    from .carmen import read_carmen
+    from .formats.carmen import read_carmen
 
     log = read_carmen(p)
     kinds = {k: log.laser_kinds.count(k) for k in sorted(set(log.laser_kinds))}
@@ -364,7 +367,7 @@ def _describe_carmen(p: Path) -> dict:
 
 
 def _describe_relations(p: Path) -> dict:
-    from .carmen import read_relations
+    from .formats.carmen import read_relations
 
     r = read_relations(p)
     return {"format": "relations", "n_relations": len(r),
@@ -386,19 +389,19 @@ def _gps_summary(fmt: str, f) -> dict:
 
 
 def _describe_nmea(p: Path) -> dict:
-    from .nmea import read_nmea
+    from .formats.nmea import read_nmea
 
     return _gps_summary("nmea", read_nmea(p))
 
 
 def _describe_gps_csv(p: Path) -> dict:
-    from .nmea import read_gps_csv
+    from .formats.nmea import read_gps_csv
 
     return _gps_summary("gps-csv", read_gps_csv(p))
 
 
 def _describe_map(p: Path, fmt: str) -> dict:
-    from .maps import map_extent, read_map
+    from .formats.maps import map_extent, read_map
 
     mf = read_map(p, fmt)
     m = mf.map

@@ -27,7 +27,7 @@ def register(app: typer.Typer) -> None:
     def info(path: str = typer.Argument(..., help="A file, folder, dataset folder or store dataset name."),
              json_out: bool = typer.Option(False, "--json", help="Print one JSON object on stdout.")) -> None:
         """Detected format, counts (scans, points, poses, segments, buildings, laser records), extent, CRS."""
-        from ..formats.detect import describe
+        from ..describe import describe
 
         with user_errors():
             d = describe(path)

@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 
 from backend.cli import app
 from backend.errors import FormatError
-from backend.formats.detect import describe
+from backend.describe import describe
 from tests.conftest import real_file
 
 runner = CliRunner()
