@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..algorithms.trajectory import Trajectory
 from ..errors import FormatError
 from . import uos_frame
 from ._textio import (
@@ -30,10 +29,20 @@ from ._textio import (
     write_text_atomic,
 )
 
+# A uos scan's pose lives in a `.pose` file beside it: a trajectory file, read and written there
+# (the rts odometry and raw-pose names stay importable from here).
+from .trajectories import (  # noqa: F401
+    RTS_ODOMETRY_NAME,
+    read_rts_odometry,
+    read_uos_pose,
+    read_uos_pose_raw,
+    uos_pose_text,
+    write_uos_pose,
+)
+
 FORMATS = ("uos", "rts", "xyz", "ply", "pcd", "las", "laz")
 WRITE_FORMATS = ("uos", "xyz", "ply", "pcd", "las")
 RTS_INVALID = 0x10  # rts type flag bit of points without a valid measurement
-RTS_ODOMETRY_NAME = "odometry_0_sync_interpol.dat"
 # Coordinates larger than this (m) lose float32 precision below ~1 cm: subtract an offset.
 OFFSET_THRESHOLD = 1e5
 MAX_COORDINATE_M = 1e9  # |coordinate| beyond this is a broken file (Earth's radius is 6.4e6 m)
@@ -173,31 +182,6 @@ def read_uos(path, intensity_column: int | None = 3, read_pose: bool = True) -> 
                   lines=lambda: data_line_numbers(path, skip_lines=skip))
 
 
-def read_uos_pose_raw(path) -> tuple[np.ndarray, np.ndarray]:
-    """3DTK `.pose`: rPos (cm) and rPosTheta (degrees), as written (uos frame)."""
-    path = Path(path)
-    values: list[float] = []
-    last = 0
-    for no, line in iter_data_lines(path, comments=None):
-        fields = line.split()
-        if len(values) + len(fields) > 6:
-            raise FormatError(path, "more than 6 numbers (expected x y z in cm on line 1, "
-                                    "theta_x theta_y theta_z in degrees on line 2)", line=no)
-        values += parse_fields(path, no, fields)
-        last = no
-    if not values:
-        raise FormatError(path, "empty pose file: expected x y z (cm) and theta_x theta_y theta_z (deg)")
-    if len(values) < 6:
-        raise FormatError(path, f"truncated pose: {len(values)} of 6 numbers", line=last)
-    return np.array(values[:3]), np.array(values[3:])
-
-
-def read_uos_pose(path) -> np.ndarray:
-    """3DTK `.pose` file -> our (6,) pose (m, rad)."""
-    rpos, theta_deg = read_uos_pose_raw(path)
-    return uos_frame.uos_pose_to_pose(rpos, np.radians(theta_deg))
-
-
 def read_rts_scan(path) -> PointCloud:
     """rts `scan3d_0_N.3d`: 6 columns (3 coordinates in mm, type flag, 2 unused).
 
@@ -217,26 +201,6 @@ def read_rts_scan(path) -> PointCloud:
     return _cloud(uos_frame.points_uos_to_ours(uos_cm), None, "rts", path=path,
                   lines=lambda: data_line_numbers(path)[valid],
                   meta={"n_invalid": int((~valid).sum()), "n_lines": len(table)})
-
-
-def read_rts_odometry(path, time_scale: float = 1.0) -> Trajectory:
-    """rts `odometry_0_sync_interpol.dat`: one line per scan (line k belongs to scan3d_0_k).
-
-    Columns, as read by 3DTK's rts reader: timestamp, position (z_uos, x_uos, y_uos) in
-    mm, then theta_x, theta_z, theta_y in radians (uos frame). Returned with indices 0..N-1
-    and timestamps * `time_scale` (the recordings' time unit is not documented; 1.0 keeps
-    the file's numbers).
-    """
-    path = Path(path)
-    t = read_numeric_table(path, 7, what="odometry")
-    rpos_cm = np.stack([t[:, 2], t[:, 3], t[:, 1]], axis=1) / 10.0
-    theta = np.stack([t[:, 4], t[:, 6], t[:, 5]], axis=1)
-    poses = uos_frame.uos_pose_to_pose(rpos_cm, theta)
-    from .trajectories import _check_positions  # (trajectories imports this module)
-
-    _check_positions(path, poses[:, :3], lambda: data_line_numbers(path))
-    return Trajectory(t[:, 0] * time_scale, poses, np.arange(len(t)), name=path.stem,
-                      meta={"source_format": "rts"})
 
 
 def read_xyz(path) -> PointCloud:
@@ -560,18 +524,6 @@ def _rows(values, fmts) -> str:
         return format_rows(values, fmts[0])
     row = " ".join(fmts) + "\n"
     return (row * len(values)) % tuple(np.asarray(values, float).ravel().tolist())
-
-
-def uos_pose_text(pose) -> str:
-    """Our (6,) pose as the text of a 3DTK `.pose` file (cm / degrees, uos frame)."""
-    rpos, theta = uos_frame.pose_to_uos_pose(np.zeros(6) if pose is None else pose)
-    x, y, z = rpos
-    tx, ty, tz = np.degrees(theta)
-    return f"{x:.6f} {y:.6f} {z:.6f}\n{tx:.8f} {ty:.8f} {tz:.8f}\n"
-
-
-def write_uos_pose(path, pose) -> Path:
-    return write_text_atomic(path, uos_pose_text(pose))
 
 
 def write_uos(path, points_m, intensity=None, pose=None) -> Path:

@@ -30,8 +30,14 @@ from ..algorithms import geometry, ranges
 from ..algorithms.trajectory import Trajectory
 from ..errors import FormatError
 from . import uos_frame
-from ._textio import data_line_numbers, format_rows, iter_data_lines, read_numeric_table, write_text_atomic
-from .pointclouds import RTS_ODOMETRY_NAME, read_rts_odometry, read_uos_pose, uos_pose_text
+from ._textio import (
+    data_line_numbers,
+    format_rows,
+    iter_data_lines,
+    parse_fields,
+    read_numeric_table,
+    write_text_atomic,
+)
 
 FORMATS = ("tum", "kitti", "csv", "frames", "pose", "rts")
 WRITE_FORMATS = ("tum", "kitti", "csv", "frames", "pose")
@@ -41,6 +47,7 @@ _CSV_ALIASES = {"index": ("index", "scan", "scan_index", "scan_number", "idx"),
                 "timestamp": ("timestamp", "time", "t", "stamp"),
                 "x": ("x",), "y": ("y",), "z": ("z",),
                 "roll": ("roll",), "pitch": ("pitch",), "yaw": ("yaw", "theta", "heading")}
+RTS_ODOMETRY_NAME = "odometry_0_sync_interpol.dat"
 ROT_TOL = 1e-3  # |R^T R - I| allowed in files (they are printed with ~6 digits)
 
 
@@ -280,6 +287,64 @@ def read_pose_folder(path) -> Trajectory:
     _check_positions(path, poses[:, :3], files=[p for _, p in files])
     return Trajectory(idx.astype(np.float64), poses, idx, name=path.stem,
                       meta={"source_format": "pose", "timestamps_from": "index"})
+
+
+# ---------------------------------------------------------------- single 3DTK poses, rts odometry
+# (point-cloud readers and writers use these for the `.pose` beside a uos scan)
+
+def read_uos_pose_raw(path) -> tuple[np.ndarray, np.ndarray]:
+    """3DTK `.pose`: rPos (cm) and rPosTheta (degrees), as written (uos frame)."""
+    path = Path(path)
+    values: list[float] = []
+    last = 0
+    for no, line in iter_data_lines(path, comments=None):
+        fields = line.split()
+        if len(values) + len(fields) > 6:
+            raise FormatError(path, "more than 6 numbers (expected x y z in cm on line 1, "
+                                    "theta_x theta_y theta_z in degrees on line 2)", line=no)
+        values += parse_fields(path, no, fields)
+        last = no
+    if not values:
+        raise FormatError(path, "empty pose file: expected x y z (cm) and theta_x theta_y theta_z (deg)")
+    if len(values) < 6:
+        raise FormatError(path, f"truncated pose: {len(values)} of 6 numbers", line=last)
+    return np.array(values[:3]), np.array(values[3:])
+
+
+def read_uos_pose(path) -> np.ndarray:
+    """3DTK `.pose` file -> our (6,) pose (m, rad)."""
+    rpos, theta_deg = read_uos_pose_raw(path)
+    return uos_frame.uos_pose_to_pose(rpos, np.radians(theta_deg))
+
+
+def uos_pose_text(pose) -> str:
+    """Our (6,) pose as the text of a 3DTK `.pose` file (cm / degrees, uos frame)."""
+    rpos, theta = uos_frame.pose_to_uos_pose(np.zeros(6) if pose is None else pose)
+    x, y, z = rpos
+    tx, ty, tz = np.degrees(theta)
+    return f"{x:.6f} {y:.6f} {z:.6f}\n{tx:.8f} {ty:.8f} {tz:.8f}\n"
+
+
+def write_uos_pose(path, pose) -> Path:
+    return write_text_atomic(path, uos_pose_text(pose))
+
+
+def read_rts_odometry(path, time_scale: float = 1.0) -> Trajectory:
+    """rts `odometry_0_sync_interpol.dat`: one line per scan (line k belongs to scan3d_0_k).
+
+    Columns, as read by 3DTK's rts reader: timestamp, position (z_uos, x_uos, y_uos) in
+    mm, then theta_x, theta_z, theta_y in radians (uos frame). Returned with indices 0..N-1
+    and timestamps * `time_scale` (the recordings' time unit is not documented; 1.0 keeps
+    the file's numbers).
+    """
+    path = Path(path)
+    t = read_numeric_table(path, 7, what="odometry")
+    rpos_cm = np.stack([t[:, 2], t[:, 3], t[:, 1]], axis=1) / 10.0
+    theta = np.stack([t[:, 4], t[:, 6], t[:, 5]], axis=1)
+    poses = uos_frame.uos_pose_to_pose(rpos_cm, theta)
+    _check_positions(path, poses[:, :3], lambda: data_line_numbers(path))
+    return Trajectory(t[:, 0] * time_scale, poses, np.arange(len(t)), name=path.stem,
+                      meta={"source_format": "rts"})
 
 
 # ---------------------------------------------------------------- writing
