@@ -18,6 +18,7 @@ from scipy.sparse.csgraph import dijkstra
 from ..dataset import ReferenceMap
 from .campus import SCAN_PERIOD, street_clutter
 from .path import SmoothPath
+from .scenario import Scenario
 from .world import Building, Terrain, build_world, outline_ccw
 
 DEFAULT_MAP_SCANS = 300
@@ -138,8 +139,6 @@ def _route(G, a, b, cxy):
 def map_scenario(map_or_file, seed: int = 0, n_scans: int | None = None, path_waypoints=None, name: str | None = None,
                  source: str = ""):
     """A Scenario on a ReferenceMap or a formats.maps MapFile."""
-    from .simulate import Scenario
-
     crs, offset, fmt = None, None, ""
     if hasattr(map_or_file, "map"):  # a MapFile
         crs, offset, fmt = map_or_file.crs, tuple(map_or_file.offset), map_or_file.source_format

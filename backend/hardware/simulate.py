@@ -16,14 +16,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..algorithms.trajectory import Trajectory
-from ..dataset import PAPER_CRS, PAPER_OFFSET, Dataset, Manifest, Scans
+from ..dataset import Dataset, Manifest, Scans
 from . import campus as campus_mod
 from .gps import GpsConfig, gps_fixes
 from .odometry import GyroConfig, OdometryConfig, fuse_odometry_gyro, simulate_gyro, simulate_wheel_odometry
-from .path import SmoothPath
 from .scandrive import ScanDriveConfig, raw_to_points, simulate_raw_scan
+from .scenario import Scenario
 from .vibration import BodyVibration, VibrationConfig
-from .world import World
 
 BUILTIN = ("campus", "campus-mini")
 TRUTH_RATE = 100.0  # Hz, the sampling of the true motion the sensors see
@@ -36,18 +35,6 @@ class SimulationConfig:
     gyro: GyroConfig = field(default_factory=GyroConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     vibration: VibrationConfig = field(default_factory=VibrationConfig)
-
-
-@dataclass
-class Scenario:
-    name: str
-    world: World
-    path: SmoothPath
-    n_scans: int
-    crs: str = PAPER_CRS
-    offset: tuple[float, float] = PAPER_OFFSET
-    extra: dict = field(default_factory=dict)
-    source: str = ""
 
 
 def builtin_scenario(name: str) -> Scenario:
