@@ -138,10 +138,17 @@ def read_nmea(path, date=None) -> NmeaFixes:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
+    return parse_nmea_lines(read_lines(path), path, date)
+
+
+def parse_nmea_lines(numbered_lines, path, date=None) -> NmeaFixes:
+    """GGA/RMC sentences from (line number, text) pairs; `path` names their source in errors.
+
+    read_nmea's parser, for sentences that never were a file (the simulated receiver's)."""
     given_date = _as_date(date)
     gga, rmc = [], []  # (line, prefix stamp, tod, lat, lon, alt, quality, hdop) / (line, stamp, tod, date, lat, lon, ok)
     last = 0
-    for lineno, line in read_lines(path):
+    for lineno, line in numbered_lines:
         last = lineno
         sp = _split_sentence(path, lineno, line)
         if sp is None:
@@ -235,6 +242,12 @@ def write_nmea(path, timestamps, latlon, altitude=None, quality=None, hdop=None,
     """GGA + RMC per fix. timestamps: UTC seconds since the epoch, or, with `date`, seconds
     since that day's midnight. latlon (K, 2) degrees; NaN rows are written as no-fix."""
     path = Path(path)
+    write_text_atomic(path, nmea_text(timestamps, latlon, altitude, quality, hdop, date, talker))
+    return path
+
+
+def nmea_text(timestamps, latlon, altitude=None, quality=None, hdop=None, date=None, talker="GP") -> str:
+    """The sentences write_nmea writes, as one string."""
     t = np.asarray(timestamps, float).reshape(-1)
     ll = np.asarray(latlon, float).reshape(-1, 2)
     k = len(t)
@@ -257,8 +270,7 @@ def write_nmea(path, timestamps, latlon, altitude=None, quality=None, hdop=None,
                              f"{alt_s},M,,M,,"))
         out.append(_sentence(f"{talker}RMC,{hms},{'A' if fix else 'V'},{lat},{ns},{lon},{ew},,,{when:%d%m%y},,,"
                              f"{'A' if fix else 'N'}"))
-    write_text_atomic(path, "".join(out))
-    return path
+    return "".join(out)
 
 
 # ---------------------------------------------------------------- CSV

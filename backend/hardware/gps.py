@@ -1,16 +1,14 @@
 """A low-cost GPS receiver at 1 Hz: slow bias, noise, and multipath and outages near buildings.
 
 Where walls block much of the sky, the receiver tracks reflected signals: the error grows
-by tens of metres and fixes drop out. The fixes are written as NMEA and read back through
-backend.formats.nmea, so the dataset holds exactly what a real log would give (lat/lon
-rounded to NMEA's precision, projected with pyproj).
+by tens of metres and fixes drop out. The fixes are formatted as NMEA sentences and parsed
+back, in memory, by backend.formats.nmea, so the dataset holds exactly what a real log would
+give (lat/lon rounded to NMEA's precision, projected with pyproj).
 """
 
 from __future__ import annotations
 
-import tempfile
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -90,9 +88,9 @@ def _gauss_markov(k, dt, sigma, tau, rng, dims=1):
 
 def gps_fixes(t: np.ndarray, true_xyz: np.ndarray, blockage: np.ndarray, rng: np.random.Generator,
               cfg: GpsConfig = GpsConfig(), crs: str = PAPER_CRS, offset=PAPER_OFFSET) -> GpsFixes:
-    """Simulated fixes, written as NMEA and read back through the formats module."""
+    """Simulated fixes, as NMEA sentences parsed back by the formats module."""
     from ..formats.maps import map_to_lonlat
-    from ..formats.nmea import read_nmea, write_nmea
+    from ..formats.nmea import nmea_text, parse_nmea_lines
 
     err, e_up, fix, hdop = simulate_gps_errors(t, blockage, rng, cfg)
     xy = true_xyz[:, :2] + err
@@ -101,11 +99,9 @@ def gps_fixes(t: np.ndarray, true_xyz: np.ndarray, blockage: np.ndarray, rng: np
     latlon[~fix] = np.nan
     alt = cfg.altitude_msl + true_xyz[:, 2] + e_up
     alt[~fix] = np.nan
-    with tempfile.TemporaryDirectory(prefix="refpath-gps-") as d:
-        path = Path(d) / "gps.nmea"
-        write_nmea(path, START_TIME_OF_DAY + t, latlon, altitude=alt, quality=fix.astype(int), hdop=np.where(fix, hdop, np.nan),
-                   date=NMEA_DATE)
-        fixes = read_nmea(path, date=NMEA_DATE)
+    text = nmea_text(START_TIME_OF_DAY + t, latlon, altitude=alt, quality=fix.astype(int),
+                     hdop=np.where(fix, hdop, np.nan), date=NMEA_DATE)
+    fixes = parse_nmea_lines(enumerate(text.splitlines(), 1), "simulated GPS", date=NMEA_DATE)
     g = fixes.to_gps(crs, offset)
     # NMEA carries UTC; the dataset's clock counts from the recording's start.
     import datetime as dt
