@@ -37,7 +37,7 @@ def selftest(ctx, p: SelftestParams) -> dict:
         time.sleep(min(0.1, p.seconds))
     if p.fail:
         raise ValueError("selftest asked to fail")
-    from .runner import worker_name
+    from .worker import worker_name
 
     return {"worker": worker_name(), "pid": os.getpid(), "datasets_seen": len(names)}
 
@@ -138,22 +138,7 @@ def slam(ctx, p: SlamParams) -> dict:
         return {**out, "notes": res.notes} if res is not None and res.notes else out
 
 
-class ScoreParams(BaseModel):
-    trajectory_id: int | None = Field(None, description="a trajectory row to score")
-    submission_id: int | None = Field(None, description="or a submission (its trajectory)")
-    mask_release_id: int | None = Field(None, description="default: the dataset's current release")
-    against: Literal["reference", "truth"] = Field(
-        "reference", description="the released mask's reference run, or the simulated truth")
-    wrap_yaw: bool = True
-
-
-@job_kind("score", ScoreParams, needs_dataset=False)
-def score(ctx, p: ScoreParams) -> dict:
-    """Score a trajectory with the paper's metric over the valid scans of a released mask."""
-    from . import scoring
-
-    return scoring.score_job(ctx, p)
-
+# The score kind registers in scoring.py (which reads METRIC_VERSION from here).
 
 __all__ = ["METRIC_VERSION", "load_trajectory"]
 

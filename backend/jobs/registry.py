@@ -1,5 +1,8 @@
 """Job kinds: each is a small function `fn(ctx, params) -> result dict` registered under
-a name, with a pydantic model of its parameters (checked when the job is created)."""
+a name, with a pydantic model of its parameters (checked when the job is created).
+
+The built-in kinds register when the package is imported (`jobs/__init__.py`), so this
+module, which every kind imports, imports none of them."""
 
 from __future__ import annotations
 
@@ -37,8 +40,6 @@ def job_kind(name: str, params: type[BaseModel], needs_dataset: bool = True):
 
 
 def get_kind(name: str) -> JobKind:
-    from . import kinds  # noqa: F401 - registers the built-in kinds
-
     try:
         return KINDS[name]
     except KeyError:
@@ -46,8 +47,6 @@ def get_kind(name: str) -> JobKind:
 
 
 def all_kinds() -> dict[str, JobKind]:
-    from . import kinds  # noqa: F401
-
     return dict(KINDS)
 
 

@@ -4,13 +4,9 @@ writes progress (and notices cancellation), keep a heartbeat, write the outcome.
 from __future__ import annotations
 
 import logging
-import os
-import socket
-import sys
 import threading
 import time
 import traceback
-from typing import Any
 
 import sqlalchemy as sa
 
@@ -18,6 +14,8 @@ from ..db import get_engine, session_factory
 from ..errors import RefpathError
 from . import service
 from .registry import JobCancelled, get_kind
+from .results import jsonable
+from .worker import worker_name
 
 HEARTBEAT_S = 5.0
 FINISH_RETRY_S = 120.0  # how long a finished job waits for the database to come back
@@ -28,17 +26,6 @@ log = logging.getLogger(__name__)
 
 class JobSuperseded(Exception):
     """This attempt no longer owns the job (it was failed or re-run elsewhere)."""
-
-
-def worker_name() -> str:
-    # A process that has not imported distributed is no Dask worker (and importing it
-    # here would cost the API's scoring process 1.5 s on its first submission).
-    distributed = sys.modules.get("distributed")
-    try:
-        addr = distributed.get_worker().address if distributed is not None else socket.gethostname()
-    except ValueError:
-        addr = socket.gethostname()
-    return f"{addr} pid {os.getpid()}"
 
 
 class JobContext:
@@ -165,30 +152,5 @@ def run_claimed(job_id: int, attempt: int, kind: str, params: dict, db_url: str,
         message = "failed"
     finally:
         stop.set()
-    _finish(sessions, job_id, attempt, status, _jsonable(result), error, message)
+    _finish(sessions, job_id, attempt, status, jsonable(result), error, message)
     return status
-
-
-def _jsonable(result: Any) -> dict | None:
-    """JSON-safe: numpy scalars and arrays to Python, NaN/inf to None (PostgreSQL's JSON
-    type rejects NaN)."""
-    import math
-
-    import numpy as np
-
-    def walk(o):
-        if isinstance(o, dict):
-            return {str(k): walk(v) for k, v in o.items()}
-        if isinstance(o, (list, tuple)):
-            return [walk(v) for v in o]
-        if isinstance(o, np.ndarray):
-            return walk(o.tolist())
-        if isinstance(o, np.generic):
-            o = o.item()
-        if isinstance(o, float):
-            return o if math.isfinite(o) else None
-        if o is None or isinstance(o, (str, int, bool)):
-            return o
-        return str(o)
-
-    return None if result is None else walk(result)

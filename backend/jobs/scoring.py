@@ -4,12 +4,17 @@ version; the per-scan errors are a store artifact."""
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import sqlalchemy as sa
+from pydantic import BaseModel, Field
 
 from ..algorithms.ranges import mask_from_ranges
 from ..db.models import DatasetRow, MaskRelease, Score, Submission, TrajectoryRow
-from .results import load_trajectory
+from .kinds import METRIC_VERSION
+from .registry import job_kind
+from .results import jsonable, load_trajectory
 
 SCORE_KEYS = ("rms_pos", "max_pos", "mean_pos", "median_pos", "rms_yaw_deg", "max_yaw_deg", "mean_yaw_deg",
               "median_yaw_deg", "n", "n_valid", "coverage")
@@ -43,6 +48,21 @@ def compute(ref, est, valid_scans: np.ndarray | None, wrap_yaw: bool) -> dict:
     return paper_scores(ref, est, valid_mask=valid, wrap_yaw=wrap_yaw, by=by)
 
 
+class ScoreParams(BaseModel):
+    trajectory_id: int | None = Field(None, description="a trajectory row to score")
+    submission_id: int | None = Field(None, description="or a submission (its trajectory)")
+    mask_release_id: int | None = Field(None, description="default: the dataset's current release")
+    against: Literal["reference", "truth"] = Field(
+        "reference", description="the released mask's reference run, or the simulated truth")
+    wrap_yaw: bool = True
+
+
+@job_kind("score", ScoreParams, needs_dataset=False)
+def score(ctx, p: ScoreParams) -> dict:
+    """Score a trajectory with the paper's metric over the valid scans of a released mask."""
+    return score_job(ctx, p)
+
+
 def score_job(ctx, p) -> dict:
     try:
         return _score(ctx, p)
@@ -56,8 +76,6 @@ def score_job(ctx, p) -> dict:
 
 
 def _score(ctx, p) -> dict:
-    from .kinds import METRIC_VERSION
-
     with ctx.sessions() as db:
         sub = None
         if p.submission_id is not None:
@@ -116,6 +134,4 @@ def _score(ctx, p) -> dict:
 
 
 def _clean(d: dict) -> dict:
-    from .runner import _jsonable
-
-    return _jsonable(d)
+    return jsonable(d)
