@@ -5,21 +5,20 @@ trajectories as lines, in a viser scene (float32 points).
 viser has no login of its own, so this binds to the loopback interface only; people reach
 it through the refpath app, which starts one per request and forwards /viewer3d/{id}/
 (HTTP and websocket) only for the logged-in user who opened it (backend/api/viewer/).
-Standalone, on the server machine:
+It draws what it is given (a dataset's scans, poses, paths) and reads nothing itself.
+Standalone, on the server machine (backend/cli/_viewer3d.py reads the store for it):
 
-    .venv/bin/python -m backend.viewer3d campus-mini --run mcl/ui-ref --first 40 --last 70
+    .venv/bin/python -m backend.cli._viewer3d campus-mini --run mcl/ui-ref --first 40 --last 70
 """
 
 from __future__ import annotations
 
-import argparse
-import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from .algorithms.classes import CLASS_GROUND, CLASS_OTHER, CLASS_WALL
 from .algorithms.geometry import pose_to_matrix, transform_points
-from .dataset import CLASS_GROUND, CLASS_OTHER, CLASS_WALL
 
 LOOPBACK = "127.0.0.1"
 # Fig. 5 of the paper: ground grey-brown, walls blue, other (trees, cars, people) green.
@@ -98,46 +97,3 @@ def show(data: SceneData, port: int = 8081, host: str = LOOPBACK, verbose: bool 
             server.scene.add_line_segments(f"/paths/{name}", seg, PATH_COLOURS[j % len(PATH_COLOURS)],
                                          thickness=3.0, thickness_units="screen")
     return server
-
-
-def _load(dataset: str, run: str | None):
-    from .store import resolve_dataset
-
-    store, name = resolve_dataset(dataset)
-    ds = store.read_dataset(name, parts=["scans", "truth", "odometry"])
-    paths: dict[str, np.ndarray] = {}
-    if run:
-        kind, _, run_id = run.partition("/")
-        arrays, _meta = store.read_artifact(name, kind, run_id)
-        poses = np.asarray(arrays["poses"], dtype=np.float64)
-        paths[run] = poses
-    elif ds.truth is not None:
-        poses = np.asarray(ds.truth.poses, dtype=np.float64)
-    else:
-        raise ValueError(f"dataset {name!r} has no truth: give --run KIND/RUN_ID")
-    if ds.truth is not None:
-        paths["truth"] = np.asarray(ds.truth.poses)
-    return ds, poses, paths
-
-
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("dataset", help="store name or dataset folder")
-    ap.add_argument("--run", help="trajectory artifact KIND/RUN_ID (default: the truth)")
-    ap.add_argument("--first", type=int, required=True)
-    ap.add_argument("--last", type=int, required=True)
-    ap.add_argument("--port", type=int, default=8081)
-    ap.add_argument("--max-points", type=int, default=8000, help="per scan")
-    a = ap.parse_args(argv)
-    ds, poses, paths = _load(a.dataset, a.run)
-    server = show(scene_data(ds, poses, a.first, a.last, paths, a.max_points), a.port)
-    print(f"viewer3d on http://{LOOPBACK}:{a.port} (loopback only)", flush=True)
-    try:
-        while True:
-            time.sleep(3600)
-    finally:
-        server.stop()
-
-
-if __name__ == "__main__":
-    main()
