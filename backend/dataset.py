@@ -13,6 +13,7 @@ import numpy as np
 
 # Per-point classes, kept with the algorithms that use them and re-exported here.
 from .algorithms.classes import CLASS_GROUND, CLASS_NAMES, CLASS_OTHER, CLASS_UNKNOWN, CLASS_WALL  # noqa: F401
+from .algorithms.metrics import StartPose
 from .algorithms.trajectory import Trajectory
 from .errors import DatasetError
 
@@ -56,6 +57,22 @@ class Manifest:
             raise DatasetError(f"{source}: missing field {e.args[0]!r}") from None
         except (TypeError, ValueError) as e:
             raise DatasetError(f"{source}: bad field value: {e}") from None
+
+    def start_pose(self, timestamps=None) -> StartPose | None:
+        """The known start pose at scan 1 (`extra.start_pose`: 6 values, or 3 = x, y, yaw), or None.
+
+        `timestamps`: the scans' stamps, for association by time. Known independently of the
+        reference path: the simulator writes its true start, a user the surveyed one."""
+        sp = self.extra.get("start_pose")
+        if sp is None:
+            return None
+        try:
+            pose = tuple(float(v) for v in sp)
+            source = self.extra.get("start_pose_source") or ("simulation" if self.simulated else "dataset")
+            ts = float(timestamps[0]) if timestamps is not None and len(timestamps) else None
+            return StartPose(pose, 0, ts, f"{source} start pose")
+        except (TypeError, ValueError) as e:
+            raise DatasetError(f"manifest of {self.name!r}: field 'extra.start_pose': {e}") from None
 
 
 @dataclass
@@ -142,9 +159,19 @@ class Dataset:
     def present_parts(self) -> list[str]:
         return [p for p in self.PARTS if getattr(self, p) is not None]
 
+    def start_pose(self) -> StartPose | None:
+        """The known start pose: the manifest's, else (simulated data) the truth of scan 1, else None."""
+        sp = self.manifest.start_pose(self.scan_timestamps)
+        if sp is None and self.truth is not None and len(self.truth):
+            idx = self.truth.indices
+            if idx is None or idx[0] == 0:
+                sp = StartPose(tuple(self.truth.poses[0]), 0, float(self.truth.timestamps[0]), "truth of scan 1")
+        return sp
+
     def validate(self) -> None:
         """Check shapes, dtypes and finiteness; raise DatasetError naming the field."""
         n = self.manifest.n_scans
+        self.manifest.start_pose()  # a malformed start pose names its field
         _check(self.scan_timestamps, "scan_timestamps", (n,))
         if n > 1 and np.any(np.diff(self.scan_timestamps) < 0):
             raise DatasetError("scan_timestamps: not sorted in time")

@@ -23,6 +23,7 @@ Pure numpy. Everything is vectorised so that a 1 M pose APE stays well under a s
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -96,9 +97,52 @@ def match_time_indices(stamps_1, stamps_2, max_diff: float = 0.01, offset_2: flo
     return np.flatnonzero(ok).astype(np.int64), best[ok].astype(np.int64)
 
 
+MIN_MATCHED = 0.5  # default least share of the shorter trajectory's poses that must be paired
+
+
+class AssociationError(ValueError):
+    """Too few poses paired: a score over them would describe a few, possibly wrong, pairs.
+
+    Keeps the counts so that callers can add their own hint (a CLI flag, an API field)."""
+
+    def __init__(self, message: str, n_matched: int, n_ref: int, n_est: int, by: str, min_matched: float):
+        super().__init__(message)
+        self.n_matched, self.n_ref, self.n_est, self.by, self.min_matched = n_matched, n_ref, n_est, by, min_matched
+
+
+def check_matched(n_matched_ref: int, n_matched_est: int, n_ref: int, n_est: int, by: str, max_diff: float,
+                  min_matched: float | None = MIN_MATCHED, ref_name: str = "", est_name: str = "") -> None:
+    """Raise AssociationError when fewer than `min_matched` of the shorter trajectory's poses are paired.
+
+    The shorter one is the measure: a 100 Hz reference against a 10 Hz estimate pairs every
+    estimate pose and 10 % of the reference, which is right; stamps of another clock (a 3DTK
+    folder stamped 0, 1, 2, ... against a truth every 1.2 s) pair a few poses of both, by
+    coincidence. None or 0 turns the check off.
+    """
+    if not min_matched:
+        return
+    if not 0.0 < min_matched <= 1.0:
+        raise ValueError(f"min_matched {min_matched}: a share of the poses in (0, 1]")
+    n_short = min(n_ref, n_est)
+    matched = min(n_matched_ref, n_matched_est)
+    if n_short and matched < min_matched * n_short:
+        how = f"time (stamps within {max_diff} s)" if by == "time" else "scan index"
+        hint = (" The timestamps may not share a clock (a 3DTK .frames/.pose folder is stamped by scan "
+                "index)." if by == "time" else "")
+        raise AssociationError(
+            f"associating by {how} paired {n_matched_ref} of the {n_ref} poses of {ref_name or 'the reference'} "
+            f"and {n_matched_est} of the {n_est} poses of {est_name or 'the estimate'}: fewer than "
+            f"{min_matched:.0%} of the shorter trajectory's {n_short} poses, so a score would describe only "
+            f"those pairs.{hint}", matched, n_ref, n_est, by, min_matched)
+
+
 def associate_indices(ref: Trajectory, est: Trajectory, by: str = "time", max_diff: float = 0.01,
-                      offset: float = 0.0, unique: bool = False):
-    """Index arrays (i_ref, i_est) of associated poses."""
+                      offset: float = 0.0, unique: bool = False, min_matched: float | None = MIN_MATCHED):
+    """Index arrays (i_ref, i_est) of associated poses.
+
+    Raises AssociationError when fewer than `min_matched` of the shorter trajectory's poses
+    are paired (see check_matched).
+    """
     if by == "time":
         # Like evo: start from the trajectory with fewer poses so that none of its poses is lost.
         second_longer = len(est) > len(ref)
@@ -120,13 +164,16 @@ def associate_indices(ref: Trajectory, est: Trajectory, by: str = "time", max_di
     if len(i_ref) == 0:
         what = f"timestamps within {max_diff} s" if by == "time" else "scan indices"
         raise ValueError(f"no matching {what} between {ref.name or 'reference'} and {est.name or 'estimate'}")
+    check_matched(np.unique(i_ref).size, np.unique(i_est).size, len(ref), len(est), by, max_diff, min_matched,
+                  ref.name, est.name)
     return i_ref, i_est
 
 
 def associate(ref: Trajectory, est: Trajectory, by: str = "time", max_diff: float = 0.01,
-              offset: float = 0.0, unique: bool = False) -> tuple[Trajectory, Trajectory]:
+              offset: float = 0.0, unique: bool = False,
+              min_matched: float | None = MIN_MATCHED) -> tuple[Trajectory, Trajectory]:
     """The associated sub-trajectories (same length, pose k of one belongs to pose k of the other)."""
-    i_ref, i_est = associate_indices(ref, est, by, max_diff, offset, unique)
+    i_ref, i_est = associate_indices(ref, est, by, max_diff, offset, unique, min_matched)
     return ref.subset(i_ref), est.subset(i_est)
 
 
@@ -210,30 +257,122 @@ def align(ref: Trajectory, est: Trajectory, method: str = "se3", n: int | None =
     return out
 
 
-def _prepare(ref, est, align_method, by, max_diff, n_to_align=None):
-    ref_a, est_a = associate(ref, est, by, max_diff)
+def _prepare(ref, est, align_method, by, max_diff, n_to_align=None, min_matched=MIN_MATCHED):
+    ref_a, est_a = associate(ref, est, by, max_diff, min_matched=min_matched)
     return ref_a, align(ref_a, est_a, align_method, n_to_align)
 
 
 # --------------------------------------------------------------------------- the paper's metric
 
+N_FIRST_ALIGN = 20  # poses of the SE(2) fit where no start pose is known
+
+
+@dataclass(frozen=True)
+class StartPose:
+    """The known start pose of a recording, independent of any estimate (surveyed, or the
+    simulator's): 6 values (x, y, z, roll, pitch, yaw) or 3 (x, y, yaw; planar: the
+    estimate keeps its own height and tilt). `index` is its scan, `timestamp` that scan's
+    stamp (for association by time)."""
+
+    pose: tuple
+    index: int = 0
+    timestamp: float | None = None
+    source: str = "dataset start pose"
+
+    def __post_init__(self):
+        if len(self.pose) not in (3, 6) or not np.all(np.isfinite(self.pose)):
+            raise ValueError(f"start pose: expected 3 (x, y, yaw) or 6 finite values, got {list(self.pose)}")
+
+
+def paper_alignment(est: Trajectory, start: StartPose | None) -> str:
+    """The paper's alignment rule: paths in the map frame stay; others are moved by the known
+    start pose; where none is known, by an SE(2) fit on the first valid poses (named so)."""
+    if est.meta.get("frame") == "map":
+        return "none"
+    return "start-pose" if start is not None else "se2-first"
+
+
+def _pose_at_start(est: Trajectory, start: StartPose, by: str, max_diff: float) -> np.ndarray | None:
+    if by == "index":  # as associate_indices: no indices means 0..n-1
+        idx = est.indices if est.indices is not None else np.arange(len(est))
+        hit = np.flatnonzero(idx == start.index)
+    elif start.timestamp is not None:
+        d = np.abs(est.timestamps - start.timestamp)
+        hit = np.flatnonzero(d <= max_diff)
+        hit = hit[np.argsort(d[hit], kind="stable")]
+    else:
+        hit = np.arange(0)
+    return est.poses[hit[0]] if len(hit) else None
+
+
+def start_pose_transform(est0: np.ndarray, start: StartPose) -> np.ndarray:
+    """4x4 transform moving the estimate's pose at the start scan onto the known start pose."""
+    sp = np.asarray(start.pose, float)
+    if sp.size == 3:  # planar: rotate about z and shift in x-y only
+        sp = np.array([sp[0], sp[1], est0[2], est0[3], est0[4], sp[2]])
+    return geometry.pose_to_matrix(sp) @ geometry.invert(geometry.pose_to_matrix(est0))
+
+
+def _paper_align(r: Trajectory, e: Trajectory, est: Trajectory, method: str, start: StartPose | None,
+                 valid: np.ndarray, by: str, max_diff: float, n_first: int) -> Trajectory:
+    reason = None
+    if method == "start-pose":
+        if start is None:
+            raise ValueError("alignment 'start-pose' needs the dataset's start pose")
+        est0 = _pose_at_start(est, start, by, max_diff)
+        if est0 is not None:
+            T = start_pose_transform(est0, start)
+            out = apply_sim3(e, T[:3, :3], T[:3, 3])
+            out.meta["alignment"] = {"method": "start-pose", "matrix": T, "scale": 1.0, "source": start.source}
+            return out
+        # An estimate that starts later cannot be moved by the start pose: say so, and fit.
+        method, reason = "se2-first", f"{est.name or 'the estimate'} has no pose at the start pose's scan"
+    if method == "se2-first":
+        first = np.flatnonzero(valid)[:n_first]
+        if len(first) < 2:
+            raise ValueError(f"alignment se2-first: {len(first)} valid associated poses, need at least 2")
+        R, t, _ = alignment_transform(r.subset(first), e.subset(first), "se2")
+        out = apply_sim3(e, R, t)
+        M = np.eye(4)
+        M[:3, :3], M[:3, 3] = R, t
+        out.meta["alignment"] = {"method": f"se2-first-{len(first)}", "matrix": M, "scale": 1.0,
+                                 **({"source": reason} if reason else {})}
+        return out
+    return align(r, e, method)
+
+
 def paper_scores(ref: Trajectory, est: Trajectory, valid_mask=None, wrap_yaw: bool = True,
-                 align_method: str = "start", by: str = "index", max_diff: float = 0.01) -> dict:
+                 align_method: str = "auto", by: str = "index", max_diff: float = 0.01,
+                 min_matched: float | None = MIN_MATCHED, start: StartPose | None = None,
+                 n_first: int = N_FIRST_ALIGN) -> dict:
     """Wulf et al. 2008: per-scan e_pos (2D, m) and e_yaw (rad) and their scores over valid scans.
 
     `valid_mask` is over the reference's poses (the supervised scans); poses of the reference
-    without an estimate count as not covered. Alignment is by the known start pose (the first
-    associated pose) unless told otherwise. Returns per-scan arrays over the associated
-    reference poses (`ref_index`, position in ref) and `valid` (mask over those), and the
-    scores rms_pos (the paper's sigma), max_pos, mean_pos, median_pos, rms_yaw_deg,
-    max_yaw_deg, mean_yaw_deg, median_yaw_deg, n (counted scans), n_valid (valid scans of the
-    reference) and coverage = n / n_valid; `aligned_xy` are the estimate's aligned positions.
+    without an estimate count as not covered. Alignment ("auto" = `paper_alignment`): the
+    estimate's pose at the known `start` scan is moved onto the start pose ("start-pose", the
+    paper's way: the start pose is known independently of the reference, whose own first
+    estimate may be off before the filter converged); without a start pose, an SE(2) fit on
+    the first `n_first` valid associated poses ("se2-first-N"); "none" for map-frame paths;
+    or any of ALIGN_METHODS ("start" = the reference's first associated pose). Returns per-scan
+    arrays over the associated reference poses (`ref_index`, position in ref) and `valid`
+    (mask over those), and the scores rms_pos (the paper's sigma), max_pos, mean_pos,
+    median_pos, rms_yaw_deg, max_yaw_deg, mean_yaw_deg, median_yaw_deg, n (counted scans),
+    n_valid (valid scans of the reference) and coverage = n / n_valid, n_matched (associated
+    pairs, valid or not) of n_ref and n_est poses; `aligned_xy` are the estimate's aligned
+    positions; `alignment` names the method (and its transform).
     wrap_yaw=False follows the yaw difference continuously along the scans instead of
     wrapping it (the paper's Odometry yaw error reaches 256.6 deg).
     """
-    i_ref, i_est = associate_indices(ref, est, by, max_diff)
+    if valid_mask is None:
+        full = np.ones(len(ref), bool)
+    else:
+        full = np.asarray(valid_mask, bool).reshape(-1)
+        if full.size != len(ref):
+            raise ValueError(f"valid_mask has {full.size} entries for a reference of {len(ref)} poses")
+    i_ref, i_est = associate_indices(ref, est, by, max_diff, min_matched=min_matched)
     r, e = ref.subset(i_ref), est.subset(i_est)
-    e = align(r, e, align_method)
+    method = paper_alignment(est, start) if align_method == "auto" else align_method
+    e = _paper_align(r, e, est, method, start, full[i_ref], by, max_diff, n_first)
     e_pos = np.hypot(e.poses[:, 0] - r.poses[:, 0], e.poses[:, 1] - r.poses[:, 1])
     d_yaw = geometry.wrap_angle(e.poses[:, 5] - r.poses[:, 5])
     if not wrap_yaw:
@@ -242,12 +381,6 @@ def paper_scores(ref: Trajectory, est: Trajectory, valid_mask=None, wrap_yaw: bo
         order = np.argsort(i_ref, kind="stable")
         d_yaw[order] = np.unwrap(d_yaw[order])
     e_yaw = np.abs(d_yaw)
-    if valid_mask is None:
-        full = np.ones(len(ref), bool)
-    else:
-        full = np.asarray(valid_mask, bool).reshape(-1)
-        if full.size != len(ref):
-            raise ValueError(f"valid_mask has {full.size} entries for a reference of {len(ref)} poses")
     valid = full[i_ref]
     p, y = e_pos[valid], np.degrees(e_yaw[valid])
     n, n_valid = int(valid.sum()), int(full.sum())
@@ -263,6 +396,7 @@ def paper_scores(ref: Trajectory, est: Trajectory, valid_mask=None, wrap_yaw: bo
         "rms_yaw_deg": _s(y, lambda a: np.sqrt(np.mean(a * a))), "max_yaw_deg": _s(y, np.max),
         "mean_yaw_deg": _s(y, np.mean), "median_yaw_deg": _s(y, np.median),
         "n": n, "n_valid": n_valid, "coverage": (n / n_valid) if n_valid else nan,
+        "n_matched": len(i_ref), "n_ref": len(ref), "n_est": len(est),
         "wrap_yaw": wrap_yaw, "alignment": e.meta["alignment"],
     }
 
@@ -273,14 +407,16 @@ APE_CHUNK = 32768  # poses per block of the rotation part: its temporaries stay 
 
 
 def ape(ref: Trajectory, est: Trajectory, align_method: str = "se3", by: str = "time",
-        max_diff: float = 0.01, n_to_align: int | None = None, rotation: bool = True) -> dict:
+        max_diff: float = 0.01, n_to_align: int | None = None, rotation: bool = True,
+        min_matched: float | None = MIN_MATCHED) -> dict:
     """Absolute pose error as evo_ape: translation part (m) and rotation angle (deg).
 
-    Returns {'n', 'translation': summary + 'errors', 'rotation_deg': summary + 'errors'
-    (None when rotation=False), 'alignment', 'timestamps'}. Computed on pose columns and
+    Returns {'n' (pairs scored), 'n_ref', 'n_est' (poses of each), 'translation': summary +
+    'errors', 'rotation_deg': summary + 'errors' (None when rotation=False), 'alignment',
+    'timestamps'}. Computed on pose columns and
     quaternions (no per-pose 4x4 matrices), so that 1 M poses take about a second.
     """
-    i_ref, i_est = associate_indices(ref, est, by, max_diff)
+    i_ref, i_est = associate_indices(ref, est, by, max_diff, min_matched=min_matched)
     # Positions as contiguous rows (3, M): fast means and products for Umeyama.
     Xr = np.ascontiguousarray(ref.poses.T[:3, i_ref])
     Xe = np.ascontiguousarray(est.poses.T[:3, i_est])
@@ -303,7 +439,8 @@ def ape(ref: Trajectory, est: Trajectory, align_method: str = "se3", by: str = "
         rot = dict(summary(r_err), errors=r_err)
     M = np.eye(4)
     M[:3, :3], M[:3, 3] = c * R, t
-    return {"n": len(i_ref), "translation": dict(summary(t_err), errors=t_err), "rotation_deg": rot,
+    return {"n": len(i_ref), "n_ref": len(ref), "n_est": len(est),
+            "translation": dict(summary(t_err), errors=t_err), "rotation_deg": rot,
                 "alignment": {"method": align_method, "matrix": M, "scale": c}, "timestamps": est.timestamps[i_est]}
 
 
@@ -386,9 +523,14 @@ def rpe_pairs(poses_xyz, delta: float, delta_unit: str = "frames", all_pairs: bo
 
 def rpe(ref: Trajectory, est: Trajectory, delta: float = 1, delta_unit: str = "frames",
         all_pairs: bool = False, rel_delta_tol: float = 0.1, pairs_from_reference: bool = False,
-        align_method: str = "none", by: str = "time", max_diff: float = 0.01) -> dict:
-    """Relative pose error as evo_rpe: E = inv(Q_i^-1 Q_j) (P_i^-1 P_j); translation (m), angle (deg)."""
-    r, e = _prepare(ref, est, align_method, by, max_diff)
+        align_method: str = "none", by: str = "time", max_diff: float = 0.01,
+        min_matched: float | None = MIN_MATCHED) -> dict:
+    """Relative pose error as evo_rpe: E = inv(Q_i^-1 Q_j) (P_i^-1 P_j); translation (m), angle (deg).
+
+    'n' is the number of pose pairs, 'n_matched' the associated poses they are drawn from,
+    of 'n_ref' and 'n_est'.
+    """
+    r, e = _prepare(ref, est, align_method, by, max_diff, min_matched=min_matched)
     i, j = rpe_pairs((r if pairs_from_reference else e).xyz, delta, delta_unit, all_pairs, rel_delta_tol)
     Q, P = r.matrices(), e.matrices()
     Qrel = geometry.invert(Q[i]) @ Q[j]
@@ -396,14 +538,15 @@ def rpe(ref: Trajectory, est: Trajectory, delta: float = 1, delta_unit: str = "f
     E = geometry.invert(Qrel) @ Prel
     t_err = np.linalg.norm(E[:, :3, 3], axis=1)
     r_err = np.degrees(rotation_angles(E[:, :3, :3]))
-    return {"n": len(i), "pairs": np.stack([i, j], axis=1), "translation": dict(summary(t_err), errors=t_err),
+    return {"n": len(i), "n_matched": len(r), "n_ref": len(ref), "n_est": len(est), "pairs": np.stack([i, j], axis=1), "translation": dict(summary(t_err), errors=t_err),
                 "rotation_deg": dict(summary(r_err), errors=r_err), "alignment": e.meta["alignment"]}
 
 
 # --------------------------------------------------------------------------- KITTI
 
 def kitti_segments(ref: Trajectory, est: Trajectory, lengths: Sequence[float] = KITTI_LENGTHS,
-                   step: int = 10, by: str = "index", max_diff: float = 0.01) -> dict:
+                   step: int = 10, by: str = "index", max_diff: float = 0.01,
+                   min_matched: float | None = MIN_MATCHED) -> dict:
     """The KITTI odometry devkit metric (calcSequenceErrors), no alignment.
 
     Every `step`-th frame starts a segment of each length (path length on the reference);
@@ -412,7 +555,8 @@ def kitti_segments(ref: Trajectory, est: Trajectory, lengths: Sequence[float] = 
     angle(E) / length. Returns t_err_pct (mean t_err * 100), r_err_deg_per_m, the same per
     length, and n_segments.
     """
-    r, e = associate(ref, est, by, max_diff)
+    r, e = associate(ref, est, by, max_diff, min_matched=min_matched)
+    counts = {"n_matched": len(r), "n_ref": len(ref), "n_est": len(est)}
     Q, P = r.matrices(), e.matrices()
     step_len = np.linalg.norm(np.diff(r.xyz, axis=0), axis=1)
     dist = np.concatenate([[0.0], np.cumsum(step_len)])
@@ -435,10 +579,10 @@ def kitti_segments(ref: Trajectory, est: Trajectory, lengths: Sequence[float] = 
         per_length[float(L)] = {"n": int(a.size), "t_err_pct": float(te.mean() * 100),
                                     "r_err_deg_per_m": float(np.degrees(re.mean()))}
     if not t_all:
-        return {"n_segments": 0, "t_err_pct": float("nan"), "r_err_deg_per_m": float("nan"),
+        return {"n_segments": 0, **counts, "t_err_pct": float("nan"), "r_err_deg_per_m": float("nan"),
                     "r_err_deg_per_100m": float("nan"), "per_length": per_length, "path_length": float(dist[-1])}
     te, re = np.concatenate(t_all), np.concatenate(r_all)
-    return {"n_segments": int(te.size), "t_err_pct": float(te.mean() * 100),
+    return {"n_segments": int(te.size), **counts, "t_err_pct": float(te.mean() * 100),
                 "r_err_deg_per_m": float(np.degrees(re.mean())), "r_err_deg_per_100m": float(np.degrees(re.mean()) * 100),
                 "per_length": per_length, "path_length": float(dist[-1])}
 

@@ -13,7 +13,8 @@ from pydantic import BaseModel, Field, field_validator
 from .registry import job_kind
 from .results import dataset_row, load_trajectory, register_dataset_parts, save_trajectory
 
-METRIC_VERSION = "paper2008-v1"  # bump when the scoring changes: scores are then recomputed
+METRIC_VERSION = "paper2008-v2"  # bump when the scoring changes: scores are then recomputed
+# v2: aligned by the dataset's known start pose (v1: the reference's first estimate)
 
 
 # --- selftest -------------------------------------------------------------------------------
@@ -130,7 +131,7 @@ def slam(ctx, p: SlamParams) -> dict:
     with ctx.sessions() as db:
         row = dataset_row(db, ctx.store, p.dataset)
         t = save_trajectory(db, ctx.store, row, kind, p.strategy, run_id, tr, arrays,
-                            {"strategy": p.strategy, "n_scans": len(tr),
+                            {"strategy": p.strategy, "n_scans": len(tr), "frame": tr.meta.get("frame", "odometry"),
                              **({"config": res.config, "notes": res.notes} if res else {})},
                             job_id=ctx.job_id)
         db.commit()
@@ -230,7 +231,7 @@ def report(ctx, p: ReportParams) -> dict:
     from pathlib import Path
 
     from ..formats.report_files import write_report
-    from ..reports.dataset_report import build_report
+    from ..runs import build_report
 
     rep = build_report(p.dataset, wrap_yaw=p.wrap_yaw, store=ctx.store,
                        progress=lambda msg: ctx.progress(0.3, str(msg)[:200]))

@@ -17,7 +17,7 @@ from .registry import job_kind
 from .results import jsonable, load_trajectory
 
 SCORE_KEYS = ("rms_pos", "max_pos", "mean_pos", "median_pos", "rms_yaw_deg", "max_yaw_deg", "mean_yaw_deg",
-              "median_yaw_deg", "n", "n_valid", "coverage")
+              "median_yaw_deg", "n", "n_valid", "coverage", "n_matched", "n_ref", "n_est")
 
 
 def _reference(db, ds: DatasetRow, mask: MaskRelease | None, against: str) -> TrajectoryRow:
@@ -28,15 +28,19 @@ def _reference(db, ds: DatasetRow, mask: MaskRelease | None, against: str) -> Tr
             raise ValueError(f"dataset {ds.name!r} has no truth (only simulated datasets do)")
         return ref
     if mask is None:
-        raise ValueError(f"dataset {ds.name!r} has no released mask yet: release one, or score against truth")
+        raise WaitingForMask(f"waiting for the first released mask of dataset {ds.name!r}: it is scored as "
+                             "soon as the supervisors release one")
     if mask.trajectory_id is None:
         raise ValueError(f"mask release {mask.version} of {ds.name!r} names no reference run")
     return db.get(TrajectoryRow, mask.trajectory_id)
 
 
-def compute(ref, est, valid_scans: np.ndarray | None, wrap_yaw: bool) -> dict:
-    """paper_scores with the mask over scan numbers mapped onto the reference's poses."""
-    from ..algorithms.metrics import paper_scores
+def compute(ref, est, valid_scans: np.ndarray | None, wrap_yaw: bool, start=None) -> dict:
+    """paper_scores with the mask over scan numbers mapped onto the reference's poses.
+
+    `start`: the dataset's known start pose (metrics.StartPose), which the paper's alignment
+    moves the estimate onto; None: an SE(2) fit on the first valid poses (named in the score)."""
+    from ..algorithms.metrics import AssociationError, paper_scores
 
     valid = None
     if valid_scans is not None:
@@ -44,8 +48,24 @@ def compute(ref, est, valid_scans: np.ndarray | None, wrap_yaw: bool) -> dict:
         if idx.size and idx.max() >= valid_scans.size:
             raise ValueError(f"reference has scan index {idx.max()} beyond the mask's {valid_scans.size} scans")
         valid = valid_scans[idx]
-    by = "index" if ref.indices is not None and est.indices is not None else "time"
-    return paper_scores(ref, est, valid_mask=valid, wrap_yaw=wrap_yaw, by=by)
+    # a submission from a file without scan numbers (TUM) has invented indices 0, 1, ...
+    own_indices = est.indices is not None and est.meta.get("has_indices", True)
+    by = "index" if ref.indices is not None and own_indices else "time"
+    try:
+        return paper_scores(ref, est, valid_mask=valid, wrap_yaw=wrap_yaw, by=by, start=start)
+    except AssociationError as e:  # the submitter's way out: stamps of the recording's clock
+        raise AssociationError(f"{e} Give each pose the recording's timestamp (seconds, the clock of the "
+                               "dataset's scans) or its scan number (a 3DTK .pose/.frames folder).",
+                               e.n_matched, e.n_ref, e.n_est, e.by, e.min_matched) from None
+
+
+def dataset_start_pose(store, ds: DatasetRow):
+    """The dataset's known start pose (Dataset.start_pose), stamped with its first scan's time."""
+    return store.read_dataset(ds.name, parts=["truth"]).start_pose()
+
+
+class WaitingForMask(ValueError):
+    """Not a failure: the reference a score needs is not released yet."""
 
 
 class ScoreParams(BaseModel):
@@ -66,6 +86,16 @@ def score(ctx, p: ScoreParams) -> dict:
 def score_job(ctx, p) -> dict:
     try:
         return _score(ctx, p)
+    except WaitingForMask as e:
+        if p.submission_id is None:
+            raise
+        # The submission waits (it is re-scored when a mask is released: results.rescore_stale)
+        # and does not count against its author's quota until then.
+        with ctx.sessions() as db:
+            db.execute(sa.update(Submission).where(Submission.id == p.submission_id)
+                       .values(status="waiting", error=str(e)))
+            db.commit()
+        return {"submission_id": p.submission_id, "status": "waiting", "reason": str(e)}
     except Exception as e:
         if p.submission_id is not None:  # the submitter sees why, on the submission itself
             with ctx.sessions() as db:
@@ -106,13 +136,15 @@ def _score(ctx, p) -> dict:
         ref_id, traj_id = ref_row.id, traj_row.id
         ref = load_trajectory(ctx.store, ds_name, ref_row)
         est = load_trajectory(ctx.store, ds_name, traj_row)
+        start = dataset_start_pose(ctx.store, ds)
     ctx.progress(0.3, "scoring", force=True)
-    s = compute(ref, est, valid_scans, p.wrap_yaw)
+    s = compute(ref, est, valid_scans, p.wrap_yaw, start)
     scores = {k: s[k] for k in SCORE_KEYS}
     # Only the method: with the start alignment the matrix maps the submitter's first pose
     # onto the reference's, i.e. it gives a hidden reference's start pose away. The matrix
     # is in the score artifact (as protected as the per-scan errors).
-    scores.update(against=p.against, reference_trajectory_id=ref_id, alignment={"method": s["alignment"]["method"]},
+    alignment = {k: v for k, v in s["alignment"].items() if k in ("method", "source")}
+    scores.update(against=p.against, reference_trajectory_id=ref_id, alignment=alignment,
                   wrap_yaw=p.wrap_yaw, mask_version=mask_version)
     with ctx.sessions() as db:
         row = Score(submission_id=p.submission_id, trajectory_id=None if p.submission_id else traj_id,

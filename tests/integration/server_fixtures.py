@@ -336,6 +336,9 @@ def add_reference_run(settings, dataset: str, noise: float = 0.05, seed: int = 1
     store = Store(settings.datasets_dir)
     truth = store.read_dataset(dataset, parts=["truth"]).truth
     poses = truth.poses + np.random.default_rng(seed).normal(0, noise, truth.poses.shape) * [1, 1, 0, 0, 0, 0.01]
+    # At scan 1 it agrees with the dataset's known start pose, by which scores align a submission:
+    # the reference itself, submitted, then scores 0.
+    poses[0] = truth.poses[0]
     ref = Trajectory(truth.timestamps, poses, indices=truth.indices, name="reference")
     eng = create_engine(settings.effective_database_url)
     try:

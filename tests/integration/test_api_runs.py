@@ -117,7 +117,7 @@ def test_baseline_scored_against_truth(loop, server_settings):
     sc = _run(server_settings, "score", {"trajectory_id": res["trajectory_id"], "against": "truth"})
     full = Store(server_settings.datasets_dir).read_dataset("loop")
     tr, _ = run_slam_on_dataset(full, "odometry")
-    want = paper_scores(full.truth, tr)
+    want = paper_scores(full.truth, tr, start=full.start_pose())
     assert sc["scores"]["rms_pos"] == pytest.approx(want["rms_pos"], rel=1e-12)
     assert sc["scores"]["mask_version"] is None and sc["scores"]["n"] == N
     board = c.get("/api/datasets/loop/leaderboard", headers=h["viewer"], params={"include_runs": True}).json()

@@ -52,7 +52,8 @@ def test_submission_scored_like_the_metric(world, server_settings, tmp_path):
     from backend.store import Store
 
     c, h, ref_id, ref = world
-    truth = Store(server_settings.datasets_dir).read_dataset("loop", parts=["truth"]).truth
+    stored = Store(server_settings.datasets_dir).read_dataset("loop", parts=["truth"])
+    truth, start = stored.truth, stored.start_pose()
     rng = np.random.default_rng(5)
     est_poses = truth.poses.copy()
     est_poses[:, :2] += np.cumsum(rng.normal(0, 0.1, (N, 2)), axis=0)
@@ -71,10 +72,12 @@ def test_submission_scored_like_the_metric(world, server_settings, tmp_path):
     from backend.formats.trajectories import read_trajectory
 
     est_file = read_trajectory(tmp_path / "run.tum", "tum")
-    want = paper_scores(ref, est_file, valid_mask=mask_from_ranges([tuple(m) for m in MASK], N), by="time")
+    want = paper_scores(ref, est_file, valid_mask=mask_from_ranges([tuple(m) for m in MASK], N), by="time",
+                        start=start)
+    assert got["alignment"]["method"] == "start-pose"
     for k in ("rms_pos", "max_pos", "rms_yaw_deg", "max_yaw_deg", "coverage"):
         assert got[k] == pytest.approx(want[k], rel=1e-9, abs=1e-12), k
-    assert got["n"] == 55 and got["mask_version"] == 1 and done["score"]["metric_version"] == "paper2008-v1"
+    assert got["n"] == 55 and got["mask_version"] == 1 and done["score"]["metric_version"] == "paper2008-v2"
 
     # per-scan errors as a binary table
     e = c.get(done["score"]["errors_url"], headers=h["submitter"])
@@ -126,7 +129,9 @@ def test_uploads_quota_and_formats(world, tmp_path):
     assert r.status_code == 201, r.text
     assert r.json()["file_format"] == "pose" and r.json()["n_poses"] == N
     done = _scored(c, h["submitter"], r.json()["id"])
-    assert done["status"] == "scored" and done["score"]["scores"]["rms_pos"] < 1e-3  # the reference itself
+    done_scores = done["score"]["scores"]
+    assert done["status"] == "scored" and done_scores["rms_pos"] < 1e-3  # the reference itself
+    assert done_scores["alignment"]["method"] == "start-pose"
 
     evil = io.BytesIO()
     with zipfile.ZipFile(evil, "w") as zf:
@@ -201,3 +206,27 @@ def test_small_submission_scored_in_the_request_large_one_on_the_cluster(world, 
     assert done["status"] == "scored" and done["score"]["scores"] == sub["score"]["scores"]
     job = c.get(f"/api/jobs/{done['job_id']}", headers=h["admin"]).json()
     assert job["status"] == "succeeded" and not job["worker"].endswith(f"pid {os.getpid()}")
+
+
+def test_submission_paired_by_another_clock_fails_naming_both_counts(world, tmp_path):
+    """A file stamped by another clock pairs a few poses by coincidence: the submission fails
+    with both counts instead of a score over those few; a good one reports its counts."""
+    c, h, _ref_id, ref = world
+    odd = Trajectory(np.arange(N) * 0.4, ref.poses, name="other-clock")  # the scans are 2 s apart
+    sub = _submit(c, h["submitter"], _tum(odd, tmp_path, "odd.tum"), method="odd", filename="odd.tum").json()
+    done = _scored(c, h["submitter"], sub["id"])
+    assert done["status"] == "failed" and done["score"] is None, done
+    assert "AssociationError" in done["error"] and f"paired 12 of the {N} poses" in done["error"], done["error"]
+    assert f"12 of the {N} poses of the estimate" in done["error"] or "12 of the 60" in done["error"]
+    assert "timestamp" in done["error"]
+    good = _submit(c, h["submitter"], _tum(ref, tmp_path, "good.tum"), method="good", filename="good.tum").json()
+    got = _scored(c, h["submitter"], good["id"])["score"]["scores"]
+    assert (got["n_matched"], got["n_ref"], got["n_est"]) == (N, N, N) and got["n"] == 55
+    # a TUM file has no scan numbers: its poses pair by time, not by their line in the file
+    keep = np.r_[0:20, 30:N]  # a gap: lines 20.. of the file are scans 31..
+    gap = Trajectory(ref.timestamps[keep], ref.poses[keep], name="gap")
+    sub = _submit(c, h["submitter"], _tum(gap, tmp_path, "gap.tum"), method="gap", filename="gap.tum").json()
+    done = _scored(c, h["submitter"], sub["id"])
+    assert done["status"] == "scored", done
+    got = done["score"]["scores"]
+    assert (got["n_matched"], got["n_ref"], got["n_est"]) == (N - 10, N, N - 10) and got["rms_pos"] < 1e-3, got

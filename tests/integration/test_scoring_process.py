@@ -56,7 +56,13 @@ def test_api_error_survives_the_process_boundary():
                                                                  {"Retry-After": "60"}, {"left": 0})
 
 
-def test_scored_in_the_child_like_the_metric(world, tmp_path):
+def _start(settings):
+    from backend.store import Store
+
+    return Store(settings.datasets_dir).read_dataset("loop", parts=["truth"]).start_pose()
+
+
+def test_scored_in_the_child_like_the_metric(world, server_settings, tmp_path):
     c, h, ref = world
     rng = np.random.default_rng(3)
     poses = ref.poses.copy()
@@ -74,7 +80,8 @@ def test_scored_in_the_child_like_the_metric(world, tmp_path):
     from backend.formats.trajectories import read_trajectory
 
     want = paper_scores(ref, read_trajectory(tmp_path / "run.tum", "tum"),
-                        valid_mask=mask_from_ranges([tuple(m) for m in MASK], N), by="time")
+                        valid_mask=mask_from_ranges([tuple(m) for m in MASK], N), by="time",
+                        start=_start(server_settings))
     got = sub["score"]["scores"]
     for k in ("rms_pos", "max_pos", "rms_yaw_deg", "max_yaw_deg", "coverage"):
         assert got[k] == pytest.approx(want[k], rel=1e-9, abs=1e-12), k

@@ -56,7 +56,7 @@ def test_campus_mini_slam_submitted_over_rest(server_settings, tokens, executor,
     # the pipeline run directly, as `refpath run slam` does, scored against the truth
     ds = Store(server_settings.datasets_dir).read_dataset("campus-mini")
     tr, _ = run_slam_on_dataset(ds, "pairwise-icp")
-    want = paper_scores(ds.truth, tr, by="time")
+    want = paper_scores(ds.truth, tr, by="time", start=ds.start_pose())
     assert got["n"] == N_SCANS
     for k in ("rms_pos", "max_pos", "rms_yaw_deg", "max_yaw_deg"):
         assert got[k] == pytest.approx(want[k], rel=1e-6, abs=1e-6), k

@@ -189,7 +189,9 @@ def test_paper_scores_hand():
     est = traj([[0, 0, 0], [1, 3, np.radians(10)], [2, 4, np.radians(350)], [3, 0, np.radians(200)]],
                indices=[0, 1, 2, 3])
     valid = np.array([True, True, False, True, True])
-    s = m.paper_scores(ref, est, valid_mask=valid)
+    origin = m.StartPose((0.0, 0.0, 0.0))  # the estimate starts at the known start pose
+    s = m.paper_scores(ref, est, valid_mask=valid, start=origin)
+    assert s["alignment"]["method"] == "start-pose"
     np.testing.assert_allclose(s["e_pos"], [0, 3, 4, 0], atol=1e-12)
     np.testing.assert_allclose(np.degrees(s["e_yaw"]), [0, 10, 10, 160], atol=1e-9)
     # valid and estimated: scans 0, 1, 3 (scan 2 invalid, scan 4 not estimated)
@@ -201,18 +203,86 @@ def test_paper_scores_hand():
     # odometry drifted past 180 degrees
     est_u = traj([[0, 0, 0], [1, 0, np.radians(100)], [2, 0, np.radians(200)], [3, 0, np.radians(300)]],
                  indices=[0, 1, 2, 3])
-    u = m.paper_scores(ref, est_u, wrap_yaw=False)
+    u = m.paper_scores(ref, est_u, wrap_yaw=False, start=origin)
     np.testing.assert_allclose(np.degrees(u["e_yaw"]), [0, 100, 200, 300], atol=1e-9)
-    w = m.paper_scores(ref, est_u)
+    w = m.paper_scores(ref, est_u, start=origin)
     np.testing.assert_allclose(np.degrees(w["e_yaw"]), [0, 100, 160, 60], atol=1e-9)
 
 
 def test_paper_scores_moves_by_start_pose():
     ref = traj([[10, 20, np.pi / 2], [10, 21, np.pi / 2]])
     est = traj([[0, 0, 0], [1, 0, 0]])  # SLAM in its own frame
-    s = m.paper_scores(ref, est)
+    s = m.paper_scores(ref, est, start=m.StartPose((10.0, 20.0, np.pi / 2)))
     np.testing.assert_allclose(s["e_pos"], 0, atol=1e-12)
     assert s["rms_yaw_deg"] == pytest.approx(0, abs=1e-9)
+    assert s["alignment"]["method"] == "start-pose"
+
+
+def _drive(n=60, seed=3):
+    """A curving path (truth) and a SLAM estimate of it in its own frame with a slow drift."""
+    rng = np.random.default_rng(seed)
+    yaw = np.cumsum(np.r_[0.3, rng.normal(0, 0.05, n - 1)])
+    xy = np.cumsum(np.c_[np.cos(yaw), np.sin(yaw)], 0) + [5.0, -2.0]
+    truth = traj(np.c_[xy, yaw], indices=np.arange(n))
+    drift = np.linspace(0, np.radians(2), n)
+    e_yaw = yaw - yaw[0] + drift
+    e_xy = np.cumsum(np.c_[np.cos(e_yaw), np.sin(e_yaw)], 0)
+    e_xy -= e_xy[0]
+    est = traj(np.c_[e_xy, e_yaw], indices=np.arange(n))
+    return truth, est, m.StartPose(tuple(truth.poses[0]), 0, float(truth.timestamps[0]), "simulation start pose")
+
+
+def test_paper_scores_do_not_move_with_the_references_first_pose():
+    """The filter's estimate at scan 1 may be off before it converged; the scores must not follow it."""
+    truth, est, start = _drive()
+    base = m.paper_scores(truth, est, start=start)
+    off = truth.poses.copy()
+    off[0] += [0.12, -0.08, 0, 0, 0, np.radians(0.154)]  # issue 27's MCL at scan 1
+    moved = m.paper_scores(traj(off[:, [0, 1, 5]], indices=np.arange(len(off))), est, start=start)
+    np.testing.assert_allclose(moved["e_pos"][1:], base["e_pos"][1:], atol=1e-12)
+    assert moved["alignment"]["method"] == "start-pose"
+    # the old rule, the reference's first estimate, rotated the whole path by that error
+    old = m.paper_scores(traj(off[:, [0, 1, 5]], indices=np.arange(len(off))), est, align_method="start")
+    assert np.max(np.abs(old["e_pos"] - base["e_pos"])[1:]) > 0.1
+
+
+def test_scores_against_a_noisy_reference_stay_within_its_noise():
+    truth, est, start = _drive()
+    rng = np.random.default_rng(7)
+    noise = 0.05
+    ref = truth.poses.copy()
+    ref[:, :2] += rng.normal(0, noise / np.sqrt(2), (len(ref), 2))  # 2D RMS ~ noise
+    ref[:, 5] += rng.normal(0, np.radians(0.05), len(ref))
+    noisy = traj(ref[:, [0, 1, 5]], indices=np.arange(len(ref)))
+    ref_err = m.paper_scores(truth, noisy, align_method="none")["rms_pos"]
+    a, b = m.paper_scores(truth, est, start=start), m.paper_scores(noisy, est, start=start)
+    assert abs(b["rms_pos"] - a["rms_pos"]) <= ref_err
+    assert abs(b["rms_yaw_deg"] - a["rms_yaw_deg"]) <= 0.1
+
+
+def test_paper_alignment_without_a_start_pose_is_named():
+    truth, est, _ = _drive()
+    s = m.paper_scores(truth, est)
+    assert s["alignment"]["method"] == f"se2-first-{m.N_FIRST_ALIGN}"
+    mapped = traj(truth.poses[:, [0, 1, 5]], indices=np.arange(len(truth)))
+    mapped.meta["frame"] = "map"
+    assert m.paper_scores(truth, mapped)["alignment"]["method"] == "none"
+
+
+def test_an_estimate_without_the_start_scan_is_fitted_and_says_so():
+    truth, est, start = _drive()
+    s = m.paper_scores(truth, est.subset(slice(5, None)), start=start)
+    assert s["alignment"]["method"] == f"se2-first-{m.N_FIRST_ALIGN}"
+    assert "no pose at the start pose's scan" in s["alignment"]["source"]
+    with pytest.raises(ValueError, match="start pose"):
+        m.StartPose((1.0, 2.0))
+
+
+def test_planar_start_pose_keeps_the_estimates_height_and_tilt():
+    est0 = np.array([1.0, 2.0, 0.7, 0.02, -0.03, 0.4])
+    T = m.start_pose_transform(est0, m.StartPose((10.0, -5.0, 1.2)))
+    moved = g.matrix_to_pose(T @ g.pose_to_matrix(est0))
+    np.testing.assert_allclose(moved, [10.0, -5.0, 0.7, 0.02, -0.03, 1.2], atol=1e-12)
 
 
 # ----------------------------------------------------------------- APE, RPE, KITTI

@@ -3,7 +3,15 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class OtherSubmission(BaseModel):
+    submission_id: int | None
+    trajectory_id: int | None
+    score_id: int
+    created_at: datetime
+    scores: dict[str, Any]
 
 
 class LeaderboardRow(BaseModel):
@@ -15,11 +23,13 @@ class LeaderboardRow(BaseModel):
     created_at: datetime
     score_id: int
     scores: dict[str, Any]
+    others: list[OtherSubmission] = Field(default_factory=list,
+                                          description="the same user's other scored runs of the method, best first")
 
 
 class LeaderboardOut(BaseModel):
     model_config = ConfigDict(json_schema_extra={"examples": [{
-        "dataset": "campus-mini", "mask_version": 2, "metric_version": "paper2008-v1", "rank_by": "rms_pos",
+        "dataset": "campus-mini", "mask_version": 2, "metric_version": "paper2008-v2", "rank_by": "rms_pos",
         "rows": [{"rank": 1, "submission_id": 5, "trajectory_id": 9, "method": "my-slam", "user": "sam",
                   "created_at": "2026-12-14T01:00:00Z", "score_id": 3,
                   "scores": {"rms_pos": 0.41, "max_pos": 1.2, "rms_yaw_deg": 0.8, "coverage": 1.0}}]}]})

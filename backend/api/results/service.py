@@ -53,13 +53,28 @@ def leaderboard(db: Session, ds: DatasetRow, include_runs: bool = False) -> dict
 
     def key(r):
         v = r["scores"].get(RANK_KEY)
-        return (v is None, v if v is not None else 0.0)
+        return (v is None, v if v is not None else 0.0, r["created_at"])
 
     rows.sort(key=key)
+    rows = _best_per_author_and_method(rows)
     for i, r in enumerate(rows, 1):
         r["rank"] = i
     return {"dataset": ds.name, "mask_version": mask.version if mask else None, "metric_version": METRIC_VERSION,
             "rank_by": RANK_KEY, "rows": rows}
+
+
+def _best_per_author_and_method(rows: list[dict]) -> list[dict]:
+    """One row per (user, method): its best score ranks; the author's other submissions of the
+    method ride along in `others` (best first), so that resubmitting does not fill the board."""
+    best: dict[tuple[str, str], dict] = {}
+    for r in rows:  # sorted best first
+        k = (r["user"], r["method"])
+        if k in best:
+            best[k]["others"].append({f: r[f] for f in ("submission_id", "trajectory_id", "score_id", "created_at",
+                                                         "scores")})
+        else:
+            best[k] = {**r, "others": []}
+    return list(best.values())
 
 
 def rescore_stale(db: Session, ds: DatasetRow, executor=None, user_id: int | None = None) -> list[int]:

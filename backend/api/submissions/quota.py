@@ -36,8 +36,16 @@ def enforce(db: Session, user: User, ds: DatasetRow, per_day: int, lock: bool = 
         _lock_user(db, user)
     quota = user.submission_quota if user.submission_quota is not None else per_day
     since = utcnow() - WINDOW
+    mine = (Submission.user_id == user.id, Submission.dataset_id == ds.id)
+    # A submission waiting for the dataset's first mask is not counted until it is scored;
+    # there may be at most `quota` such at a time, so that waiting is not a way round the quota.
+    waiting = db.scalar(sa.select(sa.func.count()).select_from(Submission).where(*mine, Submission.status == "waiting"))
+    if waiting >= quota:
+        raise ApiError(429, f"{waiting} of your submissions to dataset {ds.name!r} are waiting for its first "
+                            f"released mask, the most the quota ({quota}) allows at a time", "quota",
+                       limit="submission_quota_per_day", value=quota)
     times = db.scalars(sa.select(Submission.created_at).where(
-        Submission.user_id == user.id, Submission.dataset_id == ds.id, Submission.created_at > since)
+        *mine, Submission.created_at > since, Submission.status != "waiting")
         .order_by(Submission.created_at)).all()
     if len(times) < quota:
         return

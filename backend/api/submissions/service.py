@@ -37,7 +37,8 @@ def warm_up() -> None:
 def quota_left(db: Session, user: User, ds: DatasetRow, default_quota: int) -> int:
     quota = user.submission_quota if user.submission_quota is not None else default_quota
     used = db.scalar(sa.select(sa.func.count()).select_from(Submission)
-                     .where(Submission.user_id == user.id, Submission.dataset_id == ds.id))
+                     .where(Submission.user_id == user.id, Submission.dataset_id == ds.id,
+                            Submission.status != "waiting"))
     return quota - used
 
 
@@ -59,7 +60,10 @@ def submit(db: Session, store, executor, user: User, ds: DatasetRow, method: str
     db.add(sub)
     db.flush()
     run_id = f"sub-{sub.id}"
-    meta = {"user_id": user.id, "method": sub.method, "file_name": sub.file_name, "format": fmt}
+    # The store gives every trajectory scan indices (0, 1, ... when the file has none); the
+    # score pairs by index only where the file numbered its poses, else by time.
+    meta = {"user_id": user.id, "method": sub.method, "file_name": sub.file_name, "format": fmt,
+            "has_indices": traj.indices is not None}
     t = save_trajectory(db, store, ds, "submission", sub.method, run_id, traj,
                         {"upload": np.frombuffer(data, dtype=np.uint8)}, meta)
     sub.trajectory_id = t.id
