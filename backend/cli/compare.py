@@ -26,8 +26,8 @@ def register(app: typer.Typer) -> None:
         """The MCL reference and every stored SLAM run against the truth over the reference's valid
         scans: sigma, sigma_theta, their ratios to the reference's, and the verdict of the paper's
         requirement (reference at least FACTOR x more accurate than the best strategy)."""
-        from ..reports.dataset_report import load_runs
         from ..reports.reference_accuracy import compare_runs, markdown, to_json
+        from ..runs import load_runs
         from .score import parse_ranges
 
         with user_errors():

@@ -158,7 +158,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Score every trajectory of a dataset against its reference; write tables and plots."""
         from ..formats.report_files import write_report
-        from ..reports.dataset_report import build_report
+        from ..runs import build_report
 
         with user_errors():
             mask = None

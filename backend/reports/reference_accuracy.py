@@ -83,7 +83,7 @@ def compare(truth: Trajectory, reference: Reference, strategies: Mapping[str, Tr
 
 
 def compare_runs(runs: Runs, factor: float = FACTOR, wrap_yaw: bool = True, min_coverage: float = MIN_COVERAGE) -> dict:
-    """`compare` on a dataset's stored runs (dataset_report.load_runs): MCL against its SLAM runs."""
+    """`compare` on a dataset's stored runs (backend.runs.load_runs): MCL against its SLAM runs."""
     by_name = {r.name: r for r in runs.refs}
     if "truth" not in by_name:
         raise ValueError(f"dataset {runs.dataset}: no truth, so the accuracy of the reference cannot be measured")

@@ -117,7 +117,7 @@ def test_run_map_icp_after_mcl(store_with_dataset):
 
 def test_run_mcl_refine_stores_the_refined_reference_beside_mcl(store_with_dataset):
     from backend.cli import app
-    from backend.reports.dataset_report import load_runs
+    from backend.runs import load_runs
 
     assert CliRunner().invoke(app, ["run", "mcl", "synth3d", "--quiet", "--run-id", "plain"]).exit_code == 0
     res = CliRunner().invoke(app, ["run", "mcl", "synth3d", "--json", "--quiet", "--refine", "--run-id", "r1"])

@@ -126,7 +126,7 @@ def test_report_reads_mcl_estimates_and_valid_ranges(tmp_path):
     from backend.algorithms.ranges import mask_from_ranges
     from backend.cli import app
     from backend.cli.score import parse_ranges
-    from backend.reports.dataset_report import build_report
+    from backend.runs import build_report
 
     st = store_mod.Store(tmp_path / "store")
     ds, truth = make_dataset()
