@@ -14,10 +14,10 @@ from fastapi.staticfiles import StaticFiles
 
 from ..db import get_engine, migrate, session_factory
 from ..settings import Settings, get_settings
-from .auth.principals import PrincipalCache
 from .auth.service import LoginLimiter
 from .errors import install_handlers
 from .limits import install_limits
+from .principals import PrincipalCache
 from .unavailable import install_unavailable_handlers
 
 log = logging.getLogger(__name__)

@@ -112,19 +112,19 @@ def _check_csrf(request: Request, csrf_token: str) -> None:
 
 
 def optional_user(request: Request, db: Db) -> User | None:
-    from .auth import service
+    from .principals import session_for_cookie, user_for_token
 
     cred = _credential(request)
     if cred is None:
         return None
     kind, secret = cred
     if kind == "token":
-        user = service.user_for_token(db, secret)
+        user = user_for_token(db, secret)
         if user is None:
             raise _unknown_token()
         request.state.auth = "token"
         return user
-    found = service.session_for_cookie(db, secret)
+    found = session_for_cookie(db, secret)
     if found is None:
         return None
     sess, user = found
@@ -170,8 +170,7 @@ def _lookup(sessions, find, secret: str):
 
 
 async def _cached_principal(request: Request, find, secret: str):
-    from .auth.principals import MISS
-    from .auth.service import sha256
+    from .principals import MISS, sha256
 
     cache = request.app.state.principals
     key = f"{find.__name__}:{sha256(secret)}"
@@ -187,9 +186,9 @@ async def _cached_principal(request: Request, find, secret: str):
 async def cached_caller(request: Request):
     """`optional_user` for the hot path: the same rules (a bearer token first, else the
     session cookie with its CSRF header on state-changing requests), the same errors, but
-    the caller is a `Principal` from the principal cache (see auth/principals.py for how
+    the caller is a `Principal` from the principal cache (see principals.py for how
     long a revocation elsewhere takes)."""
-    from .auth.principals import session_principal, token_principal
+    from .principals import session_principal, token_principal
 
     cred = _credential(request)
     if cred is None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -23,6 +25,29 @@ def _print_stats(title: str, stats: dict, unit: str) -> None:
         v = stats[k]
         u = f"{unit}^2" if k == "sse" else unit
         typer.echo(f"  {k:>7}  {v}" if k == "n" else f"  {k:>7}  {v:.6f} {u}")
+
+
+DEFAULT_MIN_MATCHED = 0.5  # metrics.MIN_MATCHED, not imported here: the command starts without numpy
+MIN_MATCHED_HELP = ("least share of the shorter trajectory's poses the association must pair, else an error "
+                    "(0 accepts any)")
+
+
+def _print_counts(r: dict, what: str = "poses") -> None:
+    typer.echo(f"{what}: {r['n']} scored; paired {r.get('n_matched', r['n'])} of the reference's {r['n_ref']} "
+               f"and the estimate's {r['n_est']} poses")
+
+
+@contextmanager
+def _association_hint(by: str):
+    """The CLI's way out of a too-thin association: the flags that change it."""
+    from ..algorithms.metrics import AssociationError
+
+    try:
+        yield
+    except AssociationError as e:
+        other = "--by index" if by == "time" else "--by time"
+        share = math.floor(100 * e.n_matched / max(min(e.n_ref, e.n_est), 1)) / 100  # down: the value must pass
+        raise ValueError(f"{e} Try {other}, or --min-matched {share:g} to score these pairs anyway.") from None
 
 
 def _read(path: Path, fmt: str | None):
@@ -60,22 +85,25 @@ def register(app: typer.Typer) -> None:
         max_diff: Annotated[float, typer.Option("--max-diff", help="max. time difference for association (s)")] = 0.01,
         n_to_align: Annotated[int, typer.Option("--n-to-align", help="use only the first N poses for Umeyama")] = -1,
         rotation: Annotated[bool, typer.Option("--rotation", help="also the rotation part (angle, degrees)")] = False,
+        min_matched: Annotated[float, typer.Option("--min-matched", help=MIN_MATCHED_HELP)] = DEFAULT_MIN_MATCHED,
         as_json: Annotated[bool, typer.Option("--json", help="one JSON object on stdout")] = False,
     ) -> None:
         """Absolute pose error (evo's APE): translation part in metres, rotation angle in degrees."""
         from ..algorithms import metrics
 
-        with user_errors():
+        with user_errors(), _association_hint(by):
             r = metrics.ape(_read(ref, ref_format), _read(est, est_format), align, by, max_diff,
-                            None if n_to_align < 0 else n_to_align, rotation=rotation)
+                            None if n_to_align < 0 else n_to_align, rotation=rotation, min_matched=min_matched)
         al = r["alignment"]
-        out = dict(_stats(r["translation"]), unit="m", align=align, scale=al["scale"],
-                   alignment_matrix=al["matrix"], max_diff=max_diff, by=by)
+        out = dict(_stats(r["translation"]), n_ref=r["n_ref"], n_est=r["n_est"], unit="m", align=align,
+                   scale=al["scale"], alignment_matrix=al["matrix"], max_diff=max_diff, by=by,
+                   min_matched=min_matched)
         if rotation:
             out["rotation"] = dict(_stats(r["rotation_deg"]), unit="deg")
         if as_json:
             print_json(out)
             return
+        _print_counts(r)
         _print_stats(f"APE, translation part ({align} alignment)", r["translation"], "m")
         if rotation:
             _print_stats("APE, rotation angle", r["rotation_deg"], "deg")
@@ -92,19 +120,23 @@ def register(app: typer.Typer) -> None:
         align: Annotated[str, typer.Option("--align", help="start|se2|se3|sim3|none")] = "none",
         by: Annotated[str, typer.Option("--by", help="time|index")] = "time",
         max_diff: Annotated[float, typer.Option("--max-diff", help="max. time difference for association (s)")] = 0.01,
+        min_matched: Annotated[float, typer.Option("--min-matched", help=MIN_MATCHED_HELP)] = DEFAULT_MIN_MATCHED,
         as_json: Annotated[bool, typer.Option("--json")] = False,
     ) -> None:
         """Relative pose error (evo's RPE): translation (m) and rotation angle (deg) of pose pairs."""
         from ..algorithms import metrics
 
-        with user_errors():
+        with user_errors(), _association_hint(by):
             r = metrics.rpe(_read(ref, ref_format), _read(est, est_format), delta, delta_unit, all_pairs,
-                            align_method=align, by=by, max_diff=max_diff)
-        out = dict(_stats(r["translation"]), unit="m", rotation=dict(_stats(r["rotation_deg"]), unit="deg"),
-                   delta=delta, delta_unit=delta_unit, all_pairs=all_pairs, align=align)
+                            align_method=align, by=by, max_diff=max_diff, min_matched=min_matched)
+        # n counts pose pairs; n_matched the associated poses they come from
+        out = dict(_stats(r["translation"]), n_matched=r["n_matched"], n_ref=r["n_ref"], n_est=r["n_est"], unit="m",
+                   rotation=dict(_stats(r["rotation_deg"]), unit="deg"), delta=delta, delta_unit=delta_unit,
+                   all_pairs=all_pairs, align=align, by=by, min_matched=min_matched)
         if as_json:
             print_json(out)
             return
+        _print_counts(r, "pose pairs")
         _print_stats(f"RPE, translation part (delta {delta} {delta_unit})", r["translation"], "m")
         _print_stats("RPE, rotation angle", r["rotation_deg"], "deg")
 

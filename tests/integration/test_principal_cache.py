@@ -9,7 +9,7 @@ import time
 from server_fixtures import *
 from server_fixtures import add_dataset_row, add_user, bearer, make_client
 
-from backend.api.auth.principals import MISS, Principal, PrincipalCache
+from backend.api.principals import MISS, Principal, PrincipalCache
 
 RANGES = [{"first": 1, "last": 10, "label": "valid", "comment": ""}]
 

@@ -3,7 +3,6 @@ server-side browser sessions with a CSRF token, and a login rate limit."""
 
 from __future__ import annotations
 
-import hashlib
 import re
 import secrets
 from datetime import timedelta
@@ -17,6 +16,9 @@ from ...db.base import utcnow
 from ...db.models import ROLES, ApiToken, LoginFailure, User
 from ...db.models import Session as SessionRow
 
+# The caller's lookups live with the principal cache (deps uses them; see principals.py).
+from ..principals import session_for_cookie, sha256, user_for_token  # noqa: F401
+
 TOKEN_PREFIX = "rp_"
 SESSION_LIFETIME = timedelta(days=7)
 USERNAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._@-]{0,63}$")
@@ -26,10 +28,6 @@ _hasher = PasswordHasher()
 # Verifying against this when the user does not exist keeps the answer time the same,
 # so response times do not tell which usernames exist.
 _DUMMY_HASH = _hasher.hash("not a real password")
-
-
-def sha256(secret: str) -> str:
-    return hashlib.sha256(secret.encode()).hexdigest()
 
 
 def hash_password(password: str) -> str:
@@ -93,20 +91,6 @@ def create_token(db: Session, user: User, name: str = "token") -> tuple[ApiToken
     return row, secret
 
 
-def user_for_token(db: Session, secret: str) -> User | None:
-    found = db.execute(sa.select(ApiToken, User).join(User, User.id == ApiToken.user_id)
-                       .where(ApiToken.token_hash == sha256(secret), ApiToken.revoked_at.is_(None))).first()
-    if found is None or not found[1].active:
-        return None
-    row = found[0]
-    now = utcnow()
-    # Write last-use at most once a minute: every API call must not become a DB write.
-    if row.last_used_at is None or now - row.last_used_at > timedelta(minutes=1):
-        row.last_used_at = now
-        db.commit()
-    return row.user
-
-
 def revoke_token(db: Session, user: User, token_id: int) -> bool:
     row = db.get(ApiToken, token_id)
     if row is None or (row.user_id != user.id and user.role != "admin"):
@@ -125,14 +109,6 @@ def create_session(db: Session, user: User) -> tuple[SessionRow, str]:
     db.add(row)
     db.flush()
     return row, secret
-
-
-def session_for_cookie(db: Session, secret: str) -> tuple[SessionRow, User] | None:
-    found = db.execute(sa.select(SessionRow, User).join(User, User.id == SessionRow.user_id)
-                       .where(SessionRow.token_hash == sha256(secret), SessionRow.revoked_at.is_(None))).first()
-    if found is None or found[0].expires_at < utcnow() or not found[1].active:
-        return None
-    return found[0], found[1]
 
 
 def end_session(db: Session, row: SessionRow) -> None:

@@ -11,9 +11,8 @@ from ..binary import BINARY_RESPONSE, array_response
 from ..datasets.service import get_dataset, may_see_trajectory
 from ..deps import CurrentUser, Db, Supervisor, sees_hidden
 from ..errors import forbidden, not_found
-from ..submissions.schemas import ScoreOut
 from . import service
-from .schemas import LeaderboardOut, RescoreOut
+from .schemas import LeaderboardOut, RescoreOut, ScoreOut
 
 router = APIRouter(prefix="/api", tags=["results"])
 

@@ -6,6 +6,22 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 
+class ScoreOut(BaseModel):
+    model_config = ConfigDict(from_attributes=True, json_schema_extra={"examples": [{
+        "id": 3, "submission_id": 5, "trajectory_id": None, "mask_release_id": 1, "metric_version": "paper2008-v2",
+        "scores": {"rms_pos": 0.41, "max_pos": 1.2, "rms_yaw_deg": 0.8, "max_yaw_deg": 2.9, "n": 880,
+                   "n_valid": 880, "coverage": 1.0, "mask_version": 1, "against": "reference"},
+        "created_at": "2026-12-14T01:00:00Z", "errors_url": "/api/scores/3/errors.bin"}]})
+    id: int
+    submission_id: int | None
+    trajectory_id: int | None
+    mask_release_id: int | None
+    metric_version: str
+    scores: dict[str, Any]
+    created_at: datetime
+    errors_url: str | None = None
+
+
 class OtherSubmission(BaseModel):
     submission_id: int | None
     trajectory_id: int | None

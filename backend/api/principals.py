@@ -8,10 +8,14 @@ or activity change (`PrincipalCache.clear`, called by those routes after their c
 so they take effect at once here. Another API process (`refpath serve --workers N`) or a
 CLI change notices within the cache's TTL (`REFPATH_AUTH_CACHE_S`, default 5 s; 0 turns
 the cache off). Session expiry is checked on every use from the cached expiry time.
+
+Beside `deps`, not inside `auth/`: the dependencies every router uses resolve the caller
+here, and `auth/` (whose router uses those dependencies) imports from here, one way.
 """
 
 from __future__ import annotations
 
+import hashlib
 import threading
 import time
 from dataclasses import dataclass
@@ -20,10 +24,38 @@ from datetime import datetime, timedelta
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
-from ...db.base import utcnow
-from ...db.models import ApiToken, User
-from ...db.models import Session as SessionRow
-from .service import sha256
+from ..db.base import utcnow
+from ..db.models import ApiToken, User
+from ..db.models import Session as SessionRow
+
+
+def sha256(secret: str) -> str:
+    """How tokens and session secrets are kept: only their hash is stored."""
+    return hashlib.sha256(secret.encode()).hexdigest()
+
+
+# The ORM lookups of the caller (optional_user); the cached Core ones are below.
+def user_for_token(db: Session, secret: str) -> User | None:
+    found = db.execute(sa.select(ApiToken, User).join(User, User.id == ApiToken.user_id)
+                       .where(ApiToken.token_hash == sha256(secret), ApiToken.revoked_at.is_(None))).first()
+    if found is None or not found[1].active:
+        return None
+    row = found[0]
+    now = utcnow()
+    # Write last-use at most once a minute: every API call must not become a DB write.
+    if row.last_used_at is None or now - row.last_used_at > timedelta(minutes=1):
+        row.last_used_at = now
+        db.commit()
+    return row.user
+
+
+def session_for_cookie(db: Session, secret: str) -> tuple[SessionRow, User] | None:
+    found = db.execute(sa.select(SessionRow, User).join(User, User.id == SessionRow.user_id)
+                       .where(SessionRow.token_hash == sha256(secret), SessionRow.revoked_at.is_(None))).first()
+    if found is None or found[0].expires_at < utcnow() or not found[1].active:
+        return None
+    return found[0], found[1]
+
 
 LAST_USE_EVERY = timedelta(minutes=1)  # as user_for_token: every call must not become a write
 
