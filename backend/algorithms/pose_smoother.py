@@ -82,7 +82,8 @@ def _whiteners(cov: np.ndarray) -> np.ndarray:
 
 
 def smooth(measurements, measurement_covariances, increments, increment_covariances, ok=None,
-           noise: OdometryNoise | None = None, iterations: int = 5, full: bool = False, adapt: int = 20):
+           noise: OdometryNoise | None = None, iterations: int = 5, full: bool = False, adapt: int = 20,
+           deskew: float = 0.0):
     """Smoothed (n, 3) poses of a chain of scans.
 
     measurements (n, 3) absolute poses with (n, 3, 3) covariances, used where `ok` (default:
@@ -95,6 +96,12 @@ def smooth(measurements, measurement_covariances, increments, increment_covarian
     too narrow) would weigh the two sides wrongly; each round rescales the covariances of
     each group of factors (absolute, odometry translation, odometry yaw) by the group's
     squared whitened residuals over its redundancy, and solves again.
+
+    deskew: the scans were motion-compensated with the same biased gyro, so each measurement's
+    yaw is off by -deskew * b_i (the mean line time of a sweep over the scan period, e.g. 0.5:
+    a line taken t after the scan's start is rotated by the bias over t). The absolute factor
+    then reads yaw_i - deskew * b_i - z_i: the bias the odometry factors estimate corrects
+    the yaw too. 0: measurements without that error (e.g. an instantaneous scan).
     """
     nz = noise or OdometryNoise()
     z = np.asarray(measurements, np.float64).reshape(-1, 3)
@@ -118,10 +125,10 @@ def smooth(measurements, measurement_covariances, increments, increment_covarian
     for rnd in range(adapt + 1):
         Wa = _whiteners(C[ia])
         Wo = _whiteners(Q[1:]) if n > 1 else np.zeros((0, 3, 3))
-        x, it, r = _solve(x, z, ia, Wa, u, Wo, wb, iterations)
+        x, it, r = _solve(x, z, ia, Wa, u, Wo, wb, iterations, deskew)
         if rnd == adapt or n < 2:
             break
-        J, r = _linearise(x, z, ia, Wa, u, Wo, wb)
+        J, r = _linearise(x, z, ia, Wa, u, Wo, wb, deskew)
         m = len(ia)
         rows = [np.arange(3 * m), 3 * m + np.flatnonzero(np.arange(3 * (n - 1)) % 3 < 2),
                 3 * m + np.flatnonzero(np.arange(3 * (n - 1)) % 3 == 2)]
@@ -136,7 +143,7 @@ def smooth(measurements, measurement_covariances, increments, increment_covarian
         Q[:, 2, 2] *= f[2]
     if not full:
         return x[:, :3].copy()
-    J, r = _linearise(x, z, ia, Wa, u, Wo, wb)
+    J, r = _linearise(x, z, ia, Wa, u, Wo, wb, deskew)
     lu = splu((J.T @ J).tocsc())
     covs = np.zeros((n, 3, 3))
     step = 64  # scans per block of unit columns
@@ -184,13 +191,13 @@ def _initial(z, use, ia, u):
     return x
 
 
-def _solve(x, z, ia, Wa, u, Wo, wb, iterations):
+def _solve(x, z, ia, Wa, u, Wo, wb, iterations, deskew=0.0):
     """Gauss-Newton from x; returns (x, iterations, whitened residuals at the start of the last step)."""
     n = len(x)
     x = x.copy()
     it, r = 0, None
     for it in range(1, iterations + 1):
-        J, r = _linearise(x, z, ia, Wa, u, Wo, wb)
+        J, r = _linearise(x, z, ia, Wa, u, Wo, wb, deskew)
         H = (J.T @ J).tocsc()
         lu = splu(H + sparse.identity(H.shape[0], format="csc") * 1e-12)
         dx = -lu.solve(J.T @ r).reshape(n, _NV)
@@ -198,7 +205,7 @@ def _solve(x, z, ia, Wa, u, Wo, wb, iterations):
         x[:, 2] = wrap_angle(x[:, 2])
         if np.abs(dx[:, :2]).max() < 1e-7 and np.abs(dx[:, 2]).max() < 1e-9:
             break
-    _, r = _linearise(x, z, ia, Wa, u, Wo, wb)
+    _, r = _linearise(x, z, ia, Wa, u, Wo, wb, deskew)
     return x, it, r
 
 
@@ -214,19 +221,23 @@ def _compose_inverse(p, d):
     return np.array([p[0] - (c * d[0] - s * d[1]), p[1] - (s * d[0] + c * d[1]), yaw])
 
 
-def _linearise(x, z, ia, Wa, u, Wo, wb):
+def _linearise(x, z, ia, Wa, u, Wo, wb, deskew=0.0):
     """Whitened residuals r and their sparse Jacobian J over the unknowns (n * 4)."""
     n = len(x)
     rows, cols, vals, res = [], [], [], []
     k = 0
     # absolute factors: r = W (x_i - z_i), yaw wrapped
     ra = x[ia, :3] - z[ia]
-    ra[:, 2] = wrap_angle(ra[:, 2])
+    ra[:, 2] = wrap_angle(ra[:, 2] - deskew * x[ia, 3])
     res.append(np.einsum("mij,mj->mi", Wa, ra).ravel())
     m = len(ia)
     rr = k + np.repeat(np.arange(m) * 3, 9) + np.tile(np.repeat(np.arange(3), 3), m)
     cc = np.repeat(ia * _NV, 9) + np.tile(np.tile(np.arange(3), 3), m)
     rows.append(rr), cols.append(cc), vals.append(Wa.ravel())
+    if deskew:  # d r / d b_i = W[:, 2] * -deskew
+        rows.append(k + np.repeat(np.arange(m) * 3, 3) + np.tile(np.arange(3), m))
+        cols.append(np.repeat(ia * _NV + 3, 3))
+        vals.append((-deskew * Wa[:, :, 2]).ravel())
     k += 3 * m
     if n > 1:
         a, b = x[:-1], x[1:]

@@ -15,7 +15,9 @@ def register(app: typer.Typer) -> None:
         dataset: Annotated[str, typer.Argument(help="dataset with truth: store name or dataset folder")],
         valid: Annotated[str | None, typer.Option("--valid", help="supervised valid scan ranges of the MCL "
                                                   "reference, 1-based inclusive, e.g. 1-197,242-924")] = None,
-        factor: Annotated[float, typer.Option("--factor", help="required accuracy ratio (the paper: 10)")] = 10.0,
+        factor: Annotated[float, typer.Option("--factor", help="required accuracy ratio (the paper: 10); a SLAM run "
+                                              "is also `resolvable` when its error is at least this x the "
+                                              "reference's predicted error over the same scans")] = 10.0,
         min_coverage: Annotated[float, typer.Option("--min-coverage", help="a SLAM run must cover this share of "
                                                     "the valid scans to compete for best")] = 0.95,
         reference: Annotated[str, typer.Option("--reference", help="the reference path: mcl (the MCL estimates) "
@@ -26,15 +28,16 @@ def register(app: typer.Typer) -> None:
         """The MCL reference and every stored SLAM run against the truth over the reference's valid
         scans: sigma, sigma_theta, their ratios to the reference's, and the verdict of the paper's
         requirement (reference at least FACTOR x more accurate than the best strategy)."""
+        from ..reports import reference_error as ref_err
         from ..reports.reference_accuracy import compare_runs, markdown, to_json
         from ..runs import load_runs
+        from ..store import resolve_dataset
         from .score import parse_ranges
 
         with user_errors():
             mask = None
             if valid is not None:
                 from ..algorithms.ranges import mask_from_ranges
-                from ..store import resolve_dataset
 
                 st, name = resolve_dataset(dataset)
                 mask = mask_from_ranges(parse_ranges(valid), st.read_manifest(name).n_scans)
@@ -43,11 +46,37 @@ def register(app: typer.Typer) -> None:
             result = compare_runs(runs, factor, min_coverage=min_coverage)
             if reference == "refined":
                 result["reference"]["name"] = "MCL refined"
+            # the verdict beside the ratios: each SLAM error against the reference's predicted error
+            st, name = resolve_dataset(dataset)
+            run_id, covs = _reference_covariances(st, name, reference)
+            ref = next(r for r in runs.refs if r.name == "MCL")
+            ref_err.add_to_comparison(result, covs, ref.valid, factor, run_id)
         if as_json:
             print_json(to_json(result))
         else:
             typer.echo(markdown(result), nl=False)
+            typer.echo(ref_err.markdown(result), nl=False)
             for note in result["notes"]:
                 typer.echo(f"note: {note}")
         if check and not result["met"]:
             raise typer.Exit(1)
+
+
+def _reference_covariances(store, dataset: str, reference: str):
+    """(run_id, predicted covariances or None) of the MCL run the comparison scores against:
+    the last listed MCL artifact with the reference's poses, as backend.runs.load_runs takes it."""
+    import numpy as np
+
+    from ..reports.reference_error import ARRAY
+
+    poses = {"mcl": ("poses", "estimates"), "refined": ("refined_poses",)}[reference]
+    chosen = None
+    for a in store.list_artifacts(dataset, "mcl") if store.exists(dataset) else []:
+        if any(k in a["arrays"] for k in poses):
+            chosen = a
+    if chosen is None:
+        return None, None
+    if ARRAY[reference] not in chosen["arrays"]:
+        return chosen["run_id"], None
+    arrays, _ = store.read_artifact(dataset, "mcl", chosen["run_id"], keys=[ARRAY[reference]])
+    return chosen["run_id"], np.asarray(arrays[ARRAY[reference]], np.float64)

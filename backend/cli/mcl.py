@@ -10,6 +10,8 @@ import typer
 from ..pipelines.reference import (
     MAP_ICP_VARIANTS,
     artifact_arrays,
+    error_summary,
+    map_accuracy,
     reference_trajectory,
     refine_reference,
     refined_arrays,
@@ -82,7 +84,10 @@ def register(app: typer.Typer) -> None:
                 "n_suggested_invalid": int(inval.sum()),
                 "timings": {k: round(v, 3) for k, v in out["timings"].items()},
                 "mean_landmarks": float(np.mean(out["signals"]["landmarks"])),
+                "map_accuracy_m": map_accuracy(ds),
             }
+            # the reference's predicted error over the same scans as the truth figures (docs/reference-error.md)
+            summary.update(error_summary(ds, out["error"], out["result"].estimates, ~inval))
             if ds.truth is not None:
                 sc = truth_scores(ds, out["result"].estimates, ~inval)
                 summary.update({k: v for k, v in sc.items() if not k.startswith("_")})
@@ -99,7 +104,8 @@ def register(app: typer.Typer) -> None:
             if refined is not None:
                 reg = refined["registrations"]
                 r = {"registered_scans": int(reg.ok.sum()),
-                     "timings": {k: round(v, 3) for k, v in refined["timings"].items()}}
+                     "timings": {k: round(v, 3) for k, v in refined["timings"].items()},
+                     **error_summary(ds, refined["error"], refined["smoothed"].poses, ~inval)}
                 if ds.truth is not None:  # the same scans as the MCL figures: outside the suggested ranges
                     for key, est in (("", refined["smoothed"].poses), ("registered_", reg.poses)):
                         sc = truth_scores(ds, est, ~inval)
@@ -123,6 +129,9 @@ def register(app: typer.Typer) -> None:
             msg = f"MCL on {name}: {n} scans, suggested invalid {sugg or 'none'}"
             if "position_rms_m" in summary:
                 msg += f"; vs truth outside them: {summary['position_rms_m']:.3f} m, {summary['yaw_rms_deg']:.2f} deg"
+            msg += f"; predicted sigma {summary['predicted_sigma_m']:.3f} m, {summary['predicted_sigma_yaw_deg']:.3f} deg"
+            if "coverage_2sigma" in summary:
+                msg += f" (truth inside 1/2 sigma: {summary['coverage_1sigma']:.0%} / {summary['coverage_2sigma']:.0%})"
             if "refined" in summary and "position_rms_m" in summary["refined"]:
                 msg += (f"; refined: {summary['refined']['position_rms_m']:.3f} m, "
                         f"{summary['refined']['yaw_rms_deg']:.3f} deg")

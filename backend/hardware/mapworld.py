@@ -137,8 +137,9 @@ def _route(G, a, b, cxy):
 
 
 def map_scenario(map_or_file, seed: int = 0, n_scans: int | None = None, path_waypoints=None, name: str | None = None,
-                 source: str = ""):
-    """A Scenario on a ReferenceMap or a formats.maps MapFile."""
+                 source: str = "", survey_noise: float = 0.04):
+    """A Scenario on a ReferenceMap or a formats.maps MapFile; survey_noise: the map MCL gets
+    is the walls with corners displaced by at most this (m)."""
     crs, offset, fmt = None, None, ""
     if hasattr(map_or_file, "map"):  # a MapFile
         crs, offset, fmt = map_or_file.crs, tuple(map_or_file.offset), map_or_file.source_format
@@ -162,7 +163,8 @@ def map_scenario(map_or_file, seed: int = 0, n_scans: int | None = None, path_wa
     terrain = Terrain(slope=(0.003, -0.002), waves=[(0.3, 2 * np.pi / 180, 2 * np.pi / 240, 0.3)],
                       hills=[(float(mid[0]), float(mid[1]), 2.5, 6.0, 45.0)])
     clutter = street_clutter([path], buildings, terrain, np.random.default_rng([int(seed), 2002]))
-    world = build_world(buildings, terrain, np.random.default_rng([int(seed), 2003]), clutter=clutter)
+    world = build_world(buildings, terrain, np.random.default_rng([int(seed), 2003]), clutter=clutter,
+                        survey_noise=survey_noise)
     max_scans = int((path.duration - 1e-6) // SCAN_PERIOD)
     kw = {} if crs is None else {"crs": crs, "offset": offset}
     return Scenario(name or "map-sim", world, path, min(n, max_scans), source=source or f"map ({fmt or 'in memory'})",

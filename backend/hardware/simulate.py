@@ -35,10 +35,13 @@ class SimulationConfig:
     gyro: GyroConfig = field(default_factory=GyroConfig)
     gps: GpsConfig = field(default_factory=GpsConfig)
     vibration: VibrationConfig = field(default_factory=VibrationConfig)
+    # m, bound of the surveyed map's corner error (the paper's ALK: <= 4 cm); 0: the exact outlines.
+    # Stored in the manifest as map_accuracy_m, the survey accuracy the reference's error model takes.
+    map_noise: float = 0.04
 
 
-def builtin_scenario(name: str) -> Scenario:
-    world, layout = campus_mod.campus_world()
+def builtin_scenario(name: str, map_noise: float = 0.04) -> Scenario:
+    world, layout = campus_mod.campus_world(survey_noise=float(map_noise))
     if name == "campus":
         return Scenario("campus", world, layout.path, campus_mod.CAMPUS_SCANS, source="builtin:campus",
                         extra={"landmark_poor": list(campus_mod.LANDMARK_POOR),
@@ -57,14 +60,17 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
     3D scans (the streams, map and truth only: quick, for calibrating the sensors).
     """
     cfg = config or SimulationConfig()
+    if not (np.isfinite(cfg.map_noise) and 0 <= cfg.map_noise <= 1.0):
+        raise ValueError(f"map_noise: {cfg.map_noise} m must be in [0, 1]")
     if isinstance(world_name_or_map, Scenario):
         sc = world_name_or_map
     elif isinstance(world_name_or_map, str):
-        sc = builtin_scenario(world_name_or_map)
+        sc = builtin_scenario(world_name_or_map, cfg.map_noise)
     else:
         from .mapworld import map_scenario
 
-        sc = map_scenario(world_name_or_map, seed=seed, n_scans=n_scans, path_waypoints=path_waypoints)
+        sc = map_scenario(world_name_or_map, seed=seed, n_scans=n_scans, path_waypoints=path_waypoints,
+                          survey_noise=cfg.map_noise)
     n = sc.n_scans if n_scans is None else int(n_scans)
     period = cfg.scanner.scan_period
     max_scans = int((sc.path.duration - 1e-6) // period)
@@ -111,6 +117,7 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
                "beams_per_line": s_cfg.n_beams, "scan_period": s_cfg.scan_period,
                "scan_reference": "start of the scan (first line)", "start_pose": truth.poses[0].tolist(),
                "path_length_m": float(sc.path.s_at(t_end)), "scanner": _cfg_dict(s_cfg),
+               "map_accuracy_m": float(sc.extra.get("map_accuracy_m", cfg.map_noise)),
                **({"vibration": _cfg_dict(cfg.vibration)} if cfg.vibration.rms_deg > 0 else {})},
     )
     ds = Dataset(manifest, scan_t.copy(), Scans.from_list(clouds, classes) if with_scans else None, odometry=odo, odometry_gyro=og,

@@ -34,10 +34,12 @@ def start_pose(ds, start: str | None, global_start: bool):
 
 
 def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int | None = None,
-                       keep_wall_points: bool = False):
+                       keep_wall_points: bool = False, virtual_scans=None):
     """Virtual scans, MCL, signals and suggestions of a Dataset; returns a dict of results.
 
-    keep_wall_points: keep each scan's 3D wall sample too (for refine_reference)."""
+    keep_wall_points: keep each scan's 3D wall sample too (for refine_reference).
+    virtual_scans: the VirtualScans of an earlier run on the same scans, not extracted again
+    (they do not depend on the map: the same recording against another map)."""
     from ..algorithms import mcl, refmap, supervision, virtual_scan
 
     if ds.scans is None or ds.map is None:
@@ -63,9 +65,15 @@ def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int
             return self.s.classes_of(i)
 
     t0 = time.perf_counter()
-    vs = virtual_scan.extract_virtual_scans(_Sub(ds.scans), poses[:, 3:5], vs_cfg,
-                                            progress=(lambda k=1: progress(k)) if progress else None,
-                                            wall_points=WALL_SAMPLE if keep_wall_points else None)
+    if virtual_scans is not None:
+        vs = virtual_scans
+        if len(vs) != n or (keep_wall_points and vs.wall_points is None):
+            raise ValueError(f"virtual scans given: {len(vs)} scans for {n}"
+                             f"{'' if vs.wall_points is not None else ', without wall points'}")
+    else:
+        vs = virtual_scan.extract_virtual_scans(_Sub(ds.scans), poses[:, 3:5], vs_cfg,
+                                                progress=(lambda k=1: progress(k)) if progress else None,
+                                                wall_points=WALL_SAMPLE if keep_wall_points else None)
     t_vs = time.perf_counter() - t0
     t0 = time.perf_counter()
     field = refmap.distance_field(ds.map.segments, building_ids=ds.map.building_ids)
@@ -75,9 +83,43 @@ def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int
     signals = supervision.quality_signals(res)
     bad = supervision.bad_scans(signals, sup_cfg)
     suggested = supervision.suggest_invalid(signals, sup_cfg)
-    return {"n": n, "virtual_scans": vs, "result": res, "signals": signals, "bad": bad, "suggested": suggested,
-            "field": field, "timings": {"virtual_scans_s": t_vs, "distance_field_s": t_field,
-                                        "filter_s": res.filter_seconds}}
+    out = {"n": n, "virtual_scans": vs, "result": res, "signals": signals, "bad": bad, "suggested": suggested,
+           "field": field, "timings": {"virtual_scans_s": t_vs, "distance_field_s": t_field,
+                                       "filter_s": res.filter_seconds}}
+    t0 = time.perf_counter()
+    out["error"] = mcl_error(ds, out)
+    out["timings"]["error_model_s"] = time.perf_counter() - t0
+    return out
+
+
+MAP_ACCURACY_KEY = "map_accuracy_m"  # manifest extra: bound of the map's corner error, m (the survey's accuracy)
+
+
+def map_accuracy(ds) -> float:
+    """The dataset's map survey accuracy (bound of the corner error, m); the paper's ALK: 0.04."""
+    from ..algorithms.reference_error import DEFAULT_MAP_ACCURACY
+
+    v = ds.manifest.extra.get(MAP_ACCURACY_KEY, DEFAULT_MAP_ACCURACY)
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (np.isfinite(v) and v >= 0):
+        raise ValueError(f"dataset {ds.manifest.name!r}: manifest extra.{MAP_ACCURACY_KEY} = "
+                         f"{ds.manifest.extra.get(MAP_ACCURACY_KEY)!r}: expected metres >= 0")
+    return v
+
+
+def mcl_error(ds, out: dict) -> dict:
+    """The MCL path's predicted error per scan (`out` of run_mcl_on_dataset): filter + map terms."""
+    from ..algorithms import reference_error as re_
+
+    cfg = re_.ErrorModelConfig(map_accuracy=map_accuracy(ds))
+    res = out["result"]
+    g = re_.geometry_terms(out["virtual_scans"].scans, res.estimates, ds.map.segments, cfg)
+    C = re_.filter_covariances(res.covariances, res.ess) + g["map"]
+    return {"covariances": C, "map_covariances": g["map"], "degenerate": g["degenerate"],
+            "check_factor": np.ones(len(C)), "config": cfg.to_json()}
 
 
 WALL_SAMPLE = (0.2, 1500)  # m voxel, points at most: the wall points a scan's registration uses
@@ -88,29 +130,119 @@ def refine_reference(ds, out: dict, reg_cfg=None, noise=None, progress=None) -> 
     every scan's wall points registered against the map from its MCL estimate (levelling
     error estimated too), then smoothed with the OdometryGyro increments (pose graph).
     Scans whose registration fails keep no absolute measurement: the smoother bridges them."""
-    from ..algorithms import map_registration, mcl, pose_smoother
+    from ..algorithms import map_registration, mcl, pose_smoother, reference_error
 
     vs = out["virtual_scans"]
     if vs.wall_points is None:
         raise ValueError("refine: the MCL run kept no wall points (run_mcl_on_dataset(keep_wall_points=True))")
     res, n = out["result"], out["n"]
+    if reg_cfg is None:  # the registration's map term from the dataset's survey accuracy (a uniform disk)
+        reg_cfg = map_registration.RegistrationConfig(map_corner_sigma=0.5 * map_accuracy(ds))
     t0 = time.perf_counter()
     reg = map_registration.register_scans(vs.wall_points, res.estimates, ds.map.segments, reg_cfg,
                                           progress=progress)
     t_reg = time.perf_counter() - t0
     stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
     inc = mcl.odometry_increments(stream.at_times(ds.scan_timestamps[:n])[:, [0, 1, 5]])
+    kappa = deskew_fraction(ds)
+    # the geometry of each scan's walls at its registration: the residuals' cluster-robust term
+    # joins the registration's covariance (errors shared by a wall's points, which the
+    # registration's independent-point covariance misses), the map term the predicted error
+    t0 = time.perf_counter()
+    ecfg = reference_error.ErrorModelConfig(map_accuracy=map_accuracy(ds))
+    geo = reference_error.geometry_terms(vs.wall_points, reg.poses, ds.map.segments, ecfg, tilts=reg.tilts)
+    t_geo = time.perf_counter() - t0
     t0 = time.perf_counter()
     if reg.ok.any():
-        sm = pose_smoother.smooth(reg.poses, reg.covariances, inc, pose_smoother.odometry_covariances(inc, noise),
-                                  ok=reg.ok, noise=noise, full=True)
+        sm = pose_smoother.smooth(reg.poses, reg.covariances + geo["residual"], inc,
+                                  pose_smoother.odometry_covariances(inc, noise),
+                                  ok=reg.ok, noise=noise, full=True, deskew=kappa)
     else:  # nothing registered: smooth the MCL estimates instead
         sm = pose_smoother.smooth(res.estimates, res.covariances, inc, pose_smoother.odometry_covariances(inc, noise),
-                                  noise=noise, full=True)
-    return {"registrations": reg, "smoothed": sm,
-            "timings": {"registration_s": t_reg, "smoother_s": time.perf_counter() - t0},
+                                  noise=noise, full=True, deskew=kappa)
+    t_sm = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    error = refined_error(ds, out, reg, sm, geo, ecfg)
+    return {"registrations": reg, "smoothed": sm, "error": error,
+            "timings": {"registration_s": t_reg, "smoother_s": t_sm,
+                        "error_model_s": t_geo + time.perf_counter() - t0},
             "config": {"registration": reg.config, "odometry_noise": (noise or pose_smoother.OdometryNoise()).to_json(),
-                       "wall_sample": list(WALL_SAMPLE)}}
+                       "wall_sample": list(WALL_SAMPLE), "deskew_bias_fraction": kappa}}
+
+
+DESKEW_KEY = "deskew_bias_fraction"  # manifest extra: the scans' mean line time over the scan period
+
+
+def deskew_fraction(ds) -> float:
+    """How much of one increment's gyro bias de-skewing puts into a scan's yaw (the smoother's
+    `deskew`): the manifest's deskew_bias_fraction if given; else, for sweeps referenced to the
+    scan's start (the simulator: lines_per_scanner lines spread evenly over the period), their
+    mean line time over the period; else 0 (no such error known)."""
+    ex = ds.manifest.extra
+    if DESKEW_KEY in ex:
+        try:
+            v = float(ex[DESKEW_KEY])
+        except (TypeError, ValueError):
+            v = float("nan")
+        if not (np.isfinite(v) and 0 <= v <= 1):
+            raise ValueError(f"dataset {ds.manifest.name!r}: manifest extra.{DESKEW_KEY} = {ex[DESKEW_KEY]!r}: "
+                             "expected a fraction in [0, 1]")
+        return v
+    scanner = ex.get("scanner")
+    if str(ex.get("scan_reference", "")).startswith("start of the scan") and isinstance(scanner, dict):
+        lps = int(scanner.get("n_lines", 0)) // 2
+        if lps >= 1:
+            return (lps - 1) / (2.0 * lps)
+    return 0.0
+
+
+def refined_error(ds, out: dict, reg, sm, g: dict, cfg) -> dict:
+    """The refined path's predicted error: the smoother's covariance (registrations with the
+    residuals' cluster-robust term, odometry) plus the map term of the scan's 3D wall points
+    (tilts marginalised), which does not average over neighbouring scans: they see the same
+    walls, so the smoother cannot shrink it. And the MCL path's covariance inflated where the
+    registration (an independent estimate from many more points) disagrees with MCL beyond
+    both covariances. Updates out["error"]."""
+    from ..algorithms import reference_error as re_
+
+    mcl_err = out.get("error") or mcl_error(ds, out)
+    C_mcl, factor = re_.inflate_by_check(mcl_err["covariances"], out["result"].estimates, reg.poses,
+                                         reg.covariances, ok=reg.ok, quantile=cfg.check_quantile)
+    out["error"] = {**mcl_err, "covariances": C_mcl, "check_factor": factor}
+    return {"covariances": sm.covariances + g["map"], "map_covariances": g["map"],
+            "residual_covariances": g["residual"], "degenerate": g["degenerate"], "config": cfg.to_json()}
+
+
+def error_arrays(err: dict, prefix: str = "") -> dict:
+    """What an MCL artifact stores of a predicted error: covariances and sigmas (x, y m; yaw rad;
+    2D position m) per scan, the map term, the degenerate-geometry flags."""
+    from ..algorithms.reference_error import sigmas
+
+    arrays = {f"{prefix}predicted_covariances": err["covariances"], f"{prefix}predicted_sigma": sigmas(err["covariances"]),
+              f"{prefix}predicted_map_covariances": err["map_covariances"],
+              f"{prefix}predicted_degenerate": err["degenerate"]}
+    if "check_factor" in err:
+        arrays[f"{prefix}predicted_check_factor"] = err["check_factor"]
+    return arrays
+
+
+def error_summary(ds, err: dict, estimates, valid_mask) -> dict:
+    """The CLI's figures of a predicted error over the valid scans: RMS predicted sigma, and
+    where the dataset has truth the coverage of the 2D position regions (chi2, 2 dof)."""
+    from ..algorithms import reference_error as re_
+
+    valid = np.asarray(valid_mask, bool)
+    s_m, s_yaw = re_.rms_sigma(err["covariances"], valid)
+    out = {"predicted_sigma_m": s_m, "predicted_sigma_yaw_deg": s_yaw}
+    if ds.truth is not None:
+        n = len(estimates)
+        e = re_.errors(estimates, ds.truth.poses[:n][:, [0, 1, 5]])
+        cov = re_.coverage(e, err["covariances"], valid)
+        if "position" in cov:
+            out["coverage_1sigma"] = cov["position"]["1sigma"]
+            out["coverage_2sigma"] = cov["position"]["2sigma"]
+            out["coverage"] = cov
+    return out
 
 
 def refined_arrays(ds, refined: dict) -> dict:
@@ -121,7 +253,7 @@ def refined_arrays(ds, refined: dict) -> dict:
             "refined_covariances": sm.covariances, "refined_gyro_bias": sm.bias,
             "registered_estimates": reg.poses, "registered_covariances": reg.covariances, "registered_ok": reg.ok,
             "registered_inliers": reg.n_inliers, "registered_residual_rms": reg.residual_rms,
-            "registered_tilts": reg.tilts}
+            "registered_tilts": reg.tilts, **error_arrays(refined["error"], "refined_")}
 
 
 def truth_scores(ds, estimates: np.ndarray, valid_mask: np.ndarray) -> dict:
@@ -180,6 +312,8 @@ def artifact_arrays(out: dict) -> dict:
         **{f"signal_{k}": v for k, v in sig.items()},
         **{f"bad_{k}": v for k, v in out["bad"].items()},
     }
+    if "error" in out:
+        arrays.update(error_arrays(out["error"]))
     if res.particles is not None:
         arrays.update(particles=res.particles, weights=res.weights, particle_offsets=res.particle_offsets)
     return arrays

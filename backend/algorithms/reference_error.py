@@ -1,0 +1,296 @@
+"""The reference's predicted error per scan: a covariance of (x, y, yaw) for the MCL path and
+for the refined path, derived from what each estimate rests on (not fitted to a dataset).
+
+Terms, all 3 x 3 covariances, added (independent sources):
+
+- filter: the particle cloud's weighted covariance (it spans every mode the filter still
+  holds, so a split cloud is wide) plus the Monte Carlo error of its weighted mean,
+  cov / ESS;
+- map: the survey error of the map propagated through the geometry of the walls the scan
+  sees. Every map corner is displaced independently, per axis with standard deviation
+  `map_accuracy / 2` (the setting is the bound of the corner error, a uniform disk: the
+  paper's ALK survey, <= 4 cm); a point at fraction s along a wall moves with (1 - s) of the
+  start corner and s of the end corner, along the wall's normal. The least-squares pose of
+  the scan's points against the map moves by H^+ B with H the Fisher information of the
+  point-to-line residuals, so the map term is H^+ (sigma_c^2 sum_c B_c' B_c) H^+. Directions
+  the walls do not fix (a corridor: along it) have no information; there the map cannot move
+  the estimate either (pseudo-inverse), and the filter's or the smoother's term is all there
+  is. The term does not average out over more points or over neighbouring scans: they see
+  the same walls;
+- refinement: the pose-graph smoother's marginal covariance (point noise and odometry);
+  the smoother treats neighbouring registrations as independent, which the map's error is
+  not, so the map term at the refined pose is added on top of it;
+- check: an independent estimate of the same pose (the map registration for the MCL path,
+  a map-ICP run) whose difference d is larger than both covariances allow at the
+  `check_quantile` (chi-square, 3 degrees of freedom) inflates the covariance by the excess
+  factor d' (C + C_check)^-1 d / quantile.
+
+Coverage is counted with regions of the same probability as +-1 sigma (68.27 %) and +-2
+sigma (95.45 %) of one Gaussian component: per component |e| <= k sigma, and for the 2D
+position the Mahalanobis region e' C^-1 e <= chi2_2 quantile (2.296 and 6.180), not the
+k-sigma ellipse (which holds only 39 % and 86 % in 2D).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .geometry import wrap_angle
+from .map_registration import _associate, _candidates, _jacobian, _world, corner_ids
+
+DEFAULT_MAP_ACCURACY = 0.04  # m, bound of the map's corner error (the paper's ALK survey)
+P_1SIGMA = 0.682689492137  # probability of |z| <= 1 for one Gaussian component
+P_2SIGMA = 0.954499736104
+CHI2_2D = {1: -2.0 * np.log(1.0 - P_1SIGMA), 2: -2.0 * np.log(1.0 - P_2SIGMA)}  # chi2 with 2 dof: closed form
+
+
+@dataclass
+class ErrorModelConfig:
+    map_accuracy: float = DEFAULT_MAP_ACCURACY  # m, bound of the corner error (per-axis sigma: half of it)
+    max_distance: float = 0.5  # m: points farther from every wall are not landmarks (MCL's landmark tolerance)
+    end_margin: float = 0.1  # m: points beyond a wall's end by more are corners, not used
+    kernel_scale: float = 0.3  # m, Cauchy weight of a point's residual (the MCL sensor sigma)
+    min_points: int = 5  # fewer landmark points: no geometry, no map term
+    # Information below this (1/m^2, points times weight; yaw measured as metres at yaw_length)
+    # is a direction the walls do not fix: the map term has no part along it.
+    min_information: float = 5.0
+    yaw_length: float = 10.0  # m: a yaw error as the displacement of a point this far away
+    tilt_prior: float = np.deg2rad(1.0)  # rad, the levelling error's prior (3D points only, as the registration)
+    point_sigma: float = 0.02  # m, the points' noise that prior is weighed against
+    check_quantile: float = 7.815  # chi2, 3 dof, 95 %: a check differing more inflates the covariance
+
+    @property
+    def corner_sigma(self) -> float:
+        return 0.5 * self.map_accuracy
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Geometry:
+    """What the walls a scan sees fix: information (per unit point variance) and the map term."""
+
+    information: np.ndarray  # (3, 3) J' W J of x, y, yaw (tilts marginalised out)
+    map_covariance: np.ndarray  # (3, 3) the map's survey error propagated to the pose
+    residual_covariance: np.ndarray  # (3, 3) cluster-robust sandwich of the residuals, walls as clusters
+    n_points: int  # landmark points used
+    degenerate: bool  # some direction of (x, y, yaw) not fixed by the walls
+    weak_direction: np.ndarray  # (2,) unit xy direction of least position information
+
+
+def _none_geometry() -> Geometry:
+    return Geometry(np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), 0, True, np.array([1.0, 0.0]))
+
+
+def _pinv_observed(H: np.ndarray, cfg: ErrorModelConfig) -> tuple[np.ndarray, bool]:
+    """Pseudo-inverse of the 3 x 3 information keeping only the directions it fixes."""
+    D = np.diag([1.0, 1.0, 1.0 / cfg.yaw_length])  # yaw in metres at yaw_length
+    Hs = D @ H @ D
+    lam, V = np.linalg.eigh(0.5 * (Hs + Hs.T))
+    keep = lam >= cfg.min_information
+    inv = (V[:, keep] / lam[keep]) @ V[:, keep].T
+    return D @ inv @ D, bool(not keep.all())
+
+
+def scan_geometry(points, pose, segments, cfg: ErrorModelConfig | None = None, corners=None,
+                  tilt=None) -> Geometry:
+    """The geometry terms of one scan's points (robot frame, levelled: (K, 2), or (K, 3) with
+    heights) at pose (x, y, yaw) against (S, 4) wall segments.
+
+    tilt: the (2,) levelling error estimated for the scan (3D points); with heights the two
+    tilts are unknowns beside the pose and marginalised out, as in map_registration."""
+    cfg = cfg or ErrorModelConfig()
+    p = np.asarray(points, np.float64)
+    p = p.reshape(-1, p.shape[-1] if p.ndim == 2 and p.shape[-1] in (2, 3) else 2)
+    segs = np.asarray(segments, np.float64).reshape(-1, 4)
+    if len(p) < cfg.min_points or len(segs) == 0:
+        return _none_geometry()
+    x = np.asarray(pose, np.float64).reshape(3)
+    with_tilt = p.shape[1] == 3
+    if with_tilt:
+        x = np.concatenate([x, np.zeros(2) if tilt is None else np.asarray(tilt, np.float64).reshape(2)])
+    corners = corner_ids(segs) if corners is None else corners
+    reach = float(np.hypot(p[:, 0], p[:, 1]).max()) + cfg.max_distance
+    a, ab = segs[:, :2], segs[:, 2:] - segs[:, :2]
+    t = np.clip(np.einsum("ij,ij->i", x[None, :2] - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300), 0, 1)
+    keep = np.flatnonzero(np.hypot(*(a + t[:, None] * ab - x[None, :2]).T) <= reach)
+    if len(keep) == 0:
+        return _none_geometry()
+    segs_k = segs[keep]
+    q = _world(p, x)
+    cand = _candidates(q, segs_k, cfg.max_distance)
+    d, j, nrm, r, frac, inside = _associate(q, segs_k, cfg.end_margin, cand)
+    use = (d <= cfg.max_distance) & inside
+    if use.sum() < cfg.min_points:
+        return _none_geometry()
+    w = use / (1.0 + (r / cfg.kernel_scale) ** 2)
+    J = _jacobian(p, x, q, nrm)
+    k = J.shape[1]
+    H = (J * w[:, None]).T @ J
+    if with_tilt:
+        H[3:, 3:] += np.eye(2) * (cfg.point_sigma / cfg.tilt_prior) ** 2
+    # map: per corner the sensitivity of the weighted normal equations to its displacement
+    cid = corners[keep][j]
+    wJ = (J * w[:, None])[use]
+    ids = np.concatenate([cid[use, 0], cid[use, 1]])
+    contrib = np.concatenate([((1.0 - frac)[use][:, None, None] * nrm[use][:, :, None]) * wJ[:, None, :],
+                              (frac[use][:, None, None] * nrm[use][:, :, None]) * wJ[:, None, :]])
+    uniq, inv = np.unique(ids, return_inverse=True)
+    acc = np.zeros((len(uniq), 2, k))
+    np.add.at(acc, inv.reshape(-1), contrib)
+    meat = cfg.corner_sigma ** 2 * np.einsum("cai,caj->ij", acc, acc)
+    # residuals: errors shared by the points of one wall (levelling varying over the scan,
+    # de-skewing, misclassified points) do not average over its points; the cluster-robust
+    # meat sum_walls g g' (g = sum over the wall's points of w J r) holds them, and at a pose
+    # off the scan's least-squares optimum also that offset (the gradient)
+    seg = j[use]
+    walls, winv = np.unique(seg, return_inverse=True)
+    gsum = np.zeros((len(walls), k))
+    np.add.at(gsum, winv.reshape(-1), wJ * r[use][:, None])
+    n_cl = len(walls)
+    meat_r = np.einsum("ci,cj->ij", gsum, gsum) * (n_cl / (n_cl - 1.0) if n_cl > 1 else 1.0)
+    if with_tilt:  # marginalise the tilts: the pose block of the full inverse
+        H3 = H[:3, :3] - H[:3, 3:] @ np.linalg.solve(H[3:, 3:], H[3:, :3])
+        Hinv3, degenerate = _pinv_observed(H3, cfg)
+        # the pose part of H^-1 B: [Hinv3, -Hinv3 H_pt H_tt^-1] applied to the meat
+        G = np.hstack([Hinv3, -Hinv3 @ H[:3, 3:] @ np.linalg.inv(H[3:, 3:])])
+    else:
+        H3 = H
+        Hinv3, degenerate = _pinv_observed(H3, cfg)
+        G = Hinv3
+    cov = G @ meat @ G.T
+    cov_r = G @ meat_r @ G.T
+    _, V = np.linalg.eigh(H3[:2, :2])
+    return Geometry(H3, 0.5 * (cov + cov.T), 0.5 * (cov_r + cov_r.T), int(use.sum()), degenerate, V[:, 0].copy())
+
+
+def geometry_terms(point_sets, poses, segments, cfg: ErrorModelConfig | None = None, tilts=None) -> dict:
+    """scan_geometry of every scan's points at its pose: (n, 3, 3) `map` and `residual` terms,
+    (n,) `degenerate` flags and `n_points`."""
+    cfg = cfg or ErrorModelConfig()
+    P = np.asarray(poses, np.float64).reshape(-1, 3)
+    if len(P) != len(point_sets):
+        raise ValueError(f"reference error: {len(P)} poses for {len(point_sets)} scans")
+    segs = np.asarray(segments, np.float64).reshape(-1, 4)
+    corners = corner_ids(segs) if len(segs) else None
+    n = len(P)
+    out = {"map": np.zeros((n, 3, 3)), "residual": np.zeros((n, 3, 3)), "degenerate": np.zeros(n, bool),
+           "n_points": np.zeros(n, np.int64)}
+    for i in range(n):
+        g = scan_geometry(point_sets[i], P[i], segs, cfg, corners, None if tilts is None else tilts[i])
+        out["map"][i], out["residual"][i] = g.map_covariance, g.residual_covariance
+        out["degenerate"][i], out["n_points"][i] = g.degenerate, g.n_points
+    return out
+
+
+def filter_covariances(particle_covariances, ess) -> np.ndarray:
+    """The particle cloud's covariance plus the Monte Carlo error of its weighted mean."""
+    C = np.asarray(particle_covariances, np.float64).reshape(-1, 3, 3)
+    e = np.maximum(np.asarray(ess, np.float64).reshape(-1), 1.0)
+    return C * (1.0 + 1.0 / e)[:, None, None]
+
+
+def inflate_by_check(cov, estimates, check, check_cov, ok=None, quantile: float = 7.815) -> tuple[np.ndarray,
+                                                                                                   np.ndarray]:
+    """Covariances inflated where an independent estimate disagrees more than both allow.
+
+    Returns (inflated (n, 3, 3), factor (n,) >= 1). Scans without a check (ok False, or a
+    non-finite check covariance) keep theirs."""
+    C = np.asarray(cov, np.float64).reshape(-1, 3, 3)
+    n = len(C)
+    Cc = np.asarray(check_cov, np.float64).reshape(-1, 3, 3)
+    d = np.asarray(check, np.float64).reshape(-1, 3) - np.asarray(estimates, np.float64).reshape(-1, 3)
+    if not (len(Cc) == len(d) == n):
+        raise ValueError(f"reference error check: {n} covariances, {len(d)} checks, {len(Cc)} check covariances")
+    d[:, 2] = wrap_angle(d[:, 2])
+    use = np.all(np.isfinite(Cc.reshape(n, -1)), axis=1) & np.all(np.isfinite(d), axis=1)
+    if ok is not None:
+        use &= np.asarray(ok, bool)
+    factor = np.ones(n)
+    for i in np.flatnonzero(use):
+        S = C[i] + Cc[i]
+        try:
+            m = float(d[i] @ np.linalg.solve(S + 1e-18 * np.eye(3), d[i]))
+        except np.linalg.LinAlgError:
+            continue
+        factor[i] = max(1.0, m / quantile)
+    return C * factor[:, None, None], factor
+
+
+def sigmas(cov) -> np.ndarray:
+    """(n, 4): sigma x, y (m), yaw (rad), and the 2D position sigma sqrt(var x + var y) (m)."""
+    C = np.asarray(cov, np.float64).reshape(-1, 3, 3)
+    v = np.maximum(np.einsum("nii->ni", C), 0.0)
+    return np.column_stack([np.sqrt(v), np.sqrt(v[:, 0] + v[:, 1])])
+
+
+def rms_sigma(cov, mask=None) -> tuple[float, float]:
+    """(position sigma m, yaw sigma deg): RMS over the masked scans, comparable with the
+    position / yaw RMS of the errors."""
+    s = sigmas(cov)
+    m = np.ones(len(s), bool) if mask is None else np.asarray(mask, bool)
+    if not m.any():
+        return float("nan"), float("nan")
+    return float(np.sqrt(np.mean(s[m, 3] ** 2))), float(np.rad2deg(np.sqrt(np.mean(s[m, 2] ** 2))))
+
+
+def errors(estimates, truth) -> np.ndarray:
+    """(n, 3) estimate - truth, yaw wrapped."""
+    e = np.asarray(estimates, np.float64).reshape(-1, 3) - np.asarray(truth, np.float64).reshape(-1, 3)
+    e[:, 2] = wrap_angle(e[:, 2])
+    return e
+
+
+def coverage(err, cov, mask=None) -> dict:
+    """Shares of the scans whose true error lies inside the predicted 1 sigma / 2 sigma regions.
+
+    Keys: x, y, yaw (|e| <= k sigma per component) and position (2D Mahalanobis region with
+    the probability of +-k sigma: chi2_2 <= 2.296 / 6.180), each {"1sigma", "2sigma"}, and n."""
+    e = np.asarray(err, np.float64).reshape(-1, 3)
+    C = np.asarray(cov, np.float64).reshape(-1, 3, 3)
+    m = np.ones(len(e), bool) if mask is None else np.asarray(mask, bool).copy()
+    m &= np.all(np.isfinite(C.reshape(len(C), -1)), axis=1) & np.all(np.isfinite(e), axis=1)
+    out: dict = {"n": int(m.sum())}
+    if not m.any():
+        return out
+    s = sigmas(C[m])
+    for k, name in enumerate(("x", "y", "yaw")):
+        z = np.abs(e[m, k]) / np.maximum(s[:, k], 1e-300)
+        out[name] = {"1sigma": float(np.mean(z <= 1.0)), "2sigma": float(np.mean(z <= 2.0))}
+    mah = _mahalanobis2(e[m, :2], C[m, :2, :2])
+    out["position"] = {"1sigma": float(np.mean(mah <= CHI2_2D[1])), "2sigma": float(np.mean(mah <= CHI2_2D[2]))}
+    return out
+
+
+def _mahalanobis2(e2, C2) -> np.ndarray:
+    """e' C^-1 e per scan for (n, 2) errors and (n, 2, 2) covariances (a singular one: inf off its span)."""
+    out = np.empty(len(e2))
+    for i in range(len(e2)):
+        lam, V = np.linalg.eigh(C2[i])
+        z = V.T @ e2[i]
+        tiny = lam <= 1e-24
+        if np.any(tiny & (np.abs(z) > 1e-12)):
+            out[i] = np.inf
+        else:
+            out[i] = float(np.sum(z[~tiny] ** 2 / lam[~tiny]))
+    return out
+
+
+def calibration_bins(predicted_sigma, abs_error, n_bins: int = 6) -> list[dict]:
+    """Predicted vs actual, binned by the predicted sigma (equal counts): per bin the RMS of
+    the predicted sigma and the RMS of the error (they agree for a calibrated model)."""
+    s = np.asarray(predicted_sigma, np.float64).reshape(-1)
+    a = np.asarray(abs_error, np.float64).reshape(-1)
+    ok = np.isfinite(s) & np.isfinite(a)
+    s, a = s[ok], a[ok]
+    if len(s) == 0:
+        return []
+    order = np.argsort(s)
+    rows = []
+    for chunk in np.array_split(order, min(n_bins, len(s))):
+        rows.append({"n": len(chunk), "predicted_rms": float(np.sqrt(np.mean(s[chunk] ** 2))),
+                     "actual_rms": float(np.sqrt(np.mean(a[chunk] ** 2)))})
+    return rows

@@ -1,0 +1,80 @@
+"""The reference's predicted error through the CLI: `run mcl --json` figures, the stored arrays,
+and `compare --json`'s resolvable verdicts (docs/reference-error.md)."""
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from tests.integration.test_mcl_cli import N_SCANS, _synthetic_dataset
+
+
+@pytest.fixture
+def store_with_dataset(store_dir):
+    from backend.store import Store
+
+    st = Store(store_dir / "datasets")
+    st.write_dataset(_synthetic_dataset())
+    return st
+
+
+def _slam_artifact(st, run_id: str, noise: float, seed: int = 0):
+    """A stand-in SLAM run in the map frame: the truth with Gaussian position noise."""
+    ds = st.read_dataset("synth3d", parts=["truth"])
+    p = ds.truth.poses.copy()
+    p[:, :2] += np.random.default_rng(seed).normal(0, noise, (len(p), 2))
+    st.write_artifact("synth3d", "slam", run_id, {"poses": p, "timestamps": ds.truth.timestamps,
+                                                   "indices": np.arange(len(p))},
+                      {"strategy": run_id, "frame": "map"})
+
+
+def test_run_mcl_json_has_the_predicted_error_and_its_coverage(store_with_dataset):
+    from backend.cli import app
+
+    res = CliRunner().invoke(app, ["run", "mcl", "synth3d", "--json", "--quiet", "--refine", "--run-id", "e1"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    for key in ("predicted_sigma_m", "predicted_sigma_yaw_deg", "coverage_1sigma", "coverage_2sigma"):
+        assert key in out and key in out["refined"], key
+    for o in (out, out["refined"]):
+        assert 0 < o["predicted_sigma_m"] < 1 and 0 < o["predicted_sigma_yaw_deg"] < 5
+        assert 0 <= o["coverage_1sigma"] <= o["coverage_2sigma"] <= 1
+        assert o["coverage"]["n"] == N_SCANS - out["n_suggested_invalid"]
+    assert out["map_accuracy_m"] == 0.04  # the default: the manifest does not say
+    arrays, _ = store_with_dataset.read_artifact("synth3d", "mcl", "e1")
+    assert arrays["predicted_covariances"].shape == (N_SCANS, 3, 3)
+    assert arrays["predicted_sigma"].shape == (N_SCANS, 4)
+    assert arrays["refined_predicted_sigma"].shape == (N_SCANS, 4)
+    # the filter's covariance is part of the MCL path's, never more than it
+    assert np.all(arrays["predicted_sigma"][:, 0] ** 2 >= arrays["covariances"][:, 0, 0] - 1e-15)
+    # the RMS over the valid scans is what the summary says
+    valid = ~arrays["suggested_invalid"].astype(bool)
+    assert out["predicted_sigma_m"] == pytest.approx(np.sqrt(np.mean(arrays["predicted_sigma"][valid, 3] ** 2)))
+
+
+def test_compare_json_says_which_slam_runs_the_reference_resolves(store_with_dataset):
+    from backend.cli import app
+
+    res = CliRunner().invoke(app, ["run", "mcl", "synth3d", "--quiet", "--refine", "--run-id", "e1"])
+    assert res.exit_code == 0, res.output
+    arrays, _ = store_with_dataset.read_artifact("synth3d", "mcl", "e1")
+    valid = ~arrays["suggested_invalid"].astype(bool)
+    s_ref = float(np.sqrt(np.mean(arrays["refined_predicted_sigma"][valid, 3] ** 2)))
+    _slam_artifact(store_with_dataset, "coarse", 30 * s_ref)  # RMS about 30 x the reference's
+    _slam_artifact(store_with_dataset, "fine", 0.5 * s_ref, seed=1)
+    res = CliRunner().invoke(app, ["compare", "synth3d", "--json", "--reference", "refined"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    assert out["reference"]["predicted_sigma_m"] == pytest.approx(s_ref)
+    methods = {k.split(" ")[0]: v for k, v in out["methods"].items()}
+    assert methods["coarse"]["resolvable"] is True and methods["fine"]["resolvable"] is False
+    for m in methods.values():
+        assert m["resolvable"] in (True, False, None) and "ratio_pos" in m
+    # the factor is the setting: at 100x the coarse run is not resolvable either
+    res = CliRunner().invoke(app, ["compare", "synth3d", "--json", "--reference", "refined", "--factor", "100"])
+    out = json.loads(res.stdout)
+    assert {k.split(" ")[0]: v for k, v in out["methods"].items()}["coarse"]["resolvable"] is False
+    # the text output says it too
+    res = CliRunner().invoke(app, ["compare", "synth3d", "--reference", "refined"])
+    assert "NOT resolvable" in res.stdout and "predicted error" in res.stdout
