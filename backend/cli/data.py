@@ -11,6 +11,9 @@ import typer
 from ._common import err_console, print_json, user_errors
 
 TRAJECTORIES = ("truth", "odometry", "odometry_gyro")
+# What the robot itself had, best first: a scan export by default carries these as the
+# initial poses (3DTK's slam6D starts from them), never the truth, which is the answer.
+ROBOT_TRAJECTORIES = ("odometry_gyro", "odometry")
 
 
 @contextmanager
@@ -65,7 +68,7 @@ def _parse_scan_ranges(text: str, n: int) -> np.ndarray:
     return np.flatnonzero(mask_from_ranges(ranges, n))
 
 
-def _pick_trajectory(ds, which: str | None, required: bool = True):
+def _pick_trajectory(ds, which: str | None, required: bool = True, default=TRAJECTORIES):
     if which is not None:
         if which not in TRAJECTORIES:
             raise ValueError(f"--trajectory must be one of {', '.join(TRAJECTORIES)}, not {which!r}")
@@ -74,11 +77,12 @@ def _pick_trajectory(ds, which: str | None, required: bool = True):
             raise ValueError(f"dataset {ds.manifest.name!r} has no {which} trajectory "
                              f"(it has: {', '.join(ds.present_parts()) or 'nothing'})")
         return which, t
-    for name in TRAJECTORIES:
+    for name in default:
         if getattr(ds, name) is not None:
             return name, getattr(ds, name)
     if required:
-        raise ValueError(f"dataset {ds.manifest.name!r} has no trajectory (truth, odometry or odometry_gyro)")
+        extra = " (--trajectory truth uses the truth)" if ds.truth is not None else ""
+        raise ValueError(f"dataset {ds.manifest.name!r} has no trajectory ({', '.join(default)}){extra}")
     return None, None
 
 
@@ -202,7 +206,9 @@ def register(app: typer.Typer) -> None:
                                           help="trajectory: tum|kitti|csv|frames|pose; map: geojson|segments|csv; "
                                                "scans: uos|xyz|ply|pcd|las (default: from OUT's extension)"),
         trajectory: str | None = typer.Option(None, "--trajectory",
-                                                 help="truth | odometry | odometry_gyro (default: the first present)"),
+                                                 help="truth | odometry | odometry_gyro (default: trajectory: the "
+                                                      "first present; scans: what the robot had, odometry_gyro, "
+                                                      "else odometry; the truth only when named)"),
         at_scans: bool = typer.Option(False, "--at-scans", help="trajectory: resample at the scan times"),
         scans: str | None = typer.Option(None, "--scans", help="scans: 1-based inclusive, e.g. 1-10,20"),
         merge: bool = typer.Option(False, "--merge", help="scans: one file, all scans moved by --trajectory"),
@@ -229,7 +235,22 @@ def register(app: typer.Typer) -> None:
         if json_out:
             print_json({"dataset": name, "what": what, **result})
         else:
-            err_console.print(f"exported {what} of [bold]{name}[/] -> {result['path']}", highlight=False)
+            err_console.print(f"exported {what} of [bold]{name}[/] -> {result['path']}{_which_line(what, result)}",
+                              highlight=False, soft_wrap=True)
+
+
+def _which_line(what: str, result: dict) -> str:
+    """Which trajectory the files carry, said on the export's one line."""
+    if what == "map":
+        return ""
+    which = result.get("trajectory")
+    if what == "trajectory":
+        return f" (trajectory: {which})"
+    poses = "poses" if result.get("merge") else ".pose files"
+    if which is None:
+        return "" if result["format"] != "uos" else f" ({poses}: zero, the dataset has no odometry)"
+    note = ", the answer, not what the robot had" if which == "truth" else ""
+    return f" ({poses}: {which}{note})"
 
 
 def _command_line() -> str:
@@ -289,7 +310,13 @@ def _export_scans(store, name, out: Path, fmt, which, scans_arg, merge, overwrit
         fmt = "uos"
     if fmt not in _SCAN_EXT:
         raise ValueError(f"--format for scans must be one of {', '.join(_SCAN_EXT)}, not {fmt!r}")
-    which, traj = _pick_trajectory(ds, which, required=merge)
+    if not merge and fmt != "uos":  # xyz/ply/pcd/las per scan carry no pose
+        if which is not None:
+            raise ValueError(f"--trajectory {which}: {fmt} files per scan carry no pose; use --format uos, "
+                             "or --merge to move the scans by it")
+        traj = None
+    else:
+        which, traj = _pick_trajectory(ds, which, required=merge, default=ROBOT_TRAJECTORIES)
     poses = _poses_at_scans(ds, traj).poses if traj is not None else None
     if merge:
         if fmt == "uos":
@@ -303,7 +330,7 @@ def _export_scans(store, name, out: Path, fmt, which, scans_arg, merge, overwrit
         allpts = np.concatenate(pts) if pts else np.zeros((0, 3))
         path = write_pointcloud(out, allpts, fmt=fmt, intensity=inten)
         return {"path": str(path), "n_scans": len(sel), "n_points": len(allpts), "format": fmt,
-                "trajectory": which}
+                "trajectory": which, "merge": True}
     total = 0
     with atomic_output_dir(out, overwrite=overwrite) as tmp:
         for k, i in enumerate(sel):
