@@ -77,6 +77,49 @@ const STATUS_TEXT: Record<number, string> = {
   504: "the server did not answer in time",
 };
 
+/** The request never got an answer (server down, connection reset, offline): status 0. */
+export class NetworkError extends ApiError {
+  constructor(url: string, cause: unknown) {
+    super(0, `network failure: no answer from the server for ${url} (${cause instanceof Error ? cause.message : String(cause)})`, {});
+  }
+}
+
+/** 404 (or 405, an endpoint this server does not have): the thing is not there. */
+export const isMissing = (e: unknown): boolean => e instanceof ApiError && (e.status === 404 || e.status === 405);
+
+/** 403: there, but not for this user (e.g. a hidden dataset part). */
+export const isForbidden = (e: unknown): boolean => e instanceof ApiError && e.status === 403;
+
+/** A fetch that ended in one of three ways the UI must keep apart: got it, the server
+ * says it is not there, or the request failed (5xx, network, anything else) and may be retried. */
+export type Loaded<T> =
+  | { state: "ok"; value: T }
+  | { state: "missing"; why: "not found" | "forbidden" }
+  | { state: "failed"; error: Error };
+
+/** The outcome of `load()` as a Loaded (403 counts as missing only when `forbiddenIsMissing`). */
+export async function settle<T>(load: () => Promise<T>, forbiddenIsMissing = true): Promise<Loaded<T>> {
+  try {
+    return { state: "ok", value: await load() };
+  } catch (e) {
+    if (isMissing(e)) return { state: "missing", why: "not found" };
+    if (forbiddenIsMissing && isForbidden(e)) return { state: "missing", why: "forbidden" };
+    return { state: "failed", error: e instanceof Error ? e : new Error(String(e)) };
+  }
+}
+
+export const valueOf = <T>(l: Loaded<T>): T | null => (l.state === "ok" ? l.value : null);
+
+/** fetch(), with a refused connection turned into a NetworkError naming the URL. */
+async function send(url: string, init: RequestInit): Promise<Response> {
+  try {
+    return await fetch(url, init);
+  } catch (e) {
+    if (e instanceof DOMException && e.name === "AbortError") throw e;
+    throw new NetworkError(url, e);
+  }
+}
+
 export interface NumArray {
   data: Float32Array | Float64Array | Int32Array | Uint8Array;
   shape: number[];
@@ -106,7 +149,7 @@ export async function request<T>(method: string, url: string, body?: unknown): P
   const headers: Record<string, string> = { Accept: "application/json" };
   if (body !== undefined) headers["Content-Type"] = "application/json";
   if (method !== "GET" && csrf) headers["X-CSRF-Token"] = csrf;
-  const r = await fetch(url, {
+  const r = await send(url, {
     method,
     headers,
     body: body === undefined ? undefined : JSON.stringify(body),
@@ -143,17 +186,18 @@ export function parseArray(buf: ArrayBuffer, shapeHeader: string | null, dtype: 
 }
 
 export async function getArray(url: string): Promise<NumArray> {
-  const r = await fetch(url, { credentials: "same-origin" });
+  const r = await send(url, { credentials: "same-origin" });
   if (!r.ok) throw await errorOf(r);
   return parseArray(await r.arrayBuffer(), r.headers.get("X-Array-Shape"), r.headers.get("X-Array-Dtype"));
 }
 
-/** The array, or null when the server answers 404 (not there, or no such endpoint yet). */
+/** The array, or null when the server answers 404 (not there, or no such endpoint yet);
+ * any other failure (5xx, network) is thrown: it is not "no data". */
 export async function getArrayOrNull(url: string): Promise<NumArray | null> {
   try {
     return await getArray(url);
   } catch (e) {
-    if (e instanceof ApiError && (e.status === 404 || e.status === 405)) return null;
+    if (isMissing(e)) return null;
     throw e;
   }
 }
@@ -162,10 +206,13 @@ export async function getOrNull<T>(url: string): Promise<T | null> {
   try {
     return await get<T>(url);
   } catch (e) {
-    if (e instanceof ApiError && (e.status === 404 || e.status === 405)) return null;
+    if (isMissing(e)) return null;
     throw e;
   }
 }
+
+/** An array as a Loaded: missing on 404 / 403, failed on anything else. */
+export const loadArray = (url: string): Promise<Loaded<NumArray>> => settle(() => getArray(url));
 
 export async function me(): Promise<User | null> {
   try {

@@ -141,6 +141,40 @@ export class SegmentIndex {
       }
     return Math.sqrt(best);
   }
+
+  /** The segment nearest to (px, py) if it is within `within` metres (<= maxDist), else -1. */
+  nearest(px: number, py: number, within: number): number {
+    if (px < this.minX || py < this.minY) return -1;
+    const list = this.cells.get(this.row(py) * this.nx + this.col(px));
+    let best = within * within;
+    let found = -1;
+    if (list)
+      for (const s of list) {
+        const d = pointSegDist2(px, py, this.seg[s * 4]!, this.seg[s * 4 + 1]!, this.seg[s * 4 + 2]!, this.seg[s * 4 + 3]!);
+        if (d <= best) {
+          best = d;
+          found = s;
+        }
+      }
+    return found;
+  }
+
+  /** The segments (x1 y1 x2 y2 ...) that some point of `pts` (x y ...) lies within `within` of:
+   * the walls the current scan sees. */
+  seenBy(pts: ArrayLike<number>, within = 0.3): Float32Array {
+    const seen = new Set<number>();
+    for (let k = 0; k + 1 < pts.length; k += 2) {
+      const s = this.nearest(pts[k]!, pts[k + 1]!, within);
+      if (s >= 0) seen.add(s);
+    }
+    const out = new Float32Array(seen.size * 4);
+    let j = 0;
+    for (const s of seen) {
+      for (let c = 0; c < 4; c++) out[j * 4 + c] = this.seg[s * 4 + c]!;
+      j++;
+    }
+    return out;
+  }
 }
 
 /** Distance -> RGB: on the wall green, half a metre yellow, beyond `far` red. */

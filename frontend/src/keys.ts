@@ -11,7 +11,8 @@ export type Action =
   | { kind: "playPause" }
   | { kind: "undo" }
   | { kind: "redo" }
-  | { kind: "help" };
+  | { kind: "help" }
+  | { kind: "follow" };
 
 export interface KeyLike {
   key: string;
@@ -29,6 +30,7 @@ export const SHORTCUTS: { keys: string; what: string }[] = [
   { keys: "V / I", what: "label the range valid / invalid" },
   { keys: "Space", what: "play / pause" },
   { keys: "Ctrl+Z / Ctrl+Shift+Z", what: "undo / redo" },
+  { keys: "F", what: "follow the robot again (after panning the map)" },
   { keys: "?", what: "this list" },
 ];
 
@@ -64,6 +66,9 @@ export function actionFor(e: KeyLike): Action | null {
       return { kind: "playPause" };
     case "?":
       return { kind: "help" };
+    case "f":
+    case "F":
+      return { kind: "follow" };
     default:
       return null;
   }

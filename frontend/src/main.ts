@@ -3,6 +3,7 @@
 import "./style.css";
 import { type User, logout, me } from "./api";
 import { h } from "./dom";
+import { failureBox } from "./failures";
 import { loginPage } from "./pages/login";
 import { datasetsPage } from "./pages/datasets";
 import { workspacePage } from "./pages/workspace";
@@ -48,15 +49,20 @@ async function start(): Promise<void> {
   const ds = q.get("ds");
   const body = h("main");
   root.replaceChildren(header(user, ds), body);
-  if (page === "workspace" && ds) {
-    body.style.padding = "0";
-    await workspacePage(body, user, ds);
-  } else if (page === "results" && ds) await resultsPage(body, user, ds);
-  else if (page === "submissions" && ds) await submissionsPage(body, user, ds);
-  else if (page === "admin") await adminPage(body, user);
-  else await datasetsPage(body, user);
+  try {
+    if (page === "workspace" && ds) {
+      document.body.classList.add("fill"); // the workspace fits the window; its panels scroll
+      await workspacePage(body, user, ds);
+    } else if (page === "results" && ds) await resultsPage(body, user, ds);
+    else if (page === "submissions" && ds) await submissionsPage(body, user, ds);
+    else if (page === "admin") await adminPage(body, user);
+    else await datasetsPage(body, user);
+  } catch (e) {
+    // A failed load is an error with a retry, not an empty page.
+    body.replaceChildren(h("div", { style: "padding:14px" }, failureBox(`the ${page} page`, e, () => start())));
+  }
 }
 
 start().catch((e) => {
-  document.getElementById("app")!.replaceChildren(h("main", {}, h("p", { class: "error" }, `Error: ${e.message ?? e}`)));
+  document.getElementById("app")!.replaceChildren(h("main", {}, failureBox("refpath (your session)", e, () => start())));
 });

@@ -20,7 +20,24 @@ export interface ScanFrame {
   ellipse: [number, number][] | null;
   pose: [number, number, number] | null;
   selection: Float32Array | null; // path of the selected range on the reference path
+  seenWalls?: Float32Array | null; // map segments (x1 y1 x2 y2 ...) the current scan sees
 }
+
+export interface MapViewState {
+  target: [number, number, number];
+  zoom: number;
+}
+
+/** What moved the view: the user dragging it (pan) or zooming it (wheel, pinch, double click). */
+export type ViewChange = "pan" | "zoom";
+
+const segmentData = (segments: Float32Array) => ({
+  length: segments.length / 4,
+  attributes: {
+    getSourcePosition: { value: segments, size: 2, stride: 16, offset: 0 },
+    getTargetPosition: { value: segments, size: 2, stride: 16, offset: 8 },
+  },
+});
 
 export class MapView {
   readonly deck: Deck<OrthographicView>;
@@ -29,16 +46,27 @@ export class MapView {
   private waiters: (() => void)[] = [];
   frames = 0;
 
-  constructor(parent: HTMLDivElement, bounds: [number, number, number, number]) {
+  private viewState: MapViewState;
+  /** The user moved the view; answers the view state to show (follow mode keeps the centre). */
+  onUserView: (vs: MapViewState, change: ViewChange) => MapViewState = (vs) => vs;
+
+  constructor(private readonly parent: HTMLDivElement, bounds: [number, number, number, number]) {
     const [x0, y0, x1, y1] = bounds;
     const w = parent.clientWidth || 800;
     const h = parent.clientHeight || 600;
     const zoom = Math.log2(Math.min(w / Math.max(1, x1 - x0), h / Math.max(1, y1 - y0)) * 0.9);
+    this.viewState = { target: [(x0 + x1) / 2, (y0 + y1) / 2, 0], zoom };
     this.deck = new Deck({
       parent,
-      views: new OrthographicView({ id: "map", flipY: false, controller: true }),
-      initialViewState: { target: [(x0 + x1) / 2, (y0 + y1) / 2, 0], zoom, minZoom: -4, maxZoom: 8 },
-      controller: true,
+      // keyboard off: the arrow keys step through scans, they must not pan the map
+      views: new OrthographicView({ id: "map", flipY: false, controller: { keyboard: false } }),
+      viewState: { ...this.viewState, minZoom: -4, maxZoom: 9 },
+      onViewStateChange: ({ viewState, interactionState }) => {
+        const vs = viewState as unknown as MapViewState;
+        const change: ViewChange = interactionState?.isDragging || interactionState?.isPanning ? "pan" : "zoom";
+        this.setView(this.onUserView({ target: [vs.target[0], vs.target[1], 0], zoom: vs.zoom }, change));
+      },
+      controller: { keyboard: false },
       layers: [],
       useDevicePixels: true,
       onAfterRender: () => {
@@ -51,17 +79,26 @@ export class MapView {
     });
   }
 
+  /** The view's centre and zoom (log2 pixels per metre). */
+  view(): MapViewState {
+    return { target: [...this.viewState.target], zoom: this.viewState.zoom };
+  }
+
+  /** The map's size in CSS pixels. */
+  size(): { width: number; height: number } {
+    return { width: this.parent.clientWidth || 800, height: this.parent.clientHeight || 600 };
+  }
+
+  setView(vs: MapViewState): void {
+    this.viewState = { target: [vs.target[0], vs.target[1], 0], zoom: Math.min(9, Math.max(-4, vs.zoom)) };
+    this.deck.setProps({ viewState: { ...this.viewState, minZoom: -4, maxZoom: 9 } });
+  }
+
   setMap(segments: Float32Array): void {
     this.mapLayer = new LineLayer({
       id: "map",
-      data: {
-        length: segments.length / 4,
-        attributes: {
-          getSourcePosition: { value: segments, size: 2, stride: 16, offset: 0 },
-          getTargetPosition: { value: segments, size: 2, stride: 16, offset: 8 },
-        },
-      },
-      getColor: [70, 80, 100],
+      data: segmentData(segments),
+      getColor: [120, 130, 150],
       getWidth: 1.5,
       widthUnits: "pixels",
     });
@@ -87,6 +124,16 @@ export class MapView {
   /** Draw a frame with the given per-scan content; resolves once deck.gl has rendered it. */
   render(f: ScanFrame): Promise<void> {
     const dynamic: Layer[] = [];
+    if (f.seenWalls && f.seenWalls.length >= 4)
+      dynamic.push(
+        new LineLayer({
+          id: "seen-walls",
+          data: segmentData(f.seenWalls),
+          getColor: [20, 130, 70],
+          getWidth: 3,
+          widthUnits: "pixels",
+        }),
+      );
     if (f.selection && f.selection.length >= 4)
       dynamic.push(
         new PathLayer({
@@ -104,8 +151,8 @@ export class MapView {
         new ScatterplotLayer({
           id: "particles",
           data: { length: f.particles.length / 2, attributes: { getPosition: { value: f.particles, size: 2 } } },
-          getFillColor: [150, 80, 220, 110],
-          getRadius: 1.6,
+          getFillColor: [150, 80, 220, 120],
+          getRadius: 2.4,
           radiusUnits: "pixels",
         }),
       );
@@ -115,8 +162,8 @@ export class MapView {
           id: "ellipse",
           data: [f.ellipse],
           getPath: (d: [number, number][]) => d,
-          getColor: [150, 80, 220],
-          getWidth: 2,
+          getColor: [130, 60, 210],
+          getWidth: 2.5,
           widthUnits: "pixels",
         }),
       );
@@ -131,8 +178,12 @@ export class MapView {
               getFillColor: { value: f.colours, size: 3, normalized: true },
             },
           },
-          getRadius: 2.6,
+          getRadius: 3,
           radiusUnits: "pixels",
+          stroked: true,
+          getLineColor: [30, 35, 45, 160],
+          getLineWidth: 0.5,
+          lineWidthUnits: "pixels",
         }),
       );
     if (f.pose) {

@@ -122,3 +122,15 @@ describe("merge after a 409", () => {
     expect(mergeThreeWay(base, mine, theirs, n)).toEqual([r(1, 20, "invalid")]);
   });
 });
+
+describe("walls seen by a scan", () => {
+  it("keeps the segments some point lies within the distance of", async () => {
+    const { SegmentIndex: Idx } = await import("../src/geom");
+    const idx = new Idx(new Float32Array([0, 0, 10, 0, 10, 0, 10, 10, 0, 5, 0, 10]), 2, 3);
+    expect(idx.nearest(5, 0.1, 0.3)).toBe(0);
+    expect(idx.nearest(5, 1, 0.3)).toBe(-1);
+    const seen = idx.seenBy(new Float32Array([5, 0.1, 9.9, 5, 5, 5]), 0.3);
+    expect(Array.from(seen)).toEqual([0, 0, 10, 0, 10, 0, 10, 10]);
+    expect(idx.seenBy(new Float32Array(0)).length).toBe(0);
+  });
+});

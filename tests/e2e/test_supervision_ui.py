@@ -1,9 +1,13 @@
 """The supervision workspace in a real browser against a real `refpath serve`: keyboard
-marking, submit, two supervisors reaching a consensus, a 409 resolved by merging."""
+marking, submit, two supervisors reaching a consensus, a 409 resolved by merging; a failed
+request shown as an error with a retry (not as "no data"); follow mode, deep links, the
+layout at 1366x768; the results page's combined error charts."""
 
 from __future__ import annotations
 
 import json
+import math
+from pathlib import Path
 
 import pytest
 
@@ -13,15 +17,18 @@ pytestmark = pytest.mark.slow  # a real server and browser: about 2 minutes on t
 
 DS = "campus-mini"
 VIEW = {"width": 1200, "height": 760}
+READY_MS = 90_000  # the first frame; generous, as the machine is shared with other test runs
 
 
-def _open(browser, server, user, hash_="#scan=40"):
-    ctx = browser.new_context(viewport=VIEW)
+def _open(browser, server, user, hash_="&scan=40", viewport=VIEW, setup=None):
+    ctx = browser.new_context(viewport=viewport)
+    if setup:
+        setup(ctx)
     page = ctx.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda e: errors.append(str(e)))
     login(page, server, user, DS, hash_)
-    page.wait_for_function("window.__refpath && window.__refpath.ready", timeout=30_000)
+    page.wait_for_function("window.__refpath && window.__refpath.ready", timeout=READY_MS)
     return ctx, page, errors
 
 
@@ -71,7 +78,7 @@ def test_supervisors_mark_submit_and_agree(server, browser, artifacts):
     assert _scan(ann) == 41
     ann.keyboard.press("Shift+ArrowLeft")
     assert _scan(ann) == 31
-    assert "#scan=31" in ann.url
+    assert "scan=31" in ann.url and "#" not in ann.url  # the URL follows the supervisor (replaceState)
     _mark(ann, 50, 60)
     a = _my_annotation(ann, server.trajectory_id)
     assert _invalid(a) == [[50, 60]]
@@ -87,7 +94,8 @@ def test_supervisors_mark_submit_and_agree(server, browser, artifacts):
     assert [r["comment"] for r in a["ranges"] if r["label"] == "invalid"] == ["MCL off the walls by a metre"]
 
     # A second supervisor in a second browser context: marks, undoes, marks again, submits.
-    ctx_b, bob, errors_b = _open(browser, server, "bob", "#scan=20")
+    ctx_b, bob, errors_b = _open(browser, server, "bob", "#scan=20")  # the older hash form still opens there
+    assert _scan(bob) == 20
     _mark(bob, 30, 33)
     bob.keyboard.press("Control+z")
     _wait_saved(bob)
@@ -181,9 +189,16 @@ def test_release_then_submission_is_scored(server, browser, artifacts, tmp_path)
     sam.fill("[data-testid=upload-method]", "my-slam")
     sam.click("[data-testid=upload]")
     sam.wait_for_selector("[data-testid=submissions] tr[data-submission] td.status:has-text('scored')", timeout=150_000)
-    rms = float(sam.inner_text("[data-testid=submissions] td.rms_pos"))
+    rms = float(sam.inner_text("[data-testid=submissions] tr[data-submission] td.rms_pos"))
     assert 0.05 < rms < 0.5  # 0.1 m noise per axis against a reference 0.03 m off the truth
     sam.screenshot(path=str(artifacts / "submissions.png"))
+    # a second method, so that the combined charts have something to compare
+    sam.set_input_files("[data-testid=upload-file]", str(write_submission(server.data_dir, DS, tmp_path / "other.tum",
+                                                                          noise=0.3, seed=2)))
+    sam.fill("[data-testid=upload-method]", "other-slam")
+    sam.click("[data-testid=upload]")
+    sam.wait_for_function("[...document.querySelectorAll('[data-testid=submissions] tr[data-submission] td.status')]"
+                          ".filter(td => td.textContent.startsWith('scored')).length >= 2", timeout=150_000)
     sam.goto(f"{server.url}/?page=results&ds={DS}")
     sam.wait_for_selector("[data-testid=results-table] td:has-text('my-slam')")
     # Tables I (position, m) and II (yaw, deg) apart, as in the paper, and both error plots
@@ -191,9 +206,30 @@ def test_release_then_submission_is_scored(server, browser, artifacts, tmp_path)
     t2 = sam.inner_text("[data-testid=table-II]")
     assert "σ [m]" in t1 and "deg" not in t1 and "σθ [deg]" in t2 and "[m]" not in t2
     assert abs(float(sam.inner_text("[data-testid=table-I] tr:has-text('my-slam') td:nth-child(4)")) - rms) < 1e-3
+    sam.click("[data-testid=per-method] summary")  # the per-method charts: a drill-down now
     sam.wait_for_selector("[data-plot^=position-] canvas")
     sam.wait_for_selector("[data-plot^=yaw-] canvas")
     sam.wait_for_selector("[data-testid=results-map]")
+    # The paper's Figures 3 and 4: every method on one position and one yaw chart
+    n_methods = sam.locator("[data-testid=table-I] tr").count() - 1
+    assert n_methods >= 2
+    for what in ("position", "yaw"):
+        chart = f"[data-testid=chart-{what}]"
+        sam.wait_for_selector(f"{chart} canvas")
+        assert int(sam.get_attribute(chart, "data-series")) == n_methods
+        assert sam.locator(f"{chart} .u-legend .u-series").count() == n_methods + 1  # + the scan axis
+    # a legend click hides a method; the SVG is exactly what is shown, with the mask's invalid scans
+    chart = "[data-testid=chart-position]"
+    sam.locator(f"{chart} .u-legend .u-series").nth(1).click()
+    sam.wait_for_function(f"document.querySelector('{chart}').dataset.shown === '{n_methods - 1}'")
+    with sam.expect_download() as dl:
+        sam.click(f"{chart} button:has-text('SVG')")
+    svg = Path(dl.value.path()).read_text()
+    assert svg.count('<g class="series"') == n_methods - 1
+    assert 'class="invalid"' in svg  # bob's approved 48-60, released as the mask
+    with sam.expect_download() as dl:
+        sam.click(f"{chart} button:has-text('PNG')")
+    assert Path(dl.value.path()).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     sam.wait_for_timeout(500)
     sam.screenshot(path=str(artifacts / "results.png"), full_page=True)
     assert errors == []
@@ -277,13 +313,19 @@ def test_admin_adds_and_disables_a_user(server, browser, artifacts):
     ctx.close()
 
 
-def test_workspace_streams_a_real_mcl_run(server, browser):
-    """With a real MCL reference (virtual 2D scans, particles), the first frame fetches only
-    the current scan's arrays (no raw 3D scan), and the whole run follows for stepping."""
+@pytest.fixture(scope="module")
+def mcl_traj(server) -> int:
+    """A real MCL run (40 of the 120 scans: quicker) registered as a second reference."""
     from .harness import register_trajectory, run_mcl
 
-    run_mcl(server.env, server.data_dir, DS, "e2e-mcl", scans=40)  # 40 of the 120 scans: quicker
-    traj = register_trajectory(f"sqlite:///{(server.data_dir / 'refpath.db').resolve()}", DS, run_id="e2e-mcl")
+    run_mcl(server.env, server.data_dir, DS, "e2e-mcl", scans=40)
+    return register_trajectory(server.db_url, DS, run_id="e2e-mcl")
+
+
+def test_workspace_streams_a_real_mcl_run(server, browser, mcl_traj):
+    """With a real MCL reference (virtual 2D scans, particles), the first frame fetches only
+    the current scan's arrays (no raw 3D scan), and the whole run follows for stepping."""
+    traj = mcl_traj
     ctx, page, errors = _open(browser, server, "ann", f"&traj={traj}#scan=30")
     page.wait_for_selector(".legend:has-text('virtual 2D scan of the MCL run')")
     page.wait_for_selector(".legend:has-text('particles, 2σ ellipse')")
@@ -299,5 +341,197 @@ def test_workspace_streams_a_real_mcl_run(server, browser):
         page.keyboard.press("ArrowRight")
     page.wait_for_function(f"window.__refpath.scan === 33 && window.__refpath.renders.length >= {before + 3}",
                            timeout=10_000)
+    assert errors == [], errors
+    ctx.close()
+
+
+def _fail_once(ctx, pattern: str, how: str = "500") -> list[str]:
+    """Answer the first request matching `pattern` with a 500 (or drop it), pass the rest."""
+    hits: list[str] = []
+
+    def handle(route):
+        if hits:
+            return route.continue_()
+        hits.append(route.request.url)
+        if how == "abort":
+            return route.abort("connectionreset")
+        return route.fulfill(status=500, content_type="application/json",
+                             body=json.dumps({"detail": "SystemError: AST constructor recursion depth mismatch"}))
+
+    ctx.route(pattern, handle)
+    return hits
+
+
+def test_failed_requests_show_an_error_with_retry_not_no_data(server, browser, mcl_traj):
+    """A 500 on the MCL run's arrays is an error with a retry (today: "No MCL run arrays on the
+    server"); a dropped connection likewise; a 500 on the map fails the page with a retry."""
+    hits: dict[str, list[str]] = {}
+
+    def setup(ctx):
+        hits["mcl"] = _fail_once(ctx, "**/trajectories/*/arrays/landmarks.bin")
+        hits["odo"] = _fail_once(ctx, "**/odometry.bin", how="abort")
+
+    ctx, page, errors = _open(browser, server, "ann", f"&traj={mcl_traj}&scan=30", setup=setup)
+    page.wait_for_selector("[data-testid=load-error][data-what^=\"the MCL run's arrays\"]", timeout=30_000)
+    text = page.inner_text("[data-testid=load-error][data-what^=\"the MCL run's arrays\"]")
+    assert "500" in text and "AST constructor" in text, text
+    page.wait_for_selector("[data-testid=load-error][data-what='the odometry']:has-text('network failure')")
+    assert page.locator("[data-testid=no-mcl]").count() == 0
+    assert "No MCL run arrays" not in page.inner_text("body")
+    assert hits["mcl"] and hits["odo"]
+    page.click("[data-testid=load-error][data-what^=\"the MCL run's arrays\"] [data-testid=retry]")
+    page.wait_for_selector("[data-testid=timeline] .track-row[data-track=landmarks]")
+    page.click("[data-testid=load-error][data-what='the odometry'] [data-testid=retry]")
+    page.wait_for_selector("[data-testid=load-error]", state="detached")
+    page.wait_for_selector(".side [data-layer=odometry]")
+    assert errors == [], errors
+    ctx.close()
+
+    # The whole page: the map fails once, the page says so, Retry opens the workspace.
+    ctx, page, _ = _open_unready(browser, server, "ann", "&scan=12", lambda c: _fail_once(c, "**/map.bin"))
+    page.wait_for_selector("[data-testid=load-error]:has-text('building map')", timeout=30_000)
+    page.click("[data-testid=retry]")
+    page.wait_for_function("window.__refpath && window.__refpath.ready", timeout=READY_MS)
+    assert _scan(page) == 12
+    ctx.close()
+
+
+def _open_unready(browser, server, user, query, setup):
+    ctx = browser.new_context(viewport=VIEW)
+    setup(ctx)
+    page = ctx.new_page()
+    login(page, server, user, DS, query)
+    return ctx, page, None
+
+
+def _view(page) -> dict:
+    return page.evaluate("window.__refpath.view()")
+
+
+def _centred(v: dict) -> bool:
+    return math.dist(v["target"][:2], v["pose"][:2]) < 1e-3
+
+
+def test_follow_mode_moves_with_steps_and_stops_on_pan(server, browser):
+    ctx, page, errors = _open(browser, server, "bob", "&scan=30")
+    v = _view(page)
+    assert v["follow"] and _centred(v) and v["metres"] == 40
+    box = page.locator("[data-testid=map]").bounding_box()
+    assert abs(2 ** v["zoom"] - min(box["width"], box["height"]) / 40) < 0.5  # ~40 m across the map
+    for _ in range(5):
+        page.keyboard.press("ArrowRight")
+    page.wait_for_function("window.__refpath.scan === 35")
+    v35 = _view(page)
+    assert _centred(v35) and math.dist(v35["target"][:2], v["target"][:2]) > 1.0  # it moved with the robot
+    # panning the map leaves follow mode: the next step does not move the view
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(cx + 120, cy + 60, steps=8)
+    page.mouse.up()
+    page.wait_for_function("!window.__refpath.view().follow")
+    panned = _view(page)["target"]
+    page.keyboard.press("ArrowRight")
+    page.wait_for_function("window.__refpath.scan === 36")
+    assert _view(page)["target"] == panned
+    # F (or the button) follows again
+    page.keyboard.press("f")
+    page.wait_for_function("window.__refpath.view().follow")
+    assert _centred(_view(page))
+    page.click("[data-testid=follow]")
+    assert not _view(page)["follow"]
+    page.click("[data-testid=follow]")
+    assert _view(page)["follow"]
+    # the scale is adjustable and remembered for this user
+    page.fill("[data-testid=follow-metres]", "25")
+    page.press("[data-testid=follow-metres]", "Enter")
+    page.wait_for_function("window.__refpath.view().metres === 25")
+    page.reload()
+    page.wait_for_function("window.__refpath && window.__refpath.ready", timeout=READY_MS)
+    assert _view(page)["metres"] == 25 and _scan(page) == 36  # the reload kept the scan too (URL)
+    page.fill("[data-testid=follow-metres]", "40")
+    page.press("[data-testid=follow-metres]", "Enter")
+    assert errors == [], errors
+    ctx.close()
+
+
+def test_deep_link_opens_scan_and_selection(server, browser):
+    ctx, page, errors = _open(browser, server, "ann", "&scan=35&sel=30-40")
+    assert _scan(page) == 35
+    page.wait_for_selector("[data-testid=selection]:has-text('selection 30–40')")
+    assert page.evaluate("getComputedStyle(document.querySelector('.timeline .selection')).display") == "block"
+    n_history = page.evaluate("history.length")
+    for _ in range(3):
+        page.keyboard.press("ArrowRight")
+    page.wait_for_function("window.__refpath.scan === 38")
+    assert "scan=38" in page.url and "sel=30-40" in page.url and f"traj={server.trajectory_id}" in page.url
+    assert page.evaluate("history.length") == n_history  # replaceState: no history entry per step
+    link = page.get_attribute("[data-testid=copy-link]", "data-href")
+    assert link.startswith(server.url) and "scan=38" in link and "sel=30-40" in link
+    # the link opens the same place in another browser session
+    ctx2 = browser.new_context(viewport=VIEW)
+    other = ctx2.new_page()
+    login(other, server, "bob")
+    other.goto(link)
+    other.wait_for_function("window.__refpath && window.__refpath.ready", timeout=30_000)
+    assert _scan(other) == 38
+    other.wait_for_selector("[data-testid=selection]:has-text('selection 30–40')")
+    ctx2.close()
+
+    # A review comment cites a scan range as a link: bob rejects ann's ranges citing 52-55.
+    page.click("button:has-text('Submit for review')")
+    page.wait_for_selector("[data-testid=my-state]:has-text('submitted')")
+    ctx3, bob, _ = _open(browser, server, "bob", "&scan=52&sel=52-55")
+    bob.on("dialog", lambda d: d.accept(d.default_value + "MCL off the walls here"))
+    bob.wait_for_selector("[data-testid=reject-ann]")
+    bob.click("[data-testid=reject-ann]")
+    bob.wait_for_selector("[data-annotation=ann]:has-text('rejected')")
+    ctx3.close()
+    # ann sees it live in the supervisors' list, the citation a link to that place
+    cite = "[data-annotation=ann] a[data-cite='52-55']"
+    page.wait_for_selector(cite, timeout=15_000)
+    assert page.get_attribute(cite, "href").endswith("scan=52&sel=52-55")
+    page.click(cite)
+    page.wait_for_function("window.__refpath.scan === 52")
+    page.wait_for_selector("[data-testid=selection]:has-text('selection 52–55')")
+    assert "sel=52-55" in page.url
+    page.reload()
+    page.wait_for_selector("[data-testid=review-comment]:has-text('MCL off the walls here') a[data-cite='52-55']",
+                           timeout=30_000)
+    assert errors == [], errors
+    ctx.close()
+
+
+def test_layout_fits_1366x768(server, browser, mcl_traj):
+    view = {"width": 1366, "height": 768}
+    ctx, page, errors = _open(browser, server, "ann", f"&traj={mcl_traj}&scan=20", viewport=view)
+    page.wait_for_selector("[data-testid=timeline] .track-row[data-track=landmarks]", timeout=30_000)
+    page.wait_for_selector("[data-testid=timeline] .track-row[data-track=consensus]")
+    page.wait_for_timeout(300)
+
+    def inside(sel: str) -> list:
+        boxes = page.eval_on_selector_all(sel, "els => els.map(e => { const r = e.getBoundingClientRect();"
+                                               " return [e.dataset.track || e.className, r.left, r.top, r.right, r.bottom]; })")
+        assert boxes, sel
+        return [b for b in boxes if b[1] < 0 or b[2] < 0 or b[3] > view["width"] + 0.5 or b[4] > view["height"] + 0.5]
+
+    assert inside("[data-testid=timeline] .track-row") == []
+    assert page.locator("[data-testid=timeline] .track-row[data-kind=signal]").count() >= 3
+    assert inside("[data-testid=map], [data-testid=side], .ws .bottom .toolbar") == []
+    assert page.locator("[data-testid=map]").bounding_box()["height"] >= 250
+    assert page.evaluate("document.documentElement.scrollHeight") <= view["height"]  # the page does not scroll
+    # the side panel scrolls on its own
+    assert page.evaluate("getComputedStyle(document.querySelector('[data-testid=side]')).overflowY") == "auto"
+    # a track folds to a strip and stays folded
+    row = "[data-testid=timeline] .track-row[data-track=landmarks]"
+    before = page.locator(row).bounding_box()["height"]
+    page.click(f"{row} .track-label")
+    page.wait_for_selector(f"{row}.collapsed")
+    assert page.locator(row).bounding_box()["height"] < before / 2
+    page.reload()
+    page.wait_for_selector(f"{row}.collapsed", timeout=30_000)
+    page.click(f"{row} .track-label")
+    page.wait_for_selector(f"{row}:not(.collapsed)")
+    page.screenshot(path=str(Path(__file__).resolve().parents[2] / "test-artifacts" / "e2e" / "workspace-1366.png"))
     assert errors == [], errors
     ctx.close()

@@ -1,12 +1,16 @@
 // Results of a dataset: the leaderboard as the paper prints it, Table I (position error)
-// and Table II (yaw error) apart (CSV / LaTeX download each), per-scan position and yaw
-// error plots with the invalid scans shaded (PNG / SVG download), and the trajectories
-// over the map.
+// and Table II (yaw error) apart (CSV / LaTeX download each); the paper's Figures 3 and 4
+// (every method's position error and yaw error over the scan number on one chart each,
+// the scans outside the released mask shaded, PNG / SVG of what is shown) with the
+// per-method charts as a drill-down; and the trajectories over the map, in the same colours.
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
-import { type TrajectoryInfo, type User, get, getArrayOrNull, getOrNull } from "../api";
+import { type NumArray, type TrajectoryInfo, type User, get, getArray, getOrNull, loadArray, settle } from "../api";
+import { type ChartSpec, type ErrorSeries, alignToScans, chartSvg, invalidRanges, maxShown } from "../charts";
 import { h } from "../dom";
+import { failureBox } from "../failures";
 import { posesFrom7, rangesWhere } from "../geom";
+import { rgbHex, trajectoryColour } from "../palette";
 import { PAPER_TABLES, type PaperTable, type ScoreRow, download, fmt, toCsv, toLatex } from "../tables";
 
 interface Leaderboard {
@@ -24,8 +28,6 @@ interface MaskRelease {
   note: string;
   created_at: string;
 }
-
-const COLS = ["#2058c8", "#e67814", "#14968c", "#9650dc", "#d9463b", "#777"];
 
 function errorPlot(box: HTMLElement, title: string, scans: Float64Array, epos: Float64Array, valid: Float64Array,
   label = "position error (m)", colour = "#2058c8"): uPlot {
@@ -76,10 +78,17 @@ function plotSvg(scans: Float64Array, epos: Float64Array, valid: Float64Array, t
 
 async function mapCanvas(name: string, trajs: TrajectoryInfo[]): Promise<HTMLElement> {
   const enc = encodeURIComponent(name);
-  const seg = await getArrayOrNull(`/api/datasets/${enc}/map.bin`).catch(() => null);
-  const paths = await Promise.all(
-    trajs.map(async (t) => ({ t, a: await getArrayOrNull(`/api/trajectories/${t.id}/poses.bin`).catch(() => null) })),
-  );
+  const [seg, ...paths] = await Promise.all([
+    loadArray(`/api/datasets/${enc}/map.bin`),
+    ...trajs.map((t) => loadArray(`/api/trajectories/${t.id}/poses.bin`)),
+  ]);
+  const failed = [seg, ...paths].flatMap((l, i) => (l.state === "failed" ? [{ i, e: l.error }] : []));
+  if (failed.length) {
+    const what = failed.map(({ i }) => (i === 0 ? "the building map" : `trajectory #${trajs[i - 1]!.id}`)).join(", ");
+    const box = h("div", {});
+    box.append(failureBox(`the map view (${what})`, failed[0]!.e, async () => box.replaceChildren(await mapCanvas(name, trajs))));
+    return box;
+  }
   const c = h("canvas", { width: "900", height: "520", "data-testid": "results-map" });
   const g = c.getContext("2d");
   if (!g) return c;
@@ -88,9 +97,9 @@ async function mapCanvas(name: string, trajs: TrajectoryInfo[]): Promise<HTMLEle
     if (!Number.isFinite(x) || !Number.isFinite(y)) return;
     x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y);
   };
-  const s = seg?.data ?? new Float32Array(0);
+  const s = seg.state === "ok" ? seg.value.data : new Float32Array(0);
   for (let i = 0; i + 1 < s.length; i += 2) grow(s[i]!, s[i + 1]!);
-  const ps = paths.filter((p) => p.a).map((p) => ({ t: p.t, p: posesFrom7(p.a!.data, p.a!.shape[0] ?? 0) }));
+  const ps = paths.flatMap((a, j) => (a.state === "ok" ? [{ t: trajs[j]!, p: posesFrom7(a.value.data, a.value.shape[0] ?? 0) }] : []));
   for (const { p } of ps) for (let i = 0; i < p.n; i++) grow(p.x[i]!, p.y[i]!);
   if (!Number.isFinite(x0)) return h("p", { class: "muted" }, "no map and no trajectories to draw");
   const k = Math.min((c.width - 20) / Math.max(1, x1 - x0), (c.height - 20) / Math.max(1, y1 - y0));
@@ -106,7 +115,7 @@ async function mapCanvas(name: string, trajs: TrajectoryInfo[]): Promise<HTMLEle
   }
   g.stroke();
   ps.forEach(({ t, p }, j) => {
-    g.strokeStyle = COLS[j % COLS.length]!;
+    g.strokeStyle = rgbHex(trajectoryColour(t.id));
     g.lineWidth = 2;
     g.beginPath();
     for (let i = 0; i < p.n; i++) (i ? g.lineTo : g.moveTo).call(g, X(p.x[i]!), Y(p.y[i]!));
@@ -131,6 +140,152 @@ function paperTable(t: PaperTable, rows: Leaderboard["rows"], name: string): HTM
       h("button", { onclick: () => download(`${name}-table-${t.roman}-${t.slug}.tex`, toLatex(rows, caption, t.columns, `tab:${t.slug}-${name}`)) }, "LaTeX")));
 }
 
+type Row = Leaderboard["rows"][number];
+
+/** One method's per-scan errors (errors.bin: scan, position error, yaw error, valid). */
+interface MethodErrors { row: Row; key: string; label: string; colour: string; scans: Float64Array; epos: Float64Array; eyawDeg: Float64Array; valid: Float64Array }
+
+function methodErrors(r: Row, err: NumArray, index: number): MethodErrors {
+  const k = err.shape[0] ?? 0;
+  const col = (j: number) => Float64Array.from({ length: k }, (_, i) => Number(err.data[i * 4 + j]));
+  // a run or submission has its trajectory's colour (as on the maps); else one by rank
+  const colour = rgbHex(trajectoryColour(r.trajectory_id ?? 1000 + index));
+  return { row: r, key: `score-${r.score_id}`, label: `${r.method} (${r.user})`, colour, scans: col(0), epos: col(1),
+    eyawDeg: Float64Array.from(col(2), (v) => Math.abs(v) * (180 / Math.PI)), valid: col(3) };
+}
+
+const WHAT = {
+  position: { title: "Position error over the scan number", label: "position error (m)", unit: "m" },
+  yaw: { title: "Yaw error over the scan number", label: "yaw error (deg)", unit: "deg" },
+} as const;
+type What = keyof typeof WHAT;
+
+/** Shade ranges of scans (inclusive) behind a uPlot chart. */
+function shadeHook(ranges: [number, number][]): (u: uPlot) => void {
+  return (u) => {
+    const g = u.ctx;
+    g.save();
+    g.fillStyle = "#d9463b22";
+    for (const [a, b] of ranges) {
+      const x0 = u.valToPos(a - 0.5, "x", true);
+      const x1 = u.valToPos(b + 0.5, "x", true);
+      g.fillRect(x0, u.bbox.top, x1 - x0, u.bbox.height);
+    }
+    g.restore();
+  };
+}
+
+/** The chart as exported: what it shows now (visible series, current zoom). */
+function shownSpec(u: uPlot, what: What, name: string, ms: MethodErrors[], n: number, invalid: [number, number][]): ChartSpec {
+  const series: ErrorSeries[] = ms.map((m, i) => ({ key: m.key, label: m.label, colour: m.colour, show: u.series[i + 1]!.show !== false,
+    values: alignToScans(m.scans, what === "position" ? m.epos : m.eyawDeg, n) }));
+  const sx = u.scales.x!;
+  const sy = u.scales.y!;
+  return { title: `${WHAT[what].title} on ${name}`, unit: WHAT[what].unit, n, series, invalid,
+    x: [sx.min ?? 1, sx.max ?? n], y: [sy.min ?? 0, sy.max ?? maxShown(series)] };
+}
+
+/** PNG of the chart's canvas with a legend of the shown series above it. */
+function chartPng(u: uPlot, spec: ChartSpec, file: string): void {
+  const src = u.ctx.canvas;
+  const dpr = src.width / Math.max(1, u.width);
+  const top = Math.round(40 * dpr);
+  const c = document.createElement("canvas");
+  c.width = src.width;
+  c.height = src.height + top;
+  const g = c.getContext("2d")!;
+  g.fillStyle = "#fff";
+  g.fillRect(0, 0, c.width, c.height);
+  g.drawImage(src, 0, top);
+  g.font = `${Math.round(13 * dpr)}px sans-serif`;
+  g.fillStyle = "#1d2330";
+  g.fillText(spec.title, 8 * dpr, 16 * dpr);
+  let x = 8 * dpr;
+  for (const s of spec.series.filter((v) => v.show)) {
+    g.fillStyle = s.colour;
+    g.fillRect(x, 25 * dpr, 16 * dpr, 4 * dpr);
+    g.fillStyle = "#1d2330";
+    g.fillText(s.label, x + 20 * dpr, 31 * dpr);
+    x += g.measureText(s.label).width + 36 * dpr;
+  }
+  c.toBlob((b) => b && download(file, b));
+}
+
+/** One of the paper's figures: every method on one axis, legend toggles, export. */
+function combinedChart(name: string, what: What, ms: MethodErrors[], n: number, invalid: [number, number][]): HTMLElement {
+  const box = h("div", { "data-testid": `chart-${what}`, "data-plot": `combined-${what}`, "data-series": String(ms.length) });
+  const xs = Array.from({ length: n }, (_, i) => i + 1);
+  const data = [xs, ...ms.map((m) => alignToScans(m.scans, what === "position" ? m.epos : m.eyawDeg, n))] as uPlot.AlignedData;
+  const shown = () => box.setAttribute("data-shown", String(u.series.slice(1).filter((x) => x.show !== false).length));
+  const u = new uPlot({
+    title: `${WHAT[what].title} (scans outside the released mask shaded)`,
+    width: Math.min(1100, box.clientWidth || 1000),
+    height: 260,
+    scales: { x: { time: false, range: [0.5, n + 0.5] } },
+    axes: [{ label: "scan" }, { label: WHAT[what].label, values: (_u, ticks) => ticks.map((v) => String(Number(v.toPrecision(3)))) }],
+    series: [{ label: "scan" }, ...ms.map((m) => ({ label: m.label, stroke: m.colour, width: 1.3, spanGaps: false }))],
+    hooks: { drawClear: [shadeHook(invalid)], setSeries: [() => shown()] },
+  }, data, box);
+  shown();
+  const file = `${name}-${what}-errors-all-methods`;
+  box.append(h("div", { class: "toolbar" },
+    h("span", { class: "muted" }, "click a method in the legend to hide or show it; drag to zoom, double-click to reset; "),
+    h("button", { onclick: () => chartPng(u, shownSpec(u, what, name, ms, n, invalid), `${file}.png`) }, "PNG"),
+    h("button", { onclick: () => download(`${file}.svg`, chartSvg(shownSpec(u, what, name, ms, n, invalid)), "image/svg+xml") }, "SVG")));
+  return box;
+}
+
+/** The per-method charts, drawn when the drill-down is opened. */
+function drillDown(name: string, ms: MethodErrors[]): HTMLElement {
+  const body = h("div", {});
+  const d = h("details", { "data-testid": "per-method" }, h("summary", {}, `Per-method charts (${ms.length} method(s))`), body);
+  d.addEventListener("toggle", () => {
+    if (!d.open || body.childElementCount) return;
+    for (const m of ms) {
+      for (const [what, values, label, unit] of [
+        ["position", m.epos, "position error (m)", "m"],
+        ["yaw", m.eyawDeg, "yaw error (deg)", "deg"],
+      ] as const) {
+        const box = h("div", { "data-plot": `${what}-${m.row.score_id}` });
+        body.append(box);
+        const u = errorPlot(box, `${m.label}: ${what}`, m.scans, values, m.valid, label, m.colour);
+        box.append(h("div", { class: "toolbar" },
+          h("button", { onclick: () => u.ctx.canvas.toBlob((b) => b && download(`${name}-${m.row.method}-${what}-errors.png`, b)) }, "PNG"),
+          h("button", { onclick: () => download(`${name}-${m.row.method}-${what}-errors.svg`, plotSvg(m.scans, values, m.valid, `${m.label}: ${what}`, unit, m.colour), "image/svg+xml") }, "SVG")));
+      }
+    }
+  });
+  return d;
+}
+
+/** Every method's errors; a failed request is shown with a retry, not skipped. */
+async function plotsInto(card: HTMLElement, name: string, rows: Row[], mask: MaskRelease | null): Promise<void> {
+  const loaded = await Promise.all(rows.map((r) => settle(() => getArray(`/api/scores/${r.score_id}/errors.bin`))));
+  const ms: MethodErrors[] = [];
+  const failed: { r: Row; e: Error }[] = [];
+  loaded.forEach((l, i) => {
+    if (l.state === "ok") ms.push(methodErrors(rows[i]!, l.value, i));
+    else if (l.state === "failed") failed.push({ r: rows[i]!, e: l.error });
+  });
+  const head = card.firstElementChild!;
+  card.replaceChildren(head);
+  if (failed.length)
+    card.append(failureBox(`the per-scan errors of ${failed.map((f) => f.r.method).join(", ")}`, failed[0]!.e,
+      () => plotsInto(card, name, rows, mask)));
+  if (!ms.length) {
+    if (!failed.length) card.append(h("p", { class: "muted" }, "no per-scan errors to plot"));
+    return;
+  }
+  const n = Math.max(mask?.n_scans ?? 0, ...ms.map((m) => Math.max(0, ...Array.from(m.scans))));
+  const invalid = mask ? invalidRanges(mask.ranges, n) : [];
+  card.append(
+    h("p", { class: "muted" }, mask ? `Shaded: the ${invalid.length} range(s) outside mask version ${mask.version}.`
+      : "No released mask: nothing is shaded."),
+    combinedChart(name, "position", ms, n, invalid),
+    combinedChart(name, "yaw", ms, n, invalid),
+    drillDown(name, ms));
+}
+
 export async function resultsPage(root: HTMLElement, _user: User, name: string): Promise<void> {
   const enc = encodeURIComponent(name);
   const [board, masks, trajs] = await Promise.all([
@@ -139,7 +294,7 @@ export async function resultsPage(root: HTMLElement, _user: User, name: string):
     get<TrajectoryInfo[]>(`/api/datasets/${enc}/trajectories`),
   ]);
   const tableCard = h("div", { class: "card", "data-testid": "results-table" }, h("h2", {}, `Results: ${name}`));
-  const plotsCard = h("div", { class: "card" }, h("h3", {}, "Per-scan position and yaw error (invalid scans shaded)"));
+  const plotsCard = h("div", { class: "card", "data-testid": "results-charts" }, h("h3", {}, "Per-scan position and yaw error of every method"));
   const mapCard = h("div", { class: "card" }, h("h3", {}, "Trajectories over the map"));
   root.replaceChildren(tableCard, plotsCard, mapCard);
 
@@ -165,27 +320,8 @@ export async function resultsPage(root: HTMLElement, _user: User, name: string):
       h("div", { class: "toolbar", style: "padding:8px 0 0" },
         h("button", { onclick: () => download(`${name}-results.csv`, toCsv(board.rows), "text/csv") }, "All columns as CSV")),
     );
-    for (const r of board.rows.slice(0, 8)) {
-      const err = await getArrayOrNull(`/api/scores/${r.score_id}/errors.bin`).catch(() => null);
-      if (!err) continue;
-      const k = err.shape[0] ?? 0;
-      const col = (j: number) => Float64Array.from({ length: k }, (_, i) => Number(err.data[i * 4 + j]));
-      const [scans, epos, valid] = [col(0), col(1), col(3)];
-      const eyawDeg = Float64Array.from(col(2), (v) => Math.abs(v) * (180 / Math.PI));
-      const title = `${r.method} (${r.user})`;
-      for (const [what, values, label, unit, colour] of [
-        ["position", epos, "position error (m)", "m", "#2058c8"],
-        ["yaw", eyawDeg, "yaw error (deg)", "deg", "#e67814"],
-      ] as const) {
-        const box = h("div", { "data-plot": `${what}-${r.score_id}` });
-        plotsCard.append(box);
-        const u = errorPlot(box, `${title}: ${what}`, scans, values, valid, label, colour);
-        box.append(h("div", { class: "toolbar" },
-          h("button", { onclick: () => u.ctx.canvas.toBlob((b) => b && download(`${name}-${r.method}-${what}-errors.png`, b)) }, "PNG"),
-          h("button", { onclick: () => download(`${name}-${r.method}-${what}-errors.svg`, plotSvg(scans, values, valid, `${title}: ${what}`, unit, colour), "image/svg+xml") }, "SVG")));
-      }
-    }
   }
-  if (plotsCard.childElementCount === 1) plotsCard.append(h("p", { class: "muted" }, "no per-scan errors to plot"));
+  if (board?.rows.length) await plotsInto(plotsCard, name, board.rows, mask);
+  else plotsCard.append(h("p", { class: "muted" }, "no per-scan errors to plot"));
   mapCard.append(await mapCanvas(name, trajs));
 }

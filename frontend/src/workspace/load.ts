@@ -1,0 +1,155 @@
+// What the workspace fetches: the first frame's parts (dataset, runs, annotations, map, the
+// reference path, the current scan's MCL arrays) together; the whole MCL run and the raw
+// scans' wall slices after. A 404 means "not there"; any other failure is kept as a failure
+// (the page shows it with a retry), never turned into "no data".
+import {
+  type Annotation,
+  type Dataset,
+  type Loaded,
+  type NumArray,
+  type TrajectoryInfo,
+  get,
+  getArray,
+  loadArray,
+  settle,
+} from "../api";
+import { sliceScan } from "../geom";
+
+// Arrays the MCL run keeps per scan.
+export const MCL_ARRAYS = ["landmarks", "ess", "n_modes", "covariances", "particles", "weights", "particle_offsets",
+  "virtual_points", "virtual_offsets"] as const;
+export type McArrays = Partial<Record<(typeof MCL_ARRAYS)[number], NumArray>>;
+
+/** The whole MCL run's arrays: missing when the run has none (no landmarks), failed when any
+ * array's request failed (a partial run would show wrong signals). */
+export async function loadMcl(trajId: number): Promise<Loaded<McArrays>> {
+  const url = (n: string) => `/api/trajectories/${trajId}/arrays/${n}.bin`;
+  const first = await loadArray(url("landmarks"));
+  if (first.state !== "ok") return first;
+  const out: McArrays = { landmarks: first.value };
+  const rest = await Promise.all(MCL_ARRAYS.filter((n) => n !== "landmarks").map(async (n) => ({ n, a: await loadArray(url(n)) })));
+  for (const { n, a } of rest) {
+    if (a.state === "failed") return a;
+    if (a.state === "ok") out[n] = a.value;
+  }
+  return { state: "ok", value: out };
+}
+
+/** One scan's MCL arrays (virtual 2D scan, particles, covariance), cut out by the server:
+ * the first frame needs a few KB of them, not the whole run's megabytes. */
+export interface ScanMcl { scan: number; points: Float32Array; particles: Float32Array | null; cov: ArrayLike<number> | null }
+
+export async function loadScanMcl(base: string, scan: number): Promise<Loaded<ScanMcl>> {
+  const one = (a: string, f32 = true) => loadArray(`${base}/${a}.bin?scan=${scan}${f32 ? "&dtype=float32" : ""}`);
+  const [v, p, c] = await Promise.all([one("virtual_scans"), one("particles"), one("covariances", false)]);
+  for (const x of [v, p, c]) if (x.state === "failed") return x;
+  if (v.state !== "ok") return v;
+  return {
+    state: "ok",
+    value: {
+      scan,
+      points: v.value.data as Float32Array,
+      particles: p.state === "ok" ? (p.value.data as Float32Array) : null,
+      cov: c.state === "ok" ? c.value.data : null,
+    },
+  };
+}
+
+/** Raw scans cut to a wall slice, fetched on demand and around the current scan. A failed
+ * scan is remembered as failed (not as an empty scan) until retried. */
+export class SliceCache {
+  private done = new Map<number, Float32Array>();
+  private failed = new Map<number, Error>();
+  private inflight = new Map<number, Promise<void>>();
+  onLoaded: (scan: number) => void = () => {};
+  onFailed: (scan: number) => void = () => {};
+  constructor(private readonly url: (scan: number) => string, private readonly n: number) {}
+
+  get(scan: number): Float32Array | null {
+    return this.done.get(scan) ?? null;
+  }
+
+  failure(scan: number): Error | null {
+    return this.failed.get(scan) ?? null;
+  }
+
+  retry(scan: number): void {
+    this.failed.delete(scan);
+    this.ensure(scan);
+  }
+
+  ensure(scan: number): void {
+    if (scan < 1 || scan > this.n || this.done.has(scan) || this.inflight.has(scan) || this.failed.has(scan)) return;
+    if (this.inflight.size >= 4) return;
+    const p = getArray(this.url(scan))
+      .then((a) => {
+        this.done.set(scan, sliceScan(a.data as Float32Array));
+        this.onLoaded(scan);
+      })
+      .catch((e: unknown) => {
+        this.failed.set(scan, e instanceof Error ? e : new Error(String(e)));
+        this.onFailed(scan);
+      })
+      .finally(() => this.inflight.delete(scan));
+    this.inflight.set(scan, p);
+  }
+
+  prefetch(scan: number, ahead = 6): void {
+    this.ensure(scan);
+    for (let k = 1; k <= ahead; k++) {
+      this.ensure(scan + k);
+      if (k <= 3) this.ensure(scan - k);
+    }
+  }
+}
+
+/** What the first frame needs. */
+export interface Opening {
+  ds: Dataset;
+  trajs: TrajectoryInfo[];
+  ref: TrajectoryInfo | null;
+  annotations: Annotation[];
+  map: NumArray | null;
+  refPoses: NumArray | null;
+  mclBase: string | null; // the reference's MCL artifact, when it is an MCL run
+  firstMcl: Loaded<ScanMcl> | null;
+}
+
+/** The value, null when not there; a failure is thrown (the page offers a retry). */
+function needed<T>(l: Loaded<T>, what: string): T | null {
+  if (l.state === "failed") throw Object.assign(l.error, { message: `${what}: ${l.error.message}` });
+  return l.state === "ok" ? l.value : null;
+}
+
+export async function openWorkspace(name: string, wantedTraj: number | null, startScan: (n: number) => number,
+  slices: (n: number) => SliceCache): Promise<Opening & { slices: SliceCache; scan: number }> {
+  const enc = encodeURIComponent(name);
+  const [ds, trajs] = await Promise.all([
+    get<Dataset>(`/api/datasets/${enc}`),
+    get<TrajectoryInfo[]>(`/api/datasets/${enc}/trajectories`),
+  ]);
+  const ref = trajs.find((t) => t.id === wantedTraj) ?? trajs.find((t) => t.kind === "reference") ?? trajs[0] ?? null;
+  const cache = slices(ds.n_scans);
+  const scan = startScan(ds.n_scans);
+  const mclBase = ref && ref.method === "mcl" && ref.run_id
+    ? `/api/datasets/${enc}/artifacts/mcl/${encodeURIComponent(ref.run_id)}` : null;
+  if (!mclBase) cache.ensure(scan); // no MCL run: the raw scan's wall slice, at once
+  const [annotations, map, refPoses, firstMcl] = await Promise.all([
+    ref ? get<Annotation[]>(`/api/datasets/${enc}/annotations?trajectory_id=${ref.id}`) : Promise.resolve([]),
+    loadArray(`/api/datasets/${enc}/map.bin`),
+    ref ? loadArray(`/api/trajectories/${ref.id}/poses.bin`) : Promise.resolve(null),
+    mclBase ? loadScanMcl(mclBase, scan) : Promise.resolve(null),
+  ]);
+  return {
+    ds, trajs, ref, annotations, mclBase, firstMcl, slices: cache, scan,
+    map: needed(map, "the building map (map.bin)"),
+    refPoses: refPoses ? needed(refPoses, "the reference path (poses.bin)") : null,
+  };
+}
+
+/** The paths drawn beside the reference, fetched after the first frame. */
+export interface StreamSpec { id: string; what: string; url: string; colour: [number, number, number] }
+
+export async function loadStream(s: StreamSpec): Promise<Loaded<NumArray>> {
+  return settle(() => getArray(s.url));
+}
