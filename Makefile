@@ -37,14 +37,17 @@ demo: setup
 
 test: setup
 	@if [ -f frontend/package.json ]; then (cd frontend && npm test --silent); fi
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 # `make bench` lists the benchmarks; `make bench B=metrics` runs one.
 bench: setup
 	$(PY) -m bench $(B)
 
+# ruff, then the import contracts of pyproject.toml (the floors of docs/architecture.md).
 lint:
 	$(VENV)/bin/ruff check backend tests bench
+	$(VENV)/bin/lint-imports
 
 # Re-pin every dependency from the current venv (run after changing pyproject.toml).
 lock:
