@@ -9,8 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from backend.cli import app
-from backend.errors import FormatError
 from backend.describe import describe
+from backend.errors import FormatError
 from tests.conftest import real_file
 
 runner = CliRunner()
