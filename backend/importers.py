@@ -200,7 +200,8 @@ def import_uos(folder, name: str, progress: Progress | None = None) -> Dataset:
 def import_rts(folder, name: str, progress: Progress | None = None, time_scale: float = 1.0) -> Dataset:
     """The paper's recording format: `scan3d_0_N.3d` scans and `odometry_0_sync_interpol.dat`
     (line N belongs to scan N) giving each scan's odometry pose and timestamp."""
-    from .formats.pointclouds import read_rts_odometry, read_rts_scan
+    from .formats.pointclouds import read_rts_scan
+    from .formats.trajectories import read_rts_odometry
 
     folder = Path(folder)
     files = _numbered(folder, _RTS_SCAN, 2, "rts scan3d_0_N.3d")
