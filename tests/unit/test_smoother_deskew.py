@@ -6,7 +6,6 @@ import pytest
 
 from backend.algorithms import pose_smoother as ps
 from backend.algorithms.geometry import wrap_angle
-
 from tests.unit.test_pose_smoother import _chain
 
 DEG = np.pi / 180
@@ -33,7 +32,7 @@ def test_deskew_term_removes_the_yaw_offset_of_the_bias():
 
 
 def test_deskew_zero_is_the_plain_smoother():
-    truth, z, cov, inc = _chain(seed=5, n=80)
+    _, z, cov, inc = _chain(seed=5, n=80)
     a = ps.smooth(z, cov, inc, ps.odometry_covariances(inc), full=True)
     b = ps.smooth(z, cov, inc, ps.odometry_covariances(inc), full=True, deskew=0.0)
     assert np.array_equal(a.poses, b.poses) and np.array_equal(a.covariances, b.covariances)
