@@ -1,6 +1,7 @@
 // Datasets and, when the server has the jobs API, the live status of their runs.
 import { type Dataset, type User, get, getOrNull } from "../api";
 import { h } from "../dom";
+import { failureText } from "../failures";
 import { pageUrl } from "../main";
 
 interface Job {
@@ -36,7 +37,16 @@ export async function datasetsPage(root: HTMLElement, _user: User): Promise<void
       jobsNote),
   );
   const poll = async () => {
-    const jobs = await getOrNull<Job[]>("/api/jobs");
+    let jobs: Job[] | null;
+    try {
+      jobs = await getOrNull<Job[]>("/api/jobs");
+    } catch (e) {
+      // a failed poll is said as such and retried at the next tick, not shown as "no jobs"
+      jobsNote.className = "error";
+      jobsNote.textContent = `Job status: could not load (${failureText(e)}); trying again…`;
+      return true;
+    }
+    jobsNote.className = "muted";
     if (jobs === null) {
       jobsNote.textContent = "Job status: the server has no jobs API yet.";
       return false;
@@ -57,6 +67,6 @@ export async function datasetsPage(root: HTMLElement, _user: User): Promise<void
     return true;
   };
   if (await poll()) {
-    const t = window.setInterval(() => void poll().catch(() => window.clearInterval(t)), 2000);
+    const t = window.setInterval(() => void poll().then((more) => more || window.clearInterval(t)), 2000);
   }
 }

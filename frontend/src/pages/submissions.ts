@@ -1,6 +1,7 @@
 // Upload a trajectory, follow its scoring job, see its scores; the leaderboard link.
 import { ApiError, type User, get, getOrNull } from "../api";
-import { h, toast } from "../dom";
+import { h } from "../dom";
+import { failureBox } from "../failures";
 import { pageUrl } from "../main";
 import { COLUMNS, fmt } from "../tables";
 
@@ -95,10 +96,19 @@ export async function submissionsPage(root: HTMLElement, user: User, name: strin
     );
     return subs.some((s) => !FINAL.has(s.status));
   };
-  let busy = await refresh().catch((e) => (toast(String(e)), false));
+  // A failed refresh shows as an error with a retry (not as "no submissions"); polling goes on.
+  const attempt = async (): Promise<boolean> => {
+    try {
+      return await refresh();
+    } catch (e) {
+      list.replaceChildren(failureBox("the submissions", e, async () => { busy = await attempt(); }));
+      return true;
+    }
+  };
+  let busy = await attempt();
   const timer = window.setInterval(async () => {
     if (!busy) return;
-    busy = await refresh().catch(() => false);
+    busy = await attempt();
   }, 2000);
   form.addEventListener("submit", () => {
     busy = true;
