@@ -167,6 +167,7 @@ def mcl(ctx, p: MclParams) -> dict:
     from ..algorithms import supervision, virtual_scan
     from ..pipelines.reference import (
         artifact_arrays,
+        error_arrays,
         reference_trajectory,
         refine_reference,
         refined_arrays,
@@ -213,7 +214,8 @@ def mcl(ctx, p: MclParams) -> dict:
             rtraj = reference_trajectory(ds, refined["smoothed"].poses)
             rmeta = {**meta, "method": "mcl-refined", "refined_of": run_id}
             t2 = save_trajectory(db, ctx.store, row, "mcl", "mcl-refined", f"{run_id}-refined", rtraj,
-                                 artifact_arrays(out), rmeta, job_id=ctx.job_id)
+                                 {**artifact_arrays(out), **error_arrays(refined["error"])}, rmeta,
+                                 job_id=ctx.job_id)  # its predicted error is the refined path's
             t2.kind = "reference"
             out_ids.update(refined_trajectory_id=t2.id, refined_run_id=f"{run_id}-refined")
         db.commit()
