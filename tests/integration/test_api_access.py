@@ -49,6 +49,7 @@ POLICY: dict[tuple[str, str], object] = {
     ("GET", "/api/datasets/{name}/scans/{number}.bin"): ANY,
     ("GET", "/api/trajectories/{traj_id}"): ANY,
     ("GET", "/api/trajectories/{traj_id}/poses.bin"): ANY,
+    ("GET", "/api/trajectories/{traj_id}/arrays"): ANY,
     ("GET", "/api/datasets/{name}/artifacts"): ANY,
     ("GET", "/api/datasets/{name}/artifacts/{kind}/{run_id}/{array}.bin"): ANY,
     ("GET", "/api/trajectories/{traj_id}/arrays/{array}.bin"): ANY,
@@ -461,7 +462,7 @@ def test_no_access_to_other_users_rows_by_id(site):
               if row[0].id != own_traj]
     assert others
     for t in others:
-        for suffix in ("", "/poses.bin", "/arrays/upload.bin", "/arrays/poses.bin"):
+        for suffix in ("", "/poses.bin", "/arrays", "/arrays/upload.bin", "/arrays/poses.bin"):
             assert c.get(f"/api/trajectories/{t}{suffix}", headers=h2).status_code == 404, (t, suffix)
     # artifacts of other users' submissions and scores
     listed = c.get("/api/datasets/loop/artifacts", headers=h2).json()

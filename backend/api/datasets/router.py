@@ -8,11 +8,12 @@ from fastapi import APIRouter, Request
 
 from ...algorithms.ranges import scan_index
 from ...errors import DatasetError
+from ...jobs.results import DATASET_PARTS
 from ..binary import BINARY_RESPONSE, array_response
 from ..deps import Admin, CurrentUser, Db
 from ..errors import bad_request, not_found
 from . import service
-from .schemas import DatasetOut, DatasetPatch, SyncOut, TrajectoryOut
+from .schemas import DatasetOut, DatasetPatch, SyncOut, TrajectoryArraysOut, TrajectoryOut
 
 router = APIRouter(prefix="/api", tags=["datasets"])
 
@@ -97,18 +98,54 @@ def get_trajectory(traj_id: int, user: CurrentUser, db: Db):
     return service.get_trajectory(db, user, traj_id)[0]
 
 
+def _trajectory_arrays(request: Request, t, ds, traj_id: int) -> dict[str, np.ndarray]:
+    """The arrays behind a trajectory row: its run's artifact (`<kind>/<run_id>`), or for a
+    stream of the dataset itself (`dataset:truth`, listed beside the runs) that stream's
+    poses, timestamps and indices."""
+    store = request.app.state.store
+    path = t.artifact_path or ""
+    if path.startswith("dataset:"):
+        part = path.split(":", 1)[1]
+        if part not in DATASET_PARTS:
+            raise not_found(f"trajectory {traj_id}: {path!r} names no stream of a dataset "
+                            f"(known: {', '.join(DATASET_PARTS)})")
+        try:
+            tr = getattr(store.read_dataset(ds.name, parts=[part]), part)
+        except DatasetError as e:
+            raise not_found(f"{part} of dataset {ds.name!r} for trajectory {traj_id} ({e})") from None
+        if tr is None:
+            raise not_found(f"trajectory {traj_id}: dataset {ds.name!r} in the store has no {part}")
+        out = {"poses": tr.poses, "timestamps": tr.timestamps}
+        if tr.indices is not None:
+            out["indices"] = tr.indices
+        return out
+    kind, sep, run_id = path.partition("/")
+    if not sep:
+        raise not_found(f"trajectory {traj_id} has no stored arrays (its row names no artifact: {path!r})")
+    try:
+        arrays, _meta = store.read_artifact(ds.name, kind, run_id)
+    except DatasetError as e:
+        raise not_found(f"arrays of trajectory {traj_id} ({e})") from None
+    return arrays
+
+
 @router.get("/trajectories/{traj_id}/poses.bin", responses=BINARY_RESPONSE)
 def trajectory_poses(traj_id: int, request: Request, user: CurrentUser, db: Db):
     """Poses (N, 7): t x y z roll pitch yaw, float64 (t = NaN where the run has no timestamps)."""
     t, ds = service.get_trajectory(db, user, traj_id)
-    kind, _, run_id = t.artifact_path.partition("/")
-    try:
-        arrays, _meta = request.app.state.store.read_artifact(ds.name, kind, run_id)
-    except DatasetError as e:
-        raise not_found(f"poses of trajectory {traj_id} ({e})") from None
+    arrays = _trajectory_arrays(request, t, ds, traj_id)
+    if "poses" not in arrays:
+        raise not_found(f"poses of trajectory {traj_id} (its run has {', '.join(sorted(arrays))})")
     poses = np.asarray(arrays["poses"], dtype=np.float64)
     ts = np.asarray(arrays["timestamps"], dtype=np.float64) if "timestamps" in arrays else np.full(len(poses), np.nan)
     return array_response(request, np.column_stack([ts, poses]), "float64")
+
+
+@router.get("/trajectories/{traj_id}/arrays", response_model=TrajectoryArraysOut)
+def trajectory_array_names(traj_id: int, request: Request, user: CurrentUser, db: Db):
+    """Names of the arrays behind a trajectory, each served at `arrays/{name}.bin`."""
+    t, ds = service.get_trajectory(db, user, traj_id)
+    return {"trajectory_id": traj_id, "arrays": sorted(_trajectory_arrays(request, t, ds, traj_id))}
 
 
 # --- run artifacts (MCL particles, virtual scans, signals, SLAM histories, ...) ------------
@@ -190,13 +227,7 @@ def trajectory_array(traj_id: int, array: str, request: Request, user: CurrentUs
     """Any array of the run behind a trajectory (MCL: landmarks, ess, n_modes, covariances,
     particles, weights, particle_offsets, virtual_points, virtual_offsets, the signals ...)."""
     t, ds = service.get_trajectory(db, user, traj_id)
-    if t.artifact_path.startswith("dataset:") or "/" not in t.artifact_path:
-        raise not_found(f"array {array!r} of trajectory {traj_id}")
-    kind, _, run_id = t.artifact_path.partition("/")
-    try:
-        arrays, _meta = request.app.state.store.read_artifact(ds.name, kind, run_id)
-    except DatasetError as e:
-        raise not_found(f"arrays of trajectory {traj_id} ({e})") from None
+    arrays = _trajectory_arrays(request, t, ds, traj_id)
     key = next((k for k in (array, ARRAY_ALIASES.get(array, ""), f"signal_{array}") if k in arrays), None)
     if key is None:
         raise not_found(f"array {array!r} of trajectory {traj_id} (has {', '.join(sorted(arrays))})")

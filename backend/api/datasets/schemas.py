@@ -39,6 +39,13 @@ class TrajectoryOut(BaseModel):
     created_at: datetime
 
 
+class TrajectoryArraysOut(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "trajectory_id": 1, "arrays": ["indices", "poses", "timestamps"]}]})
+    trajectory_id: int
+    arrays: list[str]
+
+
 class SyncOut(BaseModel):
     added: list[str]
     updated: list[str]
