@@ -1,8 +1,17 @@
 """Every binary (`.bin`) URL the API offers for a dataset, found the way a client finds
-them (manifest, trajectory and artifact listings, the leaderboard), and a demo-like
-dataset to find them on."""
+them (manifest, trajectory and artifact listings, the leaderboard), a demo-like dataset
+to find them on, a running `refpath serve`, and a load of concurrent GETs over them."""
 
 from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import Counter
+from pathlib import Path
 
 
 def binary_route_templates(openapi: dict) -> set[str]:
@@ -119,3 +128,82 @@ def write_demo_like(settings, name: str = "campus-demo", n: int = 24) -> dict:
             return {"dataset": name, "n": n, "trajectory_ids": ids, "score_id": score.id}
     finally:
         eng.dispose()
+
+
+# --- a real server ---------------------------------------------------------------------------
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(settings, workers: int = 1, extra_env: dict | None = None) -> tuple[subprocess.Popen, str]:
+    """`refpath serve --no-jobs` on the settings' data dir and database; (process, base URL)."""
+    import httpx
+
+    port = free_port()
+    env = {**os.environ, "REFPATH_DATA_DIR": str(settings.data_dir),
+           "REFPATH_DATABASE_URL": settings.effective_database_url, **(extra_env or {})}
+    refpath = Path(sys.executable).parent / "refpath"
+    proc = subprocess.Popen([str(refpath), "serve", "--port", str(port), "--no-jobs", "--workers", str(workers),
+                             "--log-level", "warning"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 240  # a loaded test machine starts it slowly
+    while True:
+        try:
+            if httpx.get(f"{base}/api/health", timeout=2).status_code == 200:
+                return proc, base
+        except httpx.TransportError:
+            pass
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.terminate()
+            raise AssertionError(f"serve did not come up: {proc.communicate(timeout=30)[1].decode()[-3000:]}")
+        time.sleep(0.3)
+
+
+def stop_server(proc: subprocess.Popen) -> str:
+    """Stop it; returns the tail of its stderr (its log)."""
+    proc.terminate()
+    try:
+        _, err = proc.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        _, err = proc.communicate(timeout=30)
+    return err.decode(errors="replace")[-20000:]
+
+
+# --- the load --------------------------------------------------------------------------------
+
+def hammer(base: str, token: str, urls: list[str], threads: int, rounds: int) -> dict:
+    """GET every URL `rounds` times from `threads` threads (each with its own connection
+    pool), in a different order per thread. {"status": Counter, "failures": [(url, status, body)]}."""
+    import random
+
+    import httpx
+
+    statuses: Counter = Counter()
+    failures: list = []
+    lock = threading.Lock()
+
+    def work(seed: int) -> None:
+        order = [u for _ in range(rounds) for u in urls]
+        random.Random(seed).shuffle(order)
+        with httpx.Client(base_url=base, headers={"Authorization": f"Bearer {token}"}, timeout=60) as c:
+            for u in order:
+                try:
+                    r = c.get(u)
+                    code, body = r.status_code, r.content[:300] if r.status_code >= 400 else b""
+                except httpx.TransportError as e:  # a dropped connection is a failure as well
+                    code, body = 0, repr(e).encode()
+                with lock:
+                    statuses[code] += 1
+                    if code >= 500 or code == 0:
+                        failures.append((u, code, body.decode(errors="replace")))
+
+    pool = [threading.Thread(target=work, args=(os.getpid() * 1000 + i,)) for i in range(threads)]
+    for th in pool:
+        th.start()
+    for th in pool:
+        th.join()
+    return {"status": statuses, "failures": failures}
