@@ -1,8 +1,15 @@
-"""Shared fixtures: the real data in ../shared/data, a throwaway store, PostgreSQL."""
+"""Shared fixtures: the real data in ../shared/data, a throwaway store, PostgreSQL.
+
+Strict CI (REFPATH_STRICT_CI=1, set by .ci/run): a missing service (PostgreSQL, Chromium,
+the built frontend) or a missing installed dependency fails the run instead of thinning it
+out by skips; see `require` and the report hooks below. The real data folder being absent
+stays a skip (some machines do not have it); a file missing from a folder that is there fails.
+"""
 
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -10,6 +17,57 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("REFPATH_SHARED_DATA", ROOT.parent / "shared" / "data"))
 POSTGRES_URL = os.environ.get("REFPATH_TEST_POSTGRES", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
+STRICT_ENV = "REFPATH_STRICT_CI"
+# Skip reasons that mean "a service or an installed dependency is missing" (also in skips of
+# modules that do not call `require`, e.g. pytest.importorskip's "could not import ...").
+MISSING_REASON = re.compile(r"could not import|not installed|is not built|not reachable|no LAZ backend|"
+                            r"no installed refpath command", re.IGNORECASE)
+
+
+def strict_ci() -> bool:
+    """True under REFPATH_STRICT_CI=1: what CI must have is there, and its absence fails."""
+    return os.environ.get(STRICT_ENV, "").strip() not in ("", "0")
+
+
+def require(reason: str):
+    """A service or dependency the test needs is missing: skip on a developer's machine,
+    fail under strict CI."""
+    if strict_ci():
+        pytest.fail(f"{reason} ({STRICT_ENV}=1: CI must provide it)", pytrace=False)
+    pytest.skip(reason)
+
+
+def _skip_reason(rep) -> str:
+    lr = rep.longrepr
+    return str(lr[2]) if isinstance(lr, tuple) and len(lr) == 3 else str(lr)
+
+
+def _fail_missing(rep) -> None:
+    """Strict CI: a skip because something is not installed or not reachable becomes a failure."""
+    if not (rep.skipped and strict_ci()) or hasattr(rep, "wasxfail"):
+        return
+    reason = _skip_reason(rep)
+    if MISSING_REASON.search(reason):
+        rep.outcome = "failed"
+        rep.longrepr = f"{reason} ({STRICT_ENV}=1: a missing service or dependency fails in CI)"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    outcome = yield
+    _fail_missing(outcome.get_result())
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_make_collect_report(collector):
+    outcome = yield  # a module-level importorskip skips the whole module at collection
+    _fail_missing(outcome.get_result())
+
+
+def pytest_report_header(config):
+    data = "present" if SHARED_DATA.is_dir() else "absent (its tests skip)"
+    strict = "1 (missing services fail)" if strict_ci() else "off"
+    return [f"refpath: {STRICT_ENV}={strict}; real data {SHARED_DATA}: {data}"]
 
 
 @pytest.fixture(scope="session")
@@ -21,9 +79,12 @@ def shared_data() -> Path:
 
 
 def real_file(rel: str) -> Path:
-    """A file of ../shared/data, or skip naming the missing file."""
+    """A file of ../shared/data, or skip naming the missing file (fail under strict CI when
+    the folder is there but the file is not: a renamed or lost file must not go unnoticed)."""
     p = SHARED_DATA / rel
     if not p.exists():
+        if strict_ci() and SHARED_DATA.is_dir():
+            pytest.fail(f"real data file {p} is missing from {SHARED_DATA}", pytrace=False)
         pytest.skip(f"real data file {p} is absent")
     return p
 
@@ -51,7 +112,7 @@ def postgres_reachable(url: str = POSTGRES_URL) -> str | None:
 def postgres_url() -> str:
     reason = postgres_reachable()
     if reason:
-        pytest.skip(reason)
+        require(reason)
     return POSTGRES_URL
 
 

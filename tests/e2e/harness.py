@@ -83,6 +83,7 @@ class Server:
     env: dict
     proc: subprocess.Popen
     trajectory_id: int
+    db_url: str = ""
 
     def stop(self) -> None:
         self.proc.terminate()
@@ -94,11 +95,12 @@ class Server:
 
 def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=(50, 60),
                  link: bool = False, log: Path | None = None, jobs: bool = False,
-                 reference_run: str | None = None) -> Server:
+                 reference_run: str | None = None, database_url: str | None = None) -> Server:
     """Copy (or symlink, for big benchmark data) the dataset into data_dir, add the reference
     run and users, start the server and wait for it. `reference_run`: register that stored
     MCL artifact (mcl/<run>, a real run with virtual scans and particles) as the reference
-    instead of the truth-plus-noise stand-in."""
+    instead of the truth-plus-noise stand-in. `database_url`: an empty database for the
+    server (e.g. PostgreSQL); default the SQLite file in data_dir."""
     target = data_dir / "datasets" / dataset_src.name
     target.parent.mkdir(parents=True, exist_ok=True)
     if not target.exists():
@@ -112,6 +114,8 @@ def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=
         add_reference_run(data_dir, dataset_src.name, jump=jump)
     env = {**os.environ, "REFPATH_DATA_DIR": str(data_dir), "REFPATH_SCHEDULER": ""}
     env.pop("REFPATH_DATABASE_URL", None)
+    if database_url:
+        env["REFPATH_DATABASE_URL"] = database_url
     port = free_port()
     out = open(log, "wb") if log else subprocess.DEVNULL  # noqa: SIM115 (the server keeps writing to it)
     cmd = [str(REFPATH), "serve", "--port", str(port), "--log-level", "warning"] + ([] if jobs else ["--no-jobs"])
@@ -136,9 +140,9 @@ def start_server(data_dir: Path, dataset_src: Path, users: dict[str, str], jump=
         if a.returncode:
             proc.kill()
             raise RuntimeError(f"refpath user add failed: {err.decode()[-500:]}")
-    db_url = f"sqlite:///{(data_dir / 'refpath.db').resolve()}"
+    db_url = database_url or f"sqlite:///{(data_dir / 'refpath.db').resolve()}"
     traj = register_trajectory(db_url, dataset_src.name, run_id=reference_run or "ui-ref")
-    return Server(url, data_dir, env, proc, traj)
+    return Server(url, data_dir, env, proc, traj, db_url)
 
 
 def write_submission(data_dir: Path, dataset: str, path: Path, noise: float = 0.1, seed: int = 1) -> Path:

@@ -21,6 +21,7 @@ from server_fixtures import *
 from server_fixtures import add_user, bearer, write_small_dataset
 from typer.testing import CliRunner
 
+from tests.conftest import require
 from tests.unit.test_malformed_files import (
     TEXT_CASES,
     make_carmen,
@@ -206,7 +207,7 @@ def test_failed_import_as_a_subprocess(tmp_path):
     store.mkdir()
     refpath = Path(sys.executable).with_name("refpath")
     if not refpath.is_file():
-        pytest.skip(f"no installed refpath command beside {sys.executable}")
+        require(f"no installed refpath command beside {sys.executable} (make setup)")
     r = subprocess.run([str(refpath), "import", *args, "--name", "broken", "--store",
                         str(store), "--no-progress"], capture_output=True, text=True, timeout=120, check=False,
                        cwd=Path(__file__).resolve().parents[2])
@@ -218,7 +219,6 @@ def test_failed_import_as_a_subprocess(tmp_path):
 
 
 def test_rosbag_import_of_a_broken_bag(tmp_path):
-    pytest.importorskip("rosbags")
     from tests.unit.test_formats_rosbag import _write_bag
 
     for case, damage in {"truncated": lambda b: b[: len(b) // 2], "garbage": lambda b: b"\x00" * 64 + b[64:],

@@ -176,7 +176,6 @@ def test_kitti_segments_match_devkit_loops_on_real_trajectory():
 
 
 def test_relations_cli_with_a_trajectory_file_equals_log_odometry(tmp_path):
-    pytest.importorskip("backend.formats.trajectories")
     import json
 
     from typer.testing import CliRunner

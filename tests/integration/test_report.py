@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+import backend.store as store_mod
 from backend.algorithms import geometry as g
 from backend.algorithms.trajectory import Trajectory
 from backend.dataset import Dataset, Manifest, ReferenceMap
-
-store_mod = pytest.importorskip("backend.store")
 
 
 def make_dataset(n=120):

@@ -63,9 +63,9 @@ def test_ape_by_scan_index_on_3dtk_frames(tmp_path):
     """A SLAM result as 3DTK .frames (scan indices, no times) against a CSV reference by index."""
     import numpy as np
 
-    fmt = pytest.importorskip("backend.formats.trajectories")
     from backend.algorithms import geometry as g
     from backend.algorithms.trajectory import Trajectory
+    from backend.formats import trajectories as fmt
 
     n = 12
     p = np.zeros((n, 6))

@@ -344,9 +344,12 @@ def test_las_round_trip_mm_and_intensity(tmp_path):
 
 
 def test_laz_read_and_georeferenced_offset(tmp_path):
-    laspy = pytest.importorskip("laspy")
+    import laspy
+
+    from tests.conftest import require
+
     if not laspy.LazBackend.detect_available():
-        pytest.skip("no LAZ backend (lazrs or laszip) installed for laspy")
+        require("no LAZ backend (lazrs or laszip) installed for laspy")
     header = laspy.LasHeader(point_format=1, version="1.2")
     header.scales = np.array([0.01, 0.01, 0.01])
     header.offsets = np.array([3548000.0, 5806000.0, 0.0])

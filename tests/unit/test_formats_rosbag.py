@@ -6,13 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from rosbags.typesys import Stores, get_typestore
 
 from backend.errors import FormatError
 from backend.formats import rosbag
 from backend.formats.rosbag import bag_to_dataset, describe_bag, read_bag
-
-rosbags = pytest.importorskip("rosbags")
-from rosbags.typesys import Stores, get_typestore
 
 
 class _Msgs:

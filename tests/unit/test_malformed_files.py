@@ -562,7 +562,6 @@ def _bag_cases():
 
 @pytest.fixture(scope="module")
 def valid_bags(tmp_path_factory):
-    pytest.importorskip("rosbags")
     from tests.unit.test_formats_rosbag import _write_bag
 
     root = tmp_path_factory.mktemp("bags")
