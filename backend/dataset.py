@@ -70,7 +70,7 @@ class Manifest:
             pose = tuple(float(v) for v in sp)
             source = self.extra.get("start_pose_source") or ("simulation" if self.simulated else "dataset")
             ts = float(timestamps[0]) if timestamps is not None and len(timestamps) else None
-            return StartPose(pose, 0, ts, f"{source} start pose")
+            return StartPose(pose, 0, ts, f"dataset start pose ({source})")
         except (TypeError, ValueError) as e:
             raise DatasetError(f"manifest of {self.name!r}: field 'extra.start_pose': {e}") from None
 

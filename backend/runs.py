@@ -129,6 +129,8 @@ def load_runs(dataset_arg, progress: Callable[[str], None] | None = None, store=
                 continue
         if pk is None or (pk == "estimates" and a["kind"] not in REFERENCE_KINDS):
             continue
+        if a["kind"] == "baseline" and BASELINE_NAMES.get((a["meta"] or {}).get("strategy")) in methods:
+            continue  # a stored baseline job is the same computation as the row above: one row per method
         keys = [k for k in (pk, "indices", "timestamps", "valid", "suggested_invalid") if k in a["arrays"]]
         arrays, meta = st.read_artifact(name, a["kind"], a["run_id"], keys=keys)
         if pk not in POSE_KEYS:  # the refined reference: read as the run's poses
@@ -176,7 +178,8 @@ def load_runs(dataset_arg, progress: Callable[[str], None] | None = None, store=
     for r in refs:
         if r.invalid_ranges:
             notes.append(f"{r.name}: scans {', '.join(f'{a}-{b}' for a, b in r.invalid_ranges)} not valid, not scored")
-    return Runs(name, refs, methods, kinds, validation, segments, notes)
+    return Runs(name, refs, methods, kinds, validation, segments, notes,
+                ds.start_pose())
 
 
 def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], None] | None = None,
@@ -185,6 +188,6 @@ def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], N
 
     valid: optional (n_scans,) bool mask of the supervised scans for the MCL reference."""
     runs = load_runs(dataset_arg, progress, store, valid)
-    rep = assemble(runs.dataset, runs.refs, runs.methods, runs.segments, runs.validation, wrap_yaw)
+    rep = assemble(runs.dataset, runs.refs, runs.methods, runs.segments, runs.validation, wrap_yaw, runs.start)
     rep.notes += runs.notes
     return rep

@@ -118,6 +118,9 @@ class _LocalFS:
     def rename(self, src: str, dst: str) -> None:
         os.rename(src, dst)  # atomic on POSIX; fails if dst is a non-empty folder
 
+    def replace_file(self, src: str, dst: str) -> None:
+        os.replace(src, dst)  # atomic on POSIX
+
     def exchange(self, a: str, b: str) -> bool:
         """Swap two folders in one atomic step (Linux renameat2 RENAME_EXCHANGE), so that
         an overwrite never has a moment without the dataset. False where unsupported."""
@@ -204,6 +207,9 @@ class _FsspecFS:
         if self.fs.exists(dst):
             raise FileExistsError(dst)
         self.fs.mv(src, dst, recursive=True)
+
+    def replace_file(self, src: str, dst: str) -> None:
+        self.fs.mv(src, dst)  # object stores replace a key in one put
 
     def exchange(self, a: str, b: str) -> bool:
         return False
@@ -653,6 +659,24 @@ class Store:
 
     def read_manifest(self, name: str) -> Manifest:
         return self._manifest_at(self.path(name), expect_name=name)
+
+    def set_start_pose(self, name: str, pose, source: str) -> Manifest:
+        """Record the dataset's known start pose (3 or 6 values, radians) in its manifest.
+
+        The manifest is rewritten beside itself and renamed over the old one: readers see the
+        old or the new file, never half of one. Returns the new manifest."""
+        m = self.read_manifest(name)
+        m.extra = {**m.extra, "start_pose": [float(v) for v in pose], "start_pose_source": source}
+        m.start_pose()  # refuses a malformed pose before anything is written
+        text = json.dumps(m.to_json(), indent=2, default=_json_default, allow_nan=False) + "\n"
+        final = self.fs.join(self.path(name), MANIFEST)
+        tmp = self.fs.join(self.path(name), f"{_TMP_PREFIX}{MANIFEST}-{uuid.uuid4().hex[:12]}")
+        with self.fs.open(tmp, "wb") as f:
+            f.write(text.encode())
+            self.fs.sync_file(f)
+        self.fs.replace_file(tmp, final)
+        self.fs.sync_dir(self.path(name))
+        return m
 
     def _manifest_at(self, folder: str, expect_name: str | None = None) -> Manifest:
         p = self.fs.join(folder, MANIFEST)

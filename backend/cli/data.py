@@ -118,6 +118,9 @@ def register(app: typer.Typer) -> None:
         odom_topic: str | None = typer.Option(None, "--odom-topic", help="rosbag: Odometry topic"),
         imu_topic: str | None = typer.Option(None, "--imu-topic", help="rosbag: Imu topic"),
         gps_topic: str | None = typer.Option(None, "--gps-topic", help="rosbag: NavSatFix topic"),
+        start_pose: str | None = typer.Option(None, "--start-pose", metavar="X,Y,YAW",
+                                              help="the recording's known start pose in the map frame (metres, "
+                                                   "metres, degrees): scores align SLAM paths by it"),
         overwrite: bool = typer.Option(False, "--overwrite", help="replace an existing dataset of that name"),
         store_root: str | None = typer.Option(None, "--store", help="store folder or URL (default: settings)"),
         json_out: bool = typer.Option(False, "--json", help="print the imported dataset as JSON"),
@@ -125,6 +128,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Import a recording or a map into the dataset store (all or nothing)."""
         from ..importers import IMPORT_FORMATS, import_dataset
+        from ..pipelines.reference import parse_xy_yaw
         from ..store import Store
 
         with user_errors():
@@ -146,6 +150,9 @@ def register(app: typer.Typer) -> None:
                 ds = import_dataset(fmt, path, name, crs=crs, offset=offset, map_path=map_file,
                                     map_format=map_format, progress=update, **options)
                 ds.manifest.provenance.setdefault("command", _command_line())
+                if start_pose is not None:
+                    ds.manifest.extra.update(start_pose=list(parse_xy_yaw(start_pose, "--start-pose")),
+                                             start_pose_source="given at import")
                 update(0, None)
                 store.write_dataset(ds, overwrite=overwrite)
             info = store.describe(name)
@@ -160,6 +167,32 @@ def register(app: typer.Typer) -> None:
         else:
             err_console.print(f"imported [bold]{name}[/]: {info['n_scans']} scans, {info['n_points']} points, "
                               f"parts {', '.join(info['sensors']) or '-'} -> {info['path']}", highlight=False)
+
+    @app.command("start-pose")
+    def start_pose_cmd(
+        dataset: str = typer.Argument(..., help="dataset name in the store"),
+        pose: str | None = typer.Argument(None, metavar="X,Y,YAW", help="the known start pose (metres, metres, "
+                                          "degrees); without it, print the current one"),
+        store_root: str | None = typer.Option(None, "--store", help="store folder or URL (default: settings)"),
+        json_out: bool = typer.Option(False, "--json"),
+    ) -> None:
+        """Show or set a dataset's known start pose, by which the paper's scores align SLAM paths."""
+        from ..pipelines.reference import parse_xy_yaw
+        from ..store import Store
+
+        with user_errors():
+            store = Store(store_root)
+            if pose:
+                store.set_start_pose(dataset, parse_xy_yaw(pose, "X,Y,YAW"), "given by a user")
+            sp = store.read_dataset(dataset, parts=["truth"]).start_pose()
+        out = {"dataset": dataset, "start_pose": None if sp is None else list(sp.pose),
+               "source": None if sp is None else sp.source}
+        if json_out:
+            print_json(out)
+        elif sp is None:
+            typer.echo(f"{dataset}: no known start pose (scores align by an SE(2) fit on the first valid poses)")
+        else:
+            typer.echo(f"{dataset}: start pose {', '.join(f'{v:.6g}' for v in sp.pose)} ({sp.source})")
 
     @app.command("datasets")
     def datasets(

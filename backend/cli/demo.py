@@ -12,6 +12,7 @@ import time
 import typer
 
 from ._common import err_console, fail
+from ._demo_supervision import release_demo_mask
 
 # Demo accounts: (username, role, password). Printed at start; change them for real use.
 DEMO_ACCOUNTS = (
@@ -81,6 +82,7 @@ def register(app: typer.Typer) -> None:
         import sqlalchemy as sa
 
         from ..api.datasets.service import sync_datasets
+        from ..api.results.service import rescore_stale
         from ..db import create_engine, migrate, session_factory
         from ..db.models import DatasetRow, TrajectoryRow
         from ..jobs import service as jobs
@@ -147,7 +149,17 @@ def register(app: typer.Typer) -> None:
                 latest = {r.method: r.id for r in rows}
             scored = run({f"score {m}": ("score", {"trajectory_id": tid, "against": "truth"})
                           for m, tid in latest.items()})
-            _print_scores(name, scored)
+            _print_scores(name, scored, "against the simulated truth (all scans)")
+            released = release_demo_mask(sessions, name)
+            if released is not None:
+                err_console.print(f"supervision: alice and bob annotated MCL run {released['trajectory_id']} "
+                                  f"(invalid {released['invalid'] or 'none'}), approved each other, "
+                                  f"released mask version {released['version']}")
+            with sessions() as db:
+                rescore_stale(db, db.scalar(sa.select(DatasetRow).where(DatasetRow.name == name)), executor)
+            scored = run({f"score {m}": ("score", {"trajectory_id": tid, "against": "reference"})
+                          for m, tid in latest.items() if m != "mcl"})
+            _print_scores(name, scored, "against the released MCL reference (valid scans)")
         finally:
             if not serve:
                 executor.close()
@@ -165,10 +177,10 @@ def register(app: typer.Typer) -> None:
                 executor.close()
 
 
-def _print_scores(world: str, scored: dict) -> None:
+def _print_scores(world: str, scored: dict, against: str) -> None:
     from rich.table import Table
 
-    t = Table(title=f"{world}: the paper's metric against the simulated truth (all scans)")
+    t = Table(title=f"{world}: the paper's metric {against}")
     for col in ("method", "sigma [m]", "e_max [m]", "sigma_theta [deg]", "e_theta_max [deg]", "n"):
         t.add_column(col, justify="right" if col != "method" else "left")
     for label, res in scored.items():

@@ -20,7 +20,7 @@ ROLES = ("admin", "supervisor", "submitter", "viewer")
 JOB_STATES = ("queued", "running", "succeeded", "failed", "cancelled")
 JOB_FINAL_STATES = ("succeeded", "failed", "cancelled")
 ANNOTATION_STATES = ("draft", "submitted", "approved", "rejected")
-SUBMISSION_STATES = ("received", "scoring", "scored", "failed")
+SUBMISSION_STATES = ("received", "waiting", "scoring", "scored", "failed")
 
 
 def _one_of(column: str, values: tuple[str, ...], name: str) -> sa.CheckConstraint:

@@ -12,21 +12,26 @@ def _scan_poses(stream, timestamps) -> np.ndarray:
     return stream.at_times(timestamps)
 
 
+def parse_xy_yaw(text: str, option: str) -> tuple[float, float, float]:
+    """'x,y,yaw' (metres, metres, degrees) -> (x, y, yaw in radians); the error names the option."""
+    try:
+        v = [float(t) for t in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3 or not np.all(np.isfinite(v)):
+        raise ValueError(f"{option} {text!r}: expected x,y,yaw (metres, metres, degrees)")
+    return v[0], v[1], float(np.deg2rad(v[2]))
+
+
 def start_pose(ds, start: str | None, global_start: bool):
     """(x, y, yaw) to start from, or None for global localisation, and where it came from."""
     if global_start:
         return None, "global"
     if start:
-        try:
-            v = [float(t) for t in start.split(",")]
-        except ValueError:
-            v = []
-        if len(v) != 3:
-            raise ValueError(f"--start {start!r}: expected x,y,yaw (metres, metres, degrees)")
-        return (v[0], v[1], np.deg2rad(v[2])), "option"
+        return parse_xy_yaw(start, "--start"), "option"
     sp = ds.manifest.extra.get("start_pose")
-    if sp is not None and len(sp) == 6:
-        return (float(sp[0]), float(sp[1]), float(sp[5])), "manifest start_pose"
+    if sp is not None and len(sp) in (3, 6):
+        return (float(sp[0]), float(sp[1]), float(sp[-1])), "manifest start_pose"
     if ds.truth is not None:
         p = ds.truth.poses[0]
         return (float(p[0]), float(p[1]), float(p[5])), "truth of scan 1"

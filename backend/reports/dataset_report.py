@@ -97,30 +97,33 @@ class Report:
         return "\n".join(lines) + "\n"
 
 
-def frame_alignment(traj: Trajectory) -> str:
-    """'none' for paths already in the map frame, else the paper's start-pose alignment."""
-    return "none" if traj.meta.get("frame") == "map" else "start"
-
-
-def score_all(reference: Reference, methods: Mapping[str, Trajectory], wrap_yaw: bool = True) -> dict[str, dict]:
+def score_all(reference: Reference, methods: Mapping[str, Trajectory], wrap_yaw: bool = True,
+              start: metrics.StartPose | None = None) -> dict[str, dict]:
+    """The paper's scores of each method; paths in their own frame are moved by the known
+    `start` pose (metrics.paper_alignment), never by the reference's own first estimate."""
     out = {}
     for name, t in methods.items():
         try:
             out[name] = metrics.paper_scores(reference.trajectory, t, reference.valid, wrap_yaw=wrap_yaw,
-                                             align_method=frame_alignment(t), by="index")
+                                             by="index", start=start)
         except ValueError as e:  # no common scans: say so in the notes, keep the others
             out[name] = {"error": str(e)}
     return out
 
 
 def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajectory], segments=None,
-             validation: Mapping[str, Trajectory] | None = None, wrap_yaw: bool = True) -> Report:
+             validation: Mapping[str, Trajectory] | None = None, wrap_yaw: bool = True,
+             start: metrics.StartPose | None = None) -> Report:
     """Scores, tables and figures from in-memory trajectories (no store needed)."""
     rep = Report(dataset, {})
+    rep.notes.append("alignment: " + (f"paths in their own frame moved by the known start pose ({start.source})"
+                                      if start is not None else
+                                      f"no start pose known: paths in their own frame moved by an SE(2) fit on "
+                                      f"the first {metrics.N_FIRST_ALIGN} valid reference poses (se2-first)"))
     for ref in refs:
         # A reference is not scored against itself.
         ms = {k: v for k, v in methods.items() if k != ref.name}
-        sc = score_all(ref, ms, wrap_yaw)
+        sc = score_all(ref, ms, wrap_yaw, start)
         for k in [k for k, v in sc.items() if "error" in v]:
             rep.notes.append(f"{k} vs {ref.name}: {sc.pop(k)['error']}")
         rep.scores[ref.name] = sc
@@ -147,7 +150,7 @@ def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajecto
     # against each other reference: map ICP against MCL, and everything against exact truth.
     for ref in refs:
         vs = {k: v for k, v in (validation or {}).items() if k != ref.name}
-        sc = {k: v for k, v in score_all(ref, vs, wrap_yaw).items() if "error" not in v}
+        sc = {k: v for k, v in score_all(ref, vs, wrap_yaw, start).items() if "error" not in v}
         if sc:
             slug = tables._slug(ref.name)
             rep.scores[f"{ref.name} (reference validation)"] = sc
@@ -170,3 +173,4 @@ class Runs:
     validation: dict[str, Trajectory]
     segments: object
     notes: list[str]
+    start: metrics.StartPose | None = None  # the dataset's known start pose

@@ -16,15 +16,16 @@ import numpy as np
 
 from ..algorithms import metrics
 from ..algorithms.trajectory import Trajectory
-from .dataset_report import Reference, Runs, frame_alignment
+from .dataset_report import Reference, Runs
 
 FACTOR = 10.0
 MIN_COVERAGE = 0.95  # a run over a part of the scans is shown but does not compete for "best"
 SLAM_KINDS = ("slam",)  # artifact kinds that count as strategies under test
 
 
-def _score(truth: Trajectory, t: Trajectory, valid: np.ndarray, wrap_yaw: bool) -> dict:
-    s = metrics.paper_scores(truth, t, valid, wrap_yaw=wrap_yaw, align_method=frame_alignment(t), by="index")
+def _score(truth: Trajectory, t: Trajectory, valid: np.ndarray, wrap_yaw: bool,
+           start: metrics.StartPose | None) -> dict:
+    s = metrics.paper_scores(truth, t, valid, wrap_yaw=wrap_yaw, by="index", start=start)
     return {"rms_pos": float(s["rms_pos"]), "rms_yaw_deg": float(s["rms_yaw_deg"]), "max_pos": float(s["max_pos"]),
             "n": int(s["n"]), "coverage": float(s["coverage"])}
 
@@ -37,7 +38,7 @@ def _ratio(a: float, b: float) -> float:
 
 def compare(truth: Trajectory, reference: Reference, strategies: Mapping[str, Trajectory],
             others: Mapping[str, Trajectory] | None = None, factor: float = FACTOR, wrap_yaw: bool = True,
-            min_coverage: float = MIN_COVERAGE) -> dict:
+            min_coverage: float = MIN_COVERAGE, start: metrics.StartPose | None = None) -> dict:
     """Reference and strategies against the truth over the reference's valid scans.
 
     `reference.valid` is over the reference's poses; it is carried to the truth by scan
@@ -56,11 +57,11 @@ def compare(truth: Trajectory, reference: Reference, strategies: Mapping[str, Tr
     mask = np.array([int(i) in valid_scans for i in t_idx], bool)
     if not mask.any():
         raise ValueError(f"{reference.name}: no valid scan in common with the truth")
-    ref = _score(truth, reference.trajectory, mask, wrap_yaw)
+    ref = _score(truth, reference.trajectory, mask, wrap_yaw, start)
     rows = {}
     for kind, group in (("strategy", strategies), ("baseline", others or {})):
         for name, t in group.items():
-            s = _score(truth, t, mask, wrap_yaw)
+            s = _score(truth, t, mask, wrap_yaw, start)
             s.update(kind=kind, ratio_pos=_ratio(s["rms_pos"], ref["rms_pos"]),
                      ratio_yaw=_ratio(s["rms_yaw_deg"], ref["rms_yaw_deg"]))
             rows[name] = s
@@ -91,7 +92,8 @@ def compare_runs(runs: Runs, factor: float = FACTOR, wrap_yaw: bool = True, min_
         raise ValueError(f"dataset {runs.dataset}: no MCL run: store one with `refpath run mcl {runs.dataset}`")
     strategies = {k: t for k, t in runs.methods.items() if runs.kinds.get(k) in SLAM_KINDS}
     others = {k: t for k, t in runs.methods.items() if runs.kinds.get(k) == "baseline"}
-    out = compare(by_name["truth"].trajectory, by_name["MCL"], strategies, others, factor, wrap_yaw, min_coverage)
+    out = compare(by_name["truth"].trajectory, by_name["MCL"], strategies, others, factor, wrap_yaw, min_coverage,
+                  runs.start)
     out["dataset"] = runs.dataset
     out["reference"]["invalid_ranges"] = [list(r) for r in by_name["MCL"].invalid_ranges]
     out["notes"] = list(runs.notes)

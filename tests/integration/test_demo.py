@@ -24,7 +24,14 @@ def test_demo_runs_every_pipeline_as_jobs(tmp_path):
     assert jobs and all(status == "succeeded" for _, status in jobs), jobs
     kinds = [k for k, _ in jobs]
     assert kinds.count("simulate") == 1 and kinds.count("mcl") == 1 and kinds.count("slam") == 7
-    assert kinds.count("score") == 8 and kinds.count("map-icp") == 1
+    # 8 runs against the truth, then the 7 SLAM runs and baselines against the released MCL reference
+    assert kinds.count("score") == 15 and kinds.count("map-icp") == 1
+    # the supervision loop: alice and bob annotated from the suggestion, approved each other, released
+    states = db.execute("select u.username, a.state, a.reviewer_id from annotations a join users u on u.id = a.user_id"
+                        ).fetchall()
+    assert sorted((name, state) for name, state, _ in states) == [("alice", "approved"), ("bob", "approved")]
+    assert db.execute("select version, quorum from mask_releases").fetchall() == [(1, 2)]
+    assert "released mask version 1" in out and "against the released MCL reference" in out
     methods = {m for (m,) in db.execute("select method from trajectories")}
     assert {"mcl", "odometry", "odometry-gyro", "gps", "pairwise-icp", "metascan-icp", "pairwise-lum",
             "metascan-lum"} <= methods
@@ -34,3 +41,4 @@ def test_demo_runs_every_pipeline_as_jobs(tmp_path):
                         capture_output=True, text=True, timeout=600, check=False)
     assert r2.returncode == 0, r2.stderr[-3000:]
     assert db.execute("select count(*) from jobs where kind in ('mcl', 'slam', 'simulate', 'map-icp')").fetchone()[0] == 10
+    assert db.execute("select count(*) from mask_releases").fetchone()[0] == 1  # released once

@@ -73,7 +73,7 @@ def test_report_end_to_end(tmp_path):
     assert set(sc) >= {"truth", "MCL", "truth (reference validation)", "MCL (reference validation)"}
     # the SLAM path is exact once moved by the start pose
     slam_vs_truth = sc["truth"]["metascan ICP (run7)"]
-    assert slam_vs_truth["rms_pos"] < 1e-9 and slam_vs_truth["alignment"] == "start"
+    assert slam_vs_truth["rms_pos"] < 1e-9 and slam_vs_truth["alignment"] == "start-pose"
     # against MCL: only valid scans count
     slam_vs_mcl = sc["MCL"]["metascan ICP (run7)"]
     assert slam_vs_mcl["n"] == n - 11 and slam_vs_mcl["coverage"] == 1.0

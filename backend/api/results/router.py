@@ -9,10 +9,10 @@ from ...db.models import DatasetRow, Score, Submission, TrajectoryRow
 from ...errors import DatasetError
 from ..binary import BINARY_RESPONSE, array_response
 from ..datasets.service import get_dataset, may_see_trajectory
-from ..deps import CurrentUser, Db, Supervisor, sees_hidden
+from ..deps import Admin, CurrentUser, Db, Supervisor, sees_hidden
 from ..errors import forbidden, not_found
 from . import service
-from .schemas import LeaderboardOut, RescoreOut, ScoreOut
+from .schemas import LeaderboardOut, RescoreOut, ScoreOut, StartPoseIn, StartPoseOut
 
 router = APIRouter(prefix="/api", tags=["results"])
 
@@ -66,3 +66,17 @@ def leaderboard(name: str, user: CurrentUser, db: Db, include_runs: bool = False
 def rescore(name: str, request: Request, user: Supervisor, db: Db):
     """Queue score jobs for every result scored with an older mask or metric version."""
     return {"job_ids": service.rescore_stale(db, get_dataset(db, name), request.app.state.executor, user.id)}
+
+
+@router.put("/datasets/{name}/start-pose", response_model=StartPoseOut)
+def set_start_pose(name: str, body: StartPoseIn, request: Request, user: Admin, db: Db):
+    """Record the recording's known start pose (admins): the paper's scores align SLAM paths by
+    it, so everything scored on the dataset is scored again."""
+    ds = get_dataset(db, name)
+    pose = (body.x, body.y, float(np.deg2rad(body.yaw_deg)))
+    try:
+        sp, ids = service.set_start_pose(db, request.app.state.store, ds, pose, f"set by {user.username}",
+                                         request.app.state.executor, user.id)
+    except DatasetError as e:
+        raise not_found(f"dataset {name!r} in the store ({e})") from None
+    return {"dataset": name, "start_pose": list(sp.pose), "source": sp.source, "rescore_job_ids": ids}

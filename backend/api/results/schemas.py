@@ -58,3 +58,17 @@ class LeaderboardOut(BaseModel):
 
 class RescoreOut(BaseModel):
     job_ids: list[int]
+
+
+class StartPoseIn(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"x": 12.5, "y": -3.0, "yaw_deg": 90.0}]})
+    x: float = Field(allow_inf_nan=False, description="map frame, metres")
+    y: float = Field(allow_inf_nan=False, description="map frame, metres")
+    yaw_deg: float = Field(allow_inf_nan=False, description="heading, degrees")
+
+
+class StartPoseOut(BaseModel):
+    dataset: str
+    start_pose: list[float] | None = Field(description="x, y, yaw (rad), or x, y, z, roll, pitch, yaw")
+    source: str | None
+    rescore_job_ids: list[int] = Field(default_factory=list)

@@ -63,6 +63,15 @@ def leaderboard(db: Session, ds: DatasetRow, include_runs: bool = False) -> dict
             "rank_by": RANK_KEY, "rows": rows}
 
 
+def set_start_pose(db: Session, store, ds: DatasetRow, pose, source: str, executor=None, user_id=None):
+    """Record the known start pose in the store and the row; re-score everything scored on the
+    dataset (the alignment changed under the same metric version). Returns (StartPose, job ids)."""
+    m = store.set_start_pose(ds.name, pose, source)
+    ds.manifest = m.to_json()
+    db.commit()
+    return m.start_pose(), rescore_stale(db, ds, executor, user_id, everything=True)
+
+
 def _best_per_author_and_method(rows: list[dict]) -> list[dict]:
     """One row per (user, method): its best score ranks; the author's other submissions of the
     method ride along in `others` (best first), so that resubmitting does not fill the board."""
@@ -77,24 +86,27 @@ def _best_per_author_and_method(rows: list[dict]) -> list[dict]:
     return list(best.values())
 
 
-def rescore_stale(db: Session, ds: DatasetRow, executor=None, user_id: int | None = None) -> list[int]:
-    """Queue score jobs for everything scored before with another mask or metric version."""
+def rescore_stale(db: Session, ds: DatasetRow, executor=None, user_id: int | None = None,
+                  everything: bool = False) -> list[int]:
+    """Queue score jobs for everything scored before with another mask or metric version
+    (`everything`: all of them, e.g. after the dataset's start pose changed)."""
     mask = current_mask(db, ds)
     if mask is None:
         return []
+    is_current = (lambda s, m: False) if everything else _is_current
     pending = {(j.parameters.get("submission_id"), j.parameters.get("trajectory_id"))
                for j in db.scalars(sa.select(Job).where(Job.kind == "score", Job.status.in_(["queued", "running"])))}
     todo: list[dict] = []
     for sub in db.scalars(sa.select(Submission).where(Submission.dataset_id == ds.id)):
         scores = db.scalars(sa.select(Score).where(Score.submission_id == sub.id)).all()
-        if sub.trajectory_id and not any(_is_current(s, mask) for s in scores) and (sub.id, None) not in pending:
+        if sub.trajectory_id and not any(is_current(s, mask) for s in scores) and (sub.id, None) not in pending:
             todo.append({"submission_id": sub.id})
     scored_trajs = db.scalars(sa.select(Score.trajectory_id).join(TrajectoryRow, TrajectoryRow.id == Score.trajectory_id)
                               .where(TrajectoryRow.dataset_id == ds.id).distinct()).all()
     for tid in scored_trajs:
         scores = db.scalars(sa.select(Score).where(Score.trajectory_id == tid)).all()
         against = scores[-1].scores.get("against", "reference") if scores else "reference"
-        if not any(_is_current(s, mask) for s in scores) and (None, tid) not in pending:
+        if not any(is_current(s, mask) for s in scores) and (None, tid) not in pending:
             todo.append({"trajectory_id": tid, "against": against})
     ids = []
     for params in todo:
