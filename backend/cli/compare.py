@@ -32,6 +32,7 @@ def register(app: typer.Typer) -> None:
         from ..reports.reference_accuracy import compare_runs, markdown, to_json
         from ..runs import load_runs
         from ..store import resolve_dataset
+        from ._reference_error import reference_covariances
         from .score import parse_ranges
 
         with user_errors():
@@ -48,7 +49,7 @@ def register(app: typer.Typer) -> None:
                 result["reference"]["name"] = "MCL refined"
             # the verdict beside the ratios: each SLAM error against the reference's predicted error
             st, name = resolve_dataset(dataset)
-            run_id, covs = _reference_covariances(st, name, reference)
+            run_id, covs = reference_covariances(st, name, reference)
             ref = next(r for r in runs.refs if r.name == "MCL")
             ref_err.add_to_comparison(result, covs, ref.valid, factor, run_id)
         if as_json:
@@ -61,22 +62,3 @@ def register(app: typer.Typer) -> None:
         if check and not result["met"]:
             raise typer.Exit(1)
 
-
-def _reference_covariances(store, dataset: str, reference: str):
-    """(run_id, predicted covariances or None) of the MCL run the comparison scores against:
-    the last listed MCL artifact with the reference's poses, as backend.runs.load_runs takes it."""
-    import numpy as np
-
-    from ..reports.reference_error import ARRAY
-
-    poses = {"mcl": ("poses", "estimates"), "refined": ("refined_poses",)}[reference]
-    chosen = None
-    for a in store.list_artifacts(dataset, "mcl") if store.exists(dataset) else []:
-        if any(k in a["arrays"] for k in poses):
-            chosen = a
-    if chosen is None:
-        return None, None
-    if ARRAY[reference] not in chosen["arrays"]:
-        return chosen["run_id"], None
-    arrays, _ = store.read_artifact(dataset, "mcl", chosen["run_id"], keys=[ARRAY[reference]])
-    return chosen["run_id"], np.asarray(arrays[ARRAY[reference]], np.float64)

@@ -186,6 +186,9 @@ def register(app: typer.Typer) -> None:
                                       "or followed continuously (the paper's maxima exceed 180)")] = True,
         valid: Annotated[str | None, typer.Option("--valid", help="supervised valid scan ranges of the MCL "
                                                   "reference, 1-based inclusive, e.g. 1-197,242-924")] = None,
+        factor: Annotated[float, typer.Option("--factor", help="a method is resolvable when its error against "
+                                              "the MCL reference is at least this x the reference's predicted "
+                                              "error over the same scans (the paper: 10)")] = 10.0,
         as_json: Annotated[bool, typer.Option("--json", help="print the scores as one JSON object")] = False,
     ) -> None:
         """Score every trajectory of a dataset against its reference; write tables and plots."""
@@ -203,8 +206,31 @@ def register(app: typer.Typer) -> None:
             rep = build_report(dataset, wrap_yaw=wrap_yaw, valid=mask,
                                progress=lambda msg: err_console.print(msg, highlight=False))
             written = write_report(rep, out)
+            verdicts = _reference_verdicts(dataset, rep, factor)
         if as_json:
-            print_json(dict(rep.summary(), files=[str(p) for p in written]))
+            print_json(dict(rep.summary(), files=[str(p) for p in written],
+                            **({"reference_error": verdicts} if verdicts is not None else {})))
             return
         for p in written:
             typer.echo(str(p))
+        for name, v in (verdicts or {}).get("methods", {}).items():
+            word = {True: "resolvable", False: "NOT resolvable", None: "n/a"}
+            err_console.print(f"{name}: {v['sigma_m']:.3f} m vs the reference's predicted {v['reference_sigma_m']:.3f} m"
+                              f": {word[v['resolvable']]} (yaw: {word[v['resolvable_yaw']]})", highlight=False)
+
+
+def _reference_verdicts(dataset: str, rep, factor: float) -> dict | None:
+    """The reference's predicted error beside each score against the MCL reference and the
+    resolvable verdicts (docs/reference-error.md); None without an MCL run's predicted error."""
+    from ..reports.reference_error import score_verdicts
+    from ..store import resolve_dataset
+    from ._reference_error import reference_covariances
+
+    if "MCL" not in rep.scores:
+        return None
+    st, name = resolve_dataset(dataset)
+    run_id, covs = reference_covariances(st, name, "mcl")
+    if covs is None:
+        return None
+    return {"reference": "MCL", "run": run_id, "factor": factor,
+            "methods": score_verdicts(rep.scores["MCL"], covs, factor)}

@@ -67,3 +67,22 @@ def markdown(result: dict) -> str:
             return "n/a" if v is None else ("resolvable" if v else "NOT resolvable")
         lines.append(f"- {name}: position {word(s['resolvable'])}, yaw {word(s['resolvable_yaw'])}")
     return "\n".join(lines) + "\n"
+
+
+def score_verdicts(scores: dict, covariances, factor: float = FACTOR) -> dict:
+    """Per method scored against the reference (paper_scores results with `ref_index` and
+    `valid`): its sigma, the reference's predicted sigma over exactly the scans it was scored on,
+    and the verdict. Methods whose scans fall outside the covariances are left out."""
+    C = np.asarray(covariances, np.float64)
+    out = {}
+    for name, s in scores.items():
+        if "ref_index" not in s or "valid" not in s:
+            continue
+        idx = np.asarray(s["ref_index"])[np.asarray(s["valid"], bool)]
+        if len(idx) == 0 or idx.max() >= len(C):
+            continue
+        s_m, s_yaw = re_.rms_sigma(C[idx])
+        out[name] = {"sigma_m": float(s["rms_pos"]), "sigma_yaw_deg": float(s["rms_yaw_deg"]),
+                     "reference_sigma_m": s_m, "reference_sigma_yaw_deg": s_yaw, "n": len(idx),
+                     **verdict(float(s["rms_pos"]), float(s["rms_yaw_deg"]), s_m, s_yaw, factor)}
+    return out

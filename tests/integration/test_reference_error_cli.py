@@ -78,3 +78,24 @@ def test_compare_json_says_which_slam_runs_the_reference_resolves(store_with_dat
     # the text output says it too
     res = CliRunner().invoke(app, ["compare", "synth3d", "--reference", "refined"])
     assert "NOT resolvable" in res.stdout and "predicted error" in res.stdout
+
+
+def test_report_json_puts_the_reference_error_beside_each_score(store_with_dataset, tmp_path):
+    from backend.cli import app
+
+    assert CliRunner().invoke(app, ["run", "mcl", "synth3d", "--quiet", "--run-id", "e1"]).exit_code == 0
+    arrays, _ = store_with_dataset.read_artifact("synth3d", "mcl", "e1")
+    valid = ~arrays["suggested_invalid"].astype(bool)
+    s_ref = float(np.sqrt(np.mean(arrays["predicted_sigma"][valid, 3] ** 2)))
+    _slam_artifact(store_with_dataset, "coarse", 30 * s_ref)
+    res = CliRunner().invoke(app, ["report", "synth3d", "--out", str(tmp_path / "rep"), "--json"])
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.stdout)
+    ver = out["reference_error"]
+    assert ver["run"] == "e1" and ver["factor"] == 10.0
+    coarse = next(v for k, v in ver["methods"].items() if k.startswith("coarse"))
+    # the scores here are against the MCL reference, whose own error adds to the stand-in's
+    assert coarse["sigma_m"] > 20 * s_ref and coarse["resolvable"] is True
+    assert coarse["reference_sigma_m"] == pytest.approx(s_ref, rel=0.05) and coarse["n"] == int(valid.sum())
+    res = CliRunner().invoke(app, ["report", "synth3d", "--out", str(tmp_path / "rep2"), "--json", "--factor", "0"])
+    assert res.exit_code != 0 and "factor" in res.output
