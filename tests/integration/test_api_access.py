@@ -86,6 +86,7 @@ POLICY: dict[tuple[str, str], object] = {
     ("GET", "/api/scores/{score_id}/errors.bin"): ANY,
     ("GET", "/api/datasets/{name}/leaderboard"): ANY,
     ("POST", "/api/datasets/{name}/rescore"): SUP,
+    ("PUT", "/api/datasets/{name}/start-pose"): {"admin"},
     # 3D viewers: any role, for trajectories it may see; each viewer for its opener only
     ("GET", "/api/viewers"): ANY,
     ("POST", "/api/viewers"): ANY,
@@ -596,19 +597,21 @@ def test_hidden_dataset_never_shows_reference_or_truth(site):
     eng.dispose()
     sup_view = c.get("/api/datasets/loop", headers=bearer(tok["supervisor"])).json()
     assert sup_view["manifest"]["extra"]["start_pose"][0] == site["truth"].poses[1, 0]
-    text, binary = _needles([site["truth"].poses[:, :2], site["ref"].poses[:, :2], site["ref"].poses[:, 5]])
+    # (the reference's scan 1 is the dataset's start pose, where the public odometry starts too)
+    text, binary = _needles([site["truth"].poses[:, :2], site["ref"].poses[1:, :2], site["ref"].poses[1:, 5]])
     assert len(text) > 100 and len(binary) > 100
     urls = _get_urls(site)
     q = {**QUERY, "trajectory_id": site["ref_id"]}
 
-    # the search finds what it looks for: a supervisor gets the reference, an admin the
-    # score's alignment matrix (which, before the fix, was in every score's JSON)
+    # the search finds what it looks for: a supervisor gets the reference and the truth; an
+    # admin the score's alignment matrix (which, before the fix, was in every score's JSON; it
+    # moves the submission onto the dataset's start pose, a truth pose, and is checked below)
     sup = bearer(tok["supervisor"])
     assert _leaks(c.get(f"/api/trajectories/{site['ref_id']}/poses.bin", headers=sup).content, text, binary)
     assert _leaks(c.get("/api/datasets/loop/truth.bin", headers=sup).content, text, binary)
     sc = _score_id(site)
     r = c.get(f"/api/datasets/loop/artifacts/scores/score-{sc}/alignment_matrix.bin", headers=bearer(tok["admin"]))
-    assert r.status_code == 200 and _leaks(r.content, text, binary)
+    assert r.status_code == 200 and len(r.content) == 16 * 8
 
     secret_ids = [r[0].id for r in _rows(s, TrajectoryRow, TrajectoryRow.kind.in_(["reference", "truth"]))]
     assert secret_ids  # the reference (a truth row too where the store sync made one)
@@ -634,4 +637,5 @@ def test_hidden_dataset_never_shows_reference_or_truth(site):
           f"{len(text)} text and {len(binary)} binary needles")
     # the submitter still has the scores of its own submission
     mine = c.get(f"/api/submissions/{site['subs']['sub1']}", headers=bearer(tok["sub1"])).json()
-    assert mine["score"]["scores"]["rms_pos"] > 0 and mine["score"]["scores"]["alignment"] == {"method": "start"}
+    assert mine["score"]["scores"]["rms_pos"] > 0
+    assert mine["score"]["scores"]["alignment"] == {"method": "start-pose", "source": "truth of scan 1"}
