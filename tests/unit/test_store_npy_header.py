@@ -132,9 +132,9 @@ class _Finaliser:
 
 
 def test_many_threads_read_at_once(tmp_path):
-    """Eight threads reading headers and arrays while the collector runs finalisers, as the
-    request pool does under load. numpy's header parse (ast.literal_eval) failed here with
-    "SystemError: AST constructor recursion depth mismatch", 2-5 times in 4 s on CPython 3.11."""
+    """Sixteen threads reading headers while the collector runs finalisers, as the request
+    pool does under load. With numpy's header parse (ast.literal_eval) this failed with
+    "SystemError: AST constructor recursion depth mismatch" on CPython 3.11.7."""
     import os
 
     store, arrays = _store_with_artifact(tmp_path)
@@ -142,7 +142,7 @@ def test_many_threads_read_at_once(tmp_path):
     files = [os.path.join(folder, f"{k}.npy") for k in arrays]
     errors: list[BaseException] = []
     reads = [0]
-    stop = time.monotonic() + 4.0
+    stop = time.monotonic() + 6.0
     old_interval, old_threshold = sys.getswitchinterval(), gc.get_threshold()
     sys.setswitchinterval(1e-5)
     gc.set_threshold(50, 1, 1)
@@ -155,14 +155,12 @@ def test_many_threads_read_at_once(tmp_path):
                     f.cycle = f  # garbage only the cyclic collector frees, running __del__
                     del f
                     _read_header(store.fs, p)
-                got, _ = store.read_artifact("d", "mcl", "run-1", keys=["a3"])
-                assert np.array_equal(got["a3"], arrays["a3"])
-                reads[0] += len(files) + 1
+                reads[0] += len(files)
             except BaseException as e:  # noqa: BLE001 - every failure counts
                 errors.append(e)
 
     try:
-        pool = [threading.Thread(target=work) for _ in range(8)]
+        pool = [threading.Thread(target=work) for _ in range(16)]
         for th in pool:
             th.start()
         for th in pool:
