@@ -96,12 +96,17 @@ def voxel_reduce(points: np.ndarray, voxel: float, max_per_voxel: int = 1) -> np
     pts = np.asarray(points, dtype=np.float64)
     if voxel is None or voxel <= 0 or len(pts) == 0:
         return pts
-    keys = voxel_keys(pts, voxel)
-    _, inv, counts = np.unique(keys, return_inverse=True, return_counts=True)
+    return voxel_grid(pts, voxel)[1]
+
+
+def voxel_grid(points: np.ndarray, voxel: float) -> tuple[np.ndarray, np.ndarray]:
+    """The occupied voxels' keys (sorted, voxel_keys) and centroids, (V,) and (V, 3)."""
+    pts = np.asarray(points, dtype=np.float64)
+    keys, inv, counts = np.unique(voxel_keys(pts, voxel), return_inverse=True, return_counts=True)
     out = np.empty((len(counts), 3))
     for k in range(3):
         out[:, k] = np.bincount(inv, weights=pts[:, k], minlength=len(counts))
-    return out / counts[:, None]
+    return keys, out / counts[:, None]
 
 
 def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -468,23 +473,85 @@ def icp(source: np.ndarray, target: np.ndarray | None = None, init: np.ndarray |
 
 
 # Coarse-to-fine schedule for scans of unknown origin: (voxel m, distance limit m, iterations).
+# Each stage reduces the source at its voxel and the target at half of it. The wide first limit
+# (2 m) lets pairs converge from an identity start a few metres off; the last stage at 2 cm
+# keeps what fine structure the scans have (a schedule ending at 5 cm voxels, as Open3D's usual
+# multi-scale recipe does, stopped 0.2 deg off on the uos rescans, bench/bench_register.py).
 DEFAULT_SCHEDULE: tuple[tuple[float, float, int], ...] = (
+    (0.50, 2.00, 30), (0.25, 1.00, 30), (0.10, 0.40, 40), (0.05, 0.15, 50), (0.02, 0.05, 50))
+# Point-to-plane normals at the finest scale where the neighbourhood is a surface. A normal
+# needs neighbours across several scan lines: the k nearest raw points of a lidar lie on one
+# ring (centimetres apart along it, decimetres between rings), and their "normal" is any
+# direction across the ring; on a 16-ring street scan register ended 0.2-1.4 m off with raw
+# k = 10 normals (bench/bench_register.py). Coarse normals alone lose close-range detail
+# (halves of the real indoor uos scan: 0.30 deg off with 0.25 m normals, 0.07 with 5 cm). So
+# each target point takes the normal of its nearest centroid on the finest of these voxel
+# grids where that centroid's 10-centroid neighbourhood is no line (middle eigenvalue at least
+# LINE_RATIO of the largest); the coarsest grid's where there is none.
+DEFAULT_NORMAL_K = 10
+DEFAULT_PLANARITY = 0.0  # no gate on the smallest eigenvalue (it dropped most ring neighbourhoods)
+DEFAULT_NORMAL_SCALES: tuple[float, ...] = (0.02, 0.05, 0.1, 0.25, 0.5)
+LINE_RATIO = 0.1
+# The settings before issue 21 (raw k = 10 normals, a last stage on the unreduced source):
+# kept to compare against (bench/bench_register.py, tests/unit/test_icp_register.py).
+PREVIOUS_SCHEDULE: tuple[tuple[float, float, int], ...] = (
     (0.50, 2.00, 30), (0.25, 1.00, 30), (0.10, 0.40, 40), (0.05, 0.15, 50), (0.0, 0.05, 50))
+PREVIOUS_SETTINGS = {"schedule": PREVIOUS_SCHEDULE, "normal_k": 10, "planarity": 0.0, "normal_scales": ()}
+
+
+def surface_normals(target: np.ndarray, queries: np.ndarray, scales: Sequence[float], k: int = DEFAULT_NORMAL_K,
+                    planarity: float = 0.0, line_ratio: float = LINE_RATIO, cache: dict | None = None) -> np.ndarray:
+    """(len(queries), 3) normals: per query, the normal of its voxel's centroid on the finest grid of
+    `scales` (m) where that centroid's k-neighbourhood is no line (see DEFAULT_NORMAL_SCALES);
+    the coarsest grid's where none is. `cache`: a dict kept between calls on the same target."""
+    cache = {} if cache is None else cache
+    q = np.asarray(queries, dtype=np.float64)
+    out = np.zeros((len(q), 3))
+    todo = np.arange(len(q))
+    for n, sc in enumerate(scales):
+        if sc not in cache:
+            keys, c = voxel_grid(target, sc)
+            C = neighbourhood_covariances(c, knn_indices(c, c, min(k, len(c))))
+            lam = symmetric_eigenvalues(C)
+            nrm = smallest_eigenvector(C, lam[:, 0])
+            if planarity > 0:
+                nrm[lam[:, 0] > planarity * lam[:, 1]] = 0.0
+            cache[sc] = (keys, c, nrm, lam[:, 1] >= line_ratio * lam[:, 2])
+        keys, c, nrm, surface = cache[sc]
+        # the query's own voxel (a hash look-up); a query in no occupied voxel (a centroid of a
+        # coarser reduction can fall outside its points' voxels) takes the nearest centroid
+        kq = voxel_keys(q[todo], sc)
+        j = np.minimum(np.searchsorted(keys, kq), len(keys) - 1)
+        miss = np.flatnonzero(keys[j] != kq)
+        if len(miss):
+            j[miss] = build_tree(c).query(q[todo[miss]], k=1)[1]
+        take = surface[j] | (n == len(scales) - 1)
+        out[todo[take]] = nrm[j[take]]
+        todo = todo[~take]
+        if len(todo) == 0:
+            break
+    return out
 
 
 def register(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None,
              schedule: Sequence[tuple[float, float, int]] | None = None, max_dist: float | None = None,
-             voxel: float | None = None, tol: float = 1e-7, method: str = "plane") -> IcpResult:
+             voxel: float | None = None, tol: float = 1e-7, method: str = "plane",
+             normal_k: int = DEFAULT_NORMAL_K, planarity: float = DEFAULT_PLANARITY,
+             normal_scales: Sequence[float] = DEFAULT_NORMAL_SCALES, line_ratio: float = LINE_RATIO) -> IcpResult:
     """Coarse-to-fine ICP for two real scans with no tuning.
 
     Point-to-plane by default: on real scans point-to-point converges only linearly along
-    weakly constrained directions (on uos/scan000.3d it stopped 0.5 deg off, point-to-plane
-    within 0.002 deg in a quarter of the time); `method="point"` is the paper's variant.
+    weakly constrained directions and is drawn to the other scan's sampling pattern (rings,
+    scan lines); `method="point"` is the paper's variant. The target's normals come from
+    `surface_normals` on the grids of `normal_scales` at least as coarse as the stage's
+    reduction of the target (`normal_k` neighbours, the `planarity` gate of
+    estimate_normals), or from the stage's reduced target itself where none is; pairs on
+    points with no normal are skipped.
 
     Each stage reduces both clouds with its voxel size and runs ICP with its distance
     limit, starting from the previous stage's transform. `max_dist` caps every stage's
     distance limit; `voxel` is the finest reduction (stages below it use it instead).
-    The final stage runs on the unreduced source against the finest target.
+    A stage of voxel 0 uses the unreduced source against the unreduced target.
     """
     schedule = list(schedule or DEFAULT_SCHEDULE)
     if max_dist is not None:
@@ -497,10 +564,16 @@ def register(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = N
     stages = []
     total_it = 0
     res = None
+    grids: dict = {}  # per normal scale: the target's centroids, their normals, surface or not
     for v, dl, n in schedule:
         s = voxel_reduce(source, v)
         t = voxel_reduce(target, v / 2 if v > 0 else 0.0)
-        res = icp(s, t, init=T, max_dist=dl, max_iter=n, tol=tol, method=method)
+        nrm = None
+        if method == "plane":
+            scales = [sc for sc in normal_scales if sc >= v / 2 and sc > 0]
+            nrm = (surface_normals(target, t, scales, normal_k, planarity, line_ratio, cache=grids) if scales
+                   else estimate_normals(t, k=normal_k, planarity=planarity))
+        res = icp(s, t, init=T, max_dist=dl, max_iter=n, tol=tol, method=method, target_normals=nrm)
         T = res.transform
         total_it += res.iterations
         stages.append({"voxel": v, "max_dist": dl, **{k: val for k, val in res.to_json().items() if k != "transform"}})

@@ -112,7 +112,7 @@ def register(app: typer.Typer) -> None:
         max_dist: float = typer.Option(None, "--max-dist", help="Distance limit of the first (coarsest) stage, m (default 2)."),
         init: Path = typer.Option(None, "--init", help="Initial source->target transform: a trajectory file "
                                   "(one KITTI line = 3x4 row-major matrix, or TUM); its first pose."),
-        voxel: float = typer.Option(None, "--voxel", help="Finest voxel reduction, m (default: none at the last stage)."),
+        voxel: float = typer.Option(None, "--voxel", help="Finest voxel reduction, m: stages finer than it use it instead (default: the schedule's last, 0.02)."),
         method: str = typer.Option("plane", "--method", help="'plane' (default: converges on real scans) or 'point' (Horn, the paper's)."),
         json_out: bool = typer.Option(False, "--json", help="Print the result as JSON on stdout."),
     ) -> None:
