@@ -1,10 +1,14 @@
-"""ICP against Open3D's registration_icp on scan pairs of the simulated campus.
+"""ICP against Open3D's registration_icp and small_gicp on scan pairs of the simulated campus.
 
     .venv/bin/python -m bench.bench_slam_icp [--dataset /work/sim-data/campus] [--pairs 50]
 
-Both get the same reduced points (source voxel 0.25 m, target 0.1 m), the same start
-(the odometry-gyro relative pose), distance limit and iteration cap, point-to-point.
-Pairs alternate between the two implementations so that both see the same machine load.
+All get the same reduced points (source voxel 0.25 m, target 0.1 m), the same start
+(the odometry-gyro relative pose), distance limit and iteration cap, point-to-point;
+small_gicp (1.0, `small_gicp.align` with registration_type "ICP", its k-d tree built per
+pair inside the timing, as refpath's and Open3D's are, one thread like refpath's Horn
+step; convergence at 1e-5 rad / 1e-5 m like refpath's tol) is the faster peer. Its GICP
+row is for reference only (another cost function, covariances from 20 neighbours).
+Pairs alternate between the implementations so that all see the same machine load.
 Also times the k-d tree candidates for the closest-point search (scipy cKDTree vs
 Open3D's tensor NearestNeighborSearch).
 """
@@ -12,8 +16,10 @@ Open3D's tensor NearestNeighborSearch).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
+from datetime import UTC, datetime
 
 import numpy as np
 import open3d as o3d
@@ -45,7 +51,9 @@ def main(argv=None):
     crit = o3d.pipelines.registration.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
                                                              max_iteration=a.max_iter)
     est = o3d.pipelines.registration.TransformationEstimationPointToPoint()
-    rows = {"refpath": [], "open3d": []}
+    import small_gicp
+
+    rows = {"refpath": [], "open3d": [], "small_gicp ICP": [], "small_gicp GICP": []}
     nn = {"ckdtree": [], "o3d_nns": []}
     for i in idx:
         src = icp.voxel_reduce(ds.scans[i], a.src_voxel)
@@ -62,6 +70,17 @@ def main(argv=None):
         t_o3d = time.perf_counter() - t0
         rows["refpath"].append((t_ours, *err(truth, r.transform), r.iterations))
         rows["open3d"].append((t_o3d, *err(truth, np.asarray(ro.transformation)), np.nan))
+        for kind in ("ICP", "GICP"):
+            t0 = time.perf_counter()
+            st, ss = small_gicp.PointCloud(tgt), small_gicp.PointCloud(src)
+            stree = small_gicp.KdTree(st)
+            if kind == "GICP":
+                small_gicp.estimate_covariances(st, stree, 20)
+                small_gicp.estimate_covariances(ss, small_gicp.KdTree(ss), 20)
+            rs = small_gicp.align(st, ss, stree, init, registration_type=kind, max_correspondence_distance=a.max_dist,
+                                  max_iterations=a.max_iter, rotation_epsilon=1e-5, translation_epsilon=1e-5)
+            rows[f"small_gicp {kind}"].append((time.perf_counter() - t0, *err(truth, np.asarray(rs.T_target_source)),
+                                               rs.iterations))
         # closest-point search alone: one query of the moved source into the target
         q = geometry.transform_points(init, src)
         t0 = time.perf_counter()
@@ -78,11 +97,14 @@ def main(argv=None):
     R = {k: np.array(v) for k, v in rows.items()}
     print(f"dataset {name}: {len(idx)} scan pairs, source voxel {a.src_voxel} m, target voxel {a.tgt_voxel} m, "
           f"distance limit {a.max_dist} m, iteration cap {a.max_iter}, point-to-point")
+    print(f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, load average " + " / ".join(f"{v:.1f}" for v in os.getloadavg()))
     print("| ICP | median s/pair | mean s/pair | median trans. err [m] | mean trans. err [m] | mean rot. err [deg] |")
     print("|---|---|---|---|---|---|")
     for k, v in R.items():
         print(f"| {k} | {np.median(v[:, 0]):.4f} | {v[:, 0].mean():.4f} | {np.median(v[:, 1]):.4f} | {v[:, 1].mean():.4f} | "
               f"{v[:, 2].mean():.4f} |")
+    for k in ("open3d", "small_gicp ICP"):
+        print(f"time ratio refpath/{k} (medians): {np.median(R['refpath'][:, 0]) / np.median(R[k][:, 0]):.2f}")
     ratio = np.median(R["refpath"][:, 0]) / np.median(R["open3d"][:, 0])
     print(f"time ratio refpath/open3d (medians): {ratio:.2f}; per-pair ratio median "
           f"{np.median(R['refpath'][:, 0] / R['open3d'][:, 0]):.2f}; refpath mean iterations {np.nanmean(R['refpath'][:, 3]):.1f}")

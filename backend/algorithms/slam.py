@@ -52,6 +52,10 @@ class SlamConfig:
     deskew_fixed_period: bool = False  # turn rates from the heading change per scan over the mean time step (stamps unreliable)
     deskew_max_rate: float = 0.0  # a turn rate above this (deg/s) is a timing artefact: that scan is not deskewed (0 = no limit)
     stages: tuple = ((0.5, 50),)  # ICP (distance limit m, iteration cap), coarse to fine
+    # Where each scan starts: "odometry" (the previous corrected pose moved by the odometry
+    # increment) or "constant-velocity" (moved by the last corrected increment, for runs
+    # without odometry; the initial poses then give only the first pose)
+    prediction: str = "odometry"
     tol: float = 1e-4  # ICP convergence: change of the transform (m + rad)
     method: str = "point"  # "point" (paper) or "plane"
     normal_k: int = 10  # model normals (plane): neighbours per PCA
@@ -448,6 +452,8 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         raise ValueError(f"initial_poses: {len(initial_poses)} poses for {n} scans")
     if n == 0:
         raise ValueError("no scans")
+    if cfg.prediction not in ("odometry", "constant-velocity"):
+        raise ValueError(f"prediction: {cfg.prediction!r}, expected 'odometry' or 'constant-velocity'")
     notes: list[str] = []
     if cfg.deskew_sweep != 0:
         scans, note = _deskewed(scans, initial_poses, timestamps, cfg)
@@ -574,7 +580,10 @@ def run_strategy(scans: Sequence[np.ndarray], initial_poses: np.ndarray, strateg
         progress(1)
     for i in range(1, n):
         t_start = time.perf_counter()
-        odo_inc = np.linalg.solve(O[i - 1], O[i])
+        if cfg.prediction == "constant-velocity":
+            odo_inc = np.linalg.solve(T[i - 2], T[i - 1]) if i >= 2 else np.eye(4)
+        else:
+            odo_inc = np.linalg.solve(O[i - 1], O[i])
         pred = T[i - 1] @ odo_inc
         odo_turn = geometry.rotation_angle(odo_inc[:3, :3])  # odometry heading fails in turns
         src = voxel_reduce(scans[i], cfg.voxel)
