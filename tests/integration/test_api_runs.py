@@ -121,7 +121,7 @@ def test_baseline_scored_against_truth(loop, server_settings):
     assert sc["scores"]["rms_pos"] == pytest.approx(want["rms_pos"], rel=1e-12)
     assert sc["scores"]["mask_version"] is None and sc["scores"]["n"] == N
     board = c.get("/api/datasets/loop/leaderboard", headers=h["viewer"], params={"include_runs": True}).json()
-    assert [r["method"] for r in board["rows"]] == ["odometry"] and board["rows"][0]["user"] == "(server)"
+    assert board["rows"] == []  # ranked only against the reference: a score against the truth is not
     poses = c.get(f"/api/trajectories/{res['trajectory_id']}/poses.bin", headers=h["viewer"])
     assert np.allclose(np.frombuffer(poses.content, "<f8").reshape(N, 7)[:, 1:], tr.poses)
     # scoring against a reference needs a released mask
@@ -131,7 +131,7 @@ def test_baseline_scored_against_truth(loop, server_settings):
             jid = service.create_job(db, "score", {"trajectory_id": res["trajectory_id"]}).id
         assert run_job(jid, server_settings.effective_database_url, str(server_settings.data_dir)) == "failed"
         with session_scope(eng) as db:
-            assert "no released mask" in db.get(service.Job, jid).error
+            assert "waiting for the first released mask" in db.get(service.Job, jid).error
     finally:
         eng.dispose()
 

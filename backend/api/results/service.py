@@ -23,14 +23,19 @@ def current_mask(db: Session, ds: DatasetRow) -> MaskRelease | None:
                      .order_by(MaskRelease.version.desc()).limit(1))
 
 
-def _is_current(s: Score, mask: MaskRelease | None) -> bool:
+def _is_current_score(s: Score, mask: MaskRelease | None) -> bool:
     return s.metric_version == METRIC_VERSION and s.mask_release_id == (mask.id if mask else None)
 
 
 def leaderboard(db: Session, ds: DatasetRow, include_runs: bool = False) -> dict:
-    """One row per submission (and, with include_runs, per server-made trajectory) scored
-    with the current mask and metric version, best `rms_pos` first."""
+    """One row per user and method (their best submission; with include_runs, the server's
+    runs too) scored against the reference with the current mask and metric version, best
+    `rms_pos` first. Scores against the simulated truth are not ranked here."""
     mask = current_mask(db, ds)
+
+    def _is_current(s: Score, m: MaskRelease | None) -> bool:
+        return _is_current_score(s, m) and s.scores.get("against", "reference") == "reference"
+
     rows = []
     subs = db.scalars(sa.select(Submission).where(Submission.dataset_id == ds.id)).all()
     users = {u.id: u.username for u in db.scalars(sa.select(User))}
@@ -93,7 +98,7 @@ def rescore_stale(db: Session, ds: DatasetRow, executor=None, user_id: int | Non
     mask = current_mask(db, ds)
     if mask is None:
         return []
-    is_current = (lambda s, m: False) if everything else _is_current
+    is_current = (lambda s, m: False) if everything else _is_current_score
     pending = {(j.parameters.get("submission_id"), j.parameters.get("trajectory_id"))
                for j in db.scalars(sa.select(Job).where(Job.kind == "score", Job.status.in_(["queued", "running"])))}
     todo: list[dict] = []

@@ -126,6 +126,14 @@ async function mapCanvas(name: string, trajs: TrajectoryInfo[]): Promise<HTMLEle
   return c;
 }
 
+/** How a score moved the path into the map frame (the metric records it with every score). */
+export function alignmentText(a: unknown): string {
+  if (!a || typeof a !== "object") return "";
+  const { method, source } = a as { method?: string; source?: string };
+  const name = method === "start-pose" ? "known start pose" : method === "none" ? "none (map frame)" : String(method ?? "");
+  return source ? `${name} (${source})` : name;
+}
+
 function paperTable(t: PaperTable, rows: Leaderboard["rows"], name: string): HTMLElement {
   const caption = `${t.title} on ${name}`;
   return h("div", { "data-testid": `table-${t.roman}` },
@@ -314,9 +322,11 @@ export async function resultsPage(root: HTMLElement, _user: User, name: string):
     tableCard.append(
       h("h3", {}, "Coverage"),
       h("table", { "data-testid": "table-coverage" },
-        h("tr", {}, h("th", {}, "#"), h("th", {}, "method"), h("th", {}, "by"), h("th", {}, "scans scored"), h("th", {}, "coverage")),
+        h("tr", {}, h("th", {}, "#"), h("th", {}, "method"), h("th", {}, "by"), h("th", {}, "scans scored"), h("th", {}, "coverage"),
+          h("th", {}, "aligned by")),
         ...board.rows.map((r) => h("tr", {}, h("td", {}, String(r.rank)), h("td", {}, r.method), h("td", {}, r.user),
-          h("td", {}, fmt(r.scores.n, 0)), h("td", {}, fmt(r.scores.coverage, 3))))),
+          h("td", {}, fmt(r.scores.n, 0)), h("td", {}, fmt(r.scores.coverage, 3)),
+          h("td", { "data-testid": "alignment" }, alignmentText(r.scores.alignment))))),
       h("div", { class: "toolbar", style: "padding:8px 0 0" },
         h("button", { onclick: () => download(`${name}-results.csv`, toCsv(board.rows), "text/csv") }, "All columns as CSV")),
     );
