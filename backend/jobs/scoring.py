@@ -12,6 +12,7 @@ from pydantic import BaseModel, Field
 
 from ..algorithms.ranges import mask_from_ranges
 from ..db.models import DatasetRow, MaskRelease, Score, Submission, TrajectoryRow
+from ..errors import DatasetError
 from .kinds import METRIC_VERSION
 from .registry import job_kind
 from .results import jsonable, load_trajectory
@@ -62,6 +63,34 @@ def compute(ref, est, valid_scans: np.ndarray | None, wrap_yaw: bool, start=None
 def dataset_start_pose(store, ds: DatasetRow):
     """The dataset's known start pose (Dataset.start_pose), stamped with its first scan's time."""
     return store.read_dataset(ds.name, parts=["truth"]).start_pose()
+
+
+def reference_covariances(store, dataset: str, ref_row: TrajectoryRow):
+    """The reference run's per-scan predicted covariances (x, y, yaw), or None (an older run)."""
+    kind, sep, run_id = (ref_row.artifact_path or "").partition("/")
+    if not sep:
+        return None
+    try:
+        arrays, _ = store.read_artifact(dataset, kind, run_id, keys=["predicted_covariances"])
+    except DatasetError:  # made before the error model
+        return None
+    return np.asarray(arrays["predicted_covariances"])
+
+
+def reference_error(s: dict, covariances) -> dict:
+    """The reference's predicted sigma over the scans this score counted, the interval that it
+    allows the score (|sigma against the reference - sigma against the truth| <= the reference's
+    own RMS error), and whether the score is resolvable (>= FACTOR x the reference's)."""
+    from ..algorithms.reference_error import rms_sigma
+    from ..reports.reference_error import FACTOR, verdict
+
+    if covariances is None:
+        return {"reference_sigma_m": None, "reference_sigma_yaw_deg": None, "resolvable": None,
+                "resolvable_yaw": None}
+    counted = np.asarray(s["ref_index"])[np.asarray(s["valid"], bool)]
+    s_m, s_yaw = rms_sigma(np.asarray(covariances)[counted])
+    return {"reference_sigma_m": s_m, "reference_sigma_yaw_deg": s_yaw, "resolve_factor": FACTOR,
+            **verdict(s["rms_pos"], s["rms_yaw_deg"], s_m, s_yaw, FACTOR)}
 
 
 class WaitingForMask(ValueError):
@@ -137,9 +166,11 @@ def _score(ctx, p) -> dict:
         ref = load_trajectory(ctx.store, ds_name, ref_row)
         est = load_trajectory(ctx.store, ds_name, traj_row)
         start = dataset_start_pose(ctx.store, ds)
+        ref_cov = reference_covariances(ctx.store, ds_name, ref_row) if p.against == "reference" else None
     ctx.progress(0.3, "scoring", force=True)
     s = compute(ref, est, valid_scans, p.wrap_yaw, start)
     scores = {k: s[k] for k in SCORE_KEYS}
+    scores.update(reference_error(s, ref_cov))
     # Only the method: with the start alignment the matrix maps the submitter's first pose
     # onto the reference's, i.e. it gives a hidden reference's start pose away. The matrix
     # is in the score artifact (as protected as the per-scan errors).

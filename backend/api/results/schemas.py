@@ -39,6 +39,9 @@ class LeaderboardRow(BaseModel):
     created_at: datetime
     score_id: int
     scores: dict[str, Any]
+    interval: list[float] | None = Field(None, description="rank_by +- the reference's predicted sigma over the "
+                                         "same scans: what the reference can tell apart")
+    tied: bool = Field(False, description="its interval overlaps the best of its rank: not ranked apart")
     others: list[OtherSubmission] = Field(default_factory=list,
                                           description="the same user's other scored runs of the method, best first")
 

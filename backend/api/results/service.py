@@ -61,9 +61,7 @@ def leaderboard(db: Session, ds: DatasetRow, include_runs: bool = False) -> dict
         return (v is None, v if v is not None else 0.0, r["created_at"])
 
     rows.sort(key=key)
-    rows = _best_per_author_and_method(rows)
-    for i, r in enumerate(rows, 1):
-        r["rank"] = i
+    rows = _rank_with_ties(_best_per_author_and_method(rows))
     return {"dataset": ds.name, "mask_version": mask.version if mask else None, "metric_version": METRIC_VERSION,
             "rank_by": RANK_KEY, "rows": rows}
 
@@ -75,6 +73,22 @@ def set_start_pose(db: Session, store, ds: DatasetRow, pose, source: str, execut
     ds.manifest = m.to_json()
     db.commit()
     return m.start_pose(), rescore_stale(db, ds, executor, user_id, everything=True)
+
+
+def _rank_with_ties(rows: list[dict]) -> list[dict]:
+    """Ranks, where each score carries the interval its reference's predicted error allows
+    (sigma +- the reference's sigma over the same scans): a row whose interval reaches the
+    interval of the group's best is tied with it and shares its rank."""
+    rank, top_hi = 0, None
+    for i, r in enumerate(rows, 1):
+        v, u = r["scores"].get(RANK_KEY), r["scores"].get("reference_sigma_m")
+        r["interval"] = [v - u, v + u] if v is not None and u is not None else None
+        if top_hi is not None and r["interval"] is not None and r["interval"][0] <= top_hi:
+            r["tied"] = rows[rank - 1]["tied"] = True
+        else:
+            rank, top_hi, r["tied"] = i, (r["interval"][1] if r["interval"] is not None else None), False
+        r["rank"] = rank
+    return rows
 
 
 def _best_per_author_and_method(rows: list[dict]) -> list[dict]:

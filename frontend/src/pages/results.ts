@@ -18,7 +18,8 @@ interface Leaderboard {
   mask_version: number | null;
   metric_version: string;
   rank_by: string;
-  rows: (ScoreRow & { score_id: number; trajectory_id: number | null; submission_id: number | null })[];
+  rows: (ScoreRow & { score_id: number; trajectory_id: number | null; submission_id: number | null;
+    tied?: boolean; interval?: [number, number] | null; others?: { submission_id: number | null; scores: Record<string, unknown> }[] })[];
 }
 
 interface MaskRelease {
@@ -124,6 +125,17 @@ async function mapCanvas(name: string, trajs: TrajectoryInfo[]): Promise<HTMLEle
     g.fillText(`${t.method || t.kind} #${t.id}`, 14, 18 + 14 * j);
   });
   return c;
+}
+
+function verdictText(v: unknown): string {
+  return v === true ? "resolvable" : v === false ? "not resolvable" : "n/a";
+}
+
+/** The same user's other runs of the method, one click away. */
+function othersCell(others: { submission_id: number | null; scores: Record<string, unknown> }[]): HTMLElement {
+  if (!others.length) return h("span", { class: "muted" }, "–");
+  return h("details", {}, h("summary", {}, `${others.length} more`),
+    ...others.map((o) => h("div", {}, `${o.submission_id != null ? `#${o.submission_id}` : "run"}: σ ${fmt(o.scores.rms_pos as number, 3)} m`)));
 }
 
 /** How a score moved the path into the map frame (the metric records it with every score). */
@@ -323,10 +335,14 @@ export async function resultsPage(root: HTMLElement, _user: User, name: string):
       h("h3", {}, "Coverage"),
       h("table", { "data-testid": "table-coverage" },
         h("tr", {}, h("th", {}, "#"), h("th", {}, "method"), h("th", {}, "by"), h("th", {}, "scans scored"), h("th", {}, "coverage"),
-          h("th", {}, "aligned by")),
-        ...board.rows.map((r) => h("tr", {}, h("td", {}, String(r.rank)), h("td", {}, r.method), h("td", {}, r.user),
+          h("th", {}, "aligned by"), h("th", {}, "reference σ [m]"), h("th", {}, "verdict"), h("th", {}, "other runs")),
+        ...board.rows.map((r) => h("tr", {}, h("td", { "data-testid": "rank" }, `${r.rank}${r.tied ? " (tied)" : ""}`),
+          h("td", {}, r.method), h("td", {}, r.user),
           h("td", {}, fmt(r.scores.n, 0)), h("td", {}, fmt(r.scores.coverage, 3)),
-          h("td", { "data-testid": "alignment" }, alignmentText(r.scores.alignment))))),
+          h("td", { "data-testid": "alignment" }, alignmentText(r.scores.alignment)),
+          h("td", {}, fmt(r.scores.reference_sigma_m as number | null | undefined, 3)),
+          h("td", { "data-testid": "verdict" }, verdictText(r.scores.resolvable)),
+          h("td", {}, othersCell(r.others ?? []))))),
       h("div", { class: "toolbar", style: "padding:8px 0 0" },
         h("button", { onclick: () => download(`${name}-results.csv`, toCsv(board.rows), "text/csv") }, "All columns as CSV")),
     );
