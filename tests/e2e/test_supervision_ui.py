@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from urllib.parse import parse_qs, urlsplit
 
 import pytest
 
@@ -479,7 +480,12 @@ def test_deep_link_opens_scan_and_selection(server, browser):
     ctx2.close()
 
     # A review comment cites a scan range as a link: bob rejects ann's ranges citing 52-55.
-    page.click("button:has-text('Submit for review')")
+    if page.locator("button:has-text('Reopen')").count():
+        page.click("button:has-text('Reopen')")
+        page.wait_for_selector("[data-testid=my-state]:has-text('draft')")
+    page.keyboard.press("i")  # the selection 30-40 invalid: ann has an annotation to submit
+    _wait_saved(page)
+    page.click("[data-testid=submit]")
     page.wait_for_selector("[data-testid=my-state]:has-text('submitted')")
     ctx3, bob, _ = _open(browser, server, "bob", "&scan=52&sel=52-55")
     bob.on("dialog", lambda d: d.accept(d.default_value + "MCL off the walls here"))
@@ -490,7 +496,8 @@ def test_deep_link_opens_scan_and_selection(server, browser):
     # ann sees it live in the supervisors' list, the citation a link to that place
     cite = "[data-annotation=ann] a[data-cite='52-55']"
     page.wait_for_selector(cite, timeout=15_000)
-    assert page.get_attribute(cite, "href").endswith("scan=52&sel=52-55")
+    q = parse_qs(urlsplit(page.get_attribute(cite, "href")).query)
+    assert q["scan"] == ["52"] and q["sel"] == ["52-55"] and q["ds"] == [DS], q
     page.click(cite)
     page.wait_for_function("window.__refpath.scan === 52")
     page.wait_for_selector("[data-testid=selection]:has-text('selection 52–55')")

@@ -591,6 +591,8 @@ export class Workspace {
       await whole;
       if (!this.mcl?.virtual_points) this.slices.ensure(this.scan);
     }
+    // The other paths are fetched beside the first frame's arrays, as before; drawn after.
+    const paths = Promise.all(this.streams().map((s) => this.addPath(s)));
     this.markFollow();
     this.metresInput.value = String(Math.round(this.metres || FOLLOW_DEFAULT_METRES));
     this.writeUrl();
@@ -601,7 +603,7 @@ export class Workspace {
     this.startLive(); // after the first frame: the stream must not queue ahead of the frame's arrays
     whole ??= this.loadWholeRun();
     void whole.then(() => this.afterData());
-    void Promise.all([whole, ...this.streams().map((s) => this.addPath(s))]).then(() => this.afterData());
+    void Promise.all([whole, paths]).then(() => this.afterData());
     console.info(`workspace ready in ${(performance.now() - t0).toFixed(0)} ms`);
   }
 }
