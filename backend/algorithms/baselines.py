@@ -13,9 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import wrap_angle
+from .strategy_names import BASELINES
 from .trajectory import Trajectory
-
-BASELINES = ("odometry", "odometry-gyro", "gps")
 
 
 def stream_at_scans(stream: Trajectory, scan_times: np.ndarray, name: str) -> Trajectory:

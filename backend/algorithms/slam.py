@@ -31,9 +31,8 @@ from scipy.spatial import cKDTree
 
 from . import correlative, geometry, lum
 from .icp import build_tree, densify_line, deskew_turn, estimate_normals, icp, voxel_reduce
+from .strategy_names import STRATEGIES
 from .voxel_map import LocalModel, VoxelMap
-
-STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
 
 # History type codes as in 3DTK's .frames files.
 FRAME_ICP, FRAME_LUM = 1, 3

@@ -11,6 +11,7 @@ import time
 
 import typer
 
+from ..pipelines.slam import BASELINES, STRATEGIES
 from ._common import err_console, fail
 from ._demo_supervision import release_demo_mask
 
@@ -22,7 +23,7 @@ DEMO_ACCOUNTS = (
     ("carol", "submitter", "refpath-carol"),
     ("dave", "viewer", "refpath-dave"),
 )
-PIPELINES = ("odometry", "odometry-gyro", "gps", "pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum")
+PIPELINES = BASELINES + STRATEGIES  # the baselines first: they are quick and show in the UI at once
 
 
 def ensure_accounts(sessions) -> list[tuple[str, str, str, bool]]:

@@ -9,18 +9,18 @@ import typer
 
 from ..pipelines.reference import (
     MAP_ICP_VARIANTS,
+    MclOptions,
     artifact_arrays,
     error_summary,
     map_accuracy,
     reference_trajectory,
-    refine_reference,
     refined_arrays,
     run_map_icp_on_dataset,
-    run_mcl_on_dataset,
-    start_pose,
+    run_mcl,
     trajectory_arrays,
     truth_scores,
 )
+from ..pipelines.reference import MCL_DEFAULTS as D
 from ._common import err_console, fail, print_json, progress_bar, run_app, user_errors
 
 
@@ -28,20 +28,23 @@ def register(app: typer.Typer) -> None:
     @run_app.command("mcl")
     def run_mcl_cmd(
         dataset: str = typer.Argument(..., help="Dataset: a store name or a dataset folder."),
-        particles: int = typer.Option(200, "--particles", help="Particles (the paper: 200)."),
-        sigma: float = typer.Option(0.30, "--sigma", help="Sensor model sigma, m (the paper: 0.30)."),
-        seed: int = typer.Option(0, "--seed", help="Seed of the filter and the downsampling."),
-        points: int = typer.Option(100, "--points", help="Points per virtual 2D scan."),
-        start: str = typer.Option(None, "--start", help="Start pose x,y,yaw (m, m, deg); default: the dataset's "
+        particles: int = typer.Option(D.particles, "--particles", help="Particles (the paper: 200)."),
+        sigma: float = typer.Option(D.sigma, "--sigma", help="Sensor model sigma, m (the paper: 0.30)."),
+        seed: int = typer.Option(D.seed, "--seed", help="Seed of the filter and the downsampling."),
+        points: int = typer.Option(D.points, "--points", help="Points per virtual 2D scan."),
+        start: str = typer.Option(D.start, "--start", help="Start pose x,y,yaw (m, m, deg); default: the dataset's "
                                   "start pose (manifest or truth)."),
-        global_start: bool = typer.Option(False, "--global", help="Global localisation from an unknown start."),
-        global_particles: int = typer.Option(30000, "--global-particles", help="Particles of the global phase."),
-        kld: bool = typer.Option(False, "--kld", help="KLD-adaptive particle count."),
-        true_classes: bool = typer.Option(False, "--true-classes", help="Simulated data: take the stored point "
-                                          "classes instead of classifying (an upper bound)."),
-        scans: int = typer.Option(None, "--scans", help="Only the first N scans."),
-        no_particles: bool = typer.Option(False, "--no-particles", help="Do not keep the particle sets."),
-        refine: bool = typer.Option(False, "--refine", help="Also refine the reference: every scan's wall points "
+        global_start: bool = typer.Option(D.global_start, "--global",
+                                          help="Global localisation from an unknown start."),
+        global_particles: int = typer.Option(D.global_particles, "--global-particles",
+                                             help="Particles of the global phase."),
+        kld: bool = typer.Option(D.kld, "--kld", help="KLD-adaptive particle count."),
+        true_classes: bool = typer.Option(D.true_classes, "--true-classes", help="Simulated data: take the stored "
+                                          "point classes instead of classifying (an upper bound)."),
+        scans: int = typer.Option(D.n_scans, "--scans", help="Only the first N scans."),
+        no_particles: bool = typer.Option(not D.keep_particles, "--no-particles",
+                                          help="Do not keep the particle sets."),
+        refine: bool = typer.Option(D.refine, "--refine", help="Also refine the reference: every scan's wall points "
                                     "registered against the map from its MCL estimate (with the levelling error), "
                                     "smoothed with the OdometryGyro; stored beside the MCL poses as refined_poses "
                                     "(`refpath compare --reference refined`)."),
@@ -52,30 +55,22 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Reference path: MCL of virtual 2D scans against the map, supervision signals and suggested
         invalid ranges; stores estimates, particles, virtual scans and signals as an artifact."""
-        from ..algorithms import mcl, supervision, virtual_scan
         from ..algorithms.ranges import mask_from_ranges
         from ..store import resolve_dataset
 
-        if particles < 1:
-            fail("--particles must be at least 1")
-        if sigma <= 0:
-            fail("--sigma must be positive")
-        if points < 1:
-            fail("--points must be at least 1")
+        opts = MclOptions(particles=particles, sigma=sigma, seed=seed, points=points, start=start,
+                          global_start=global_start, global_particles=global_particles, kld=kld,
+                          true_classes=true_classes, n_scans=scans, keep_particles=not no_particles, refine=refine)
         with user_errors():
+            opts.check()  # before the dataset is read
             store, name = resolve_dataset(dataset)
             ds = store.read_dataset(name, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
-            init, init_src = start_pose(ds, start, global_start)
-            mcfg = mcl.MclConfig(n_particles=particles, sigma=sigma, seed=seed, init_pose=init, kld=kld,
-                                 global_particles=global_particles, keep_particles=not no_particles)
-            vcfg = virtual_scan.VirtualScanConfig(n_points=points, seed=seed, use_true_classes=true_classes)
-            scfg = supervision.SupervisionConfig()
-            n = ds.manifest.n_scans if scans is None else min(scans, ds.manifest.n_scans)
-            steps = (3 if refine else 2) * n
-            with progress_bar(f"virtual scans + MCL{' + refinement' if refine else ''} on {name}", steps,
+            n = opts.scans(ds)
+            with progress_bar(f"virtual scans + MCL{' + refinement' if refine else ''} on {name}", opts.steps(ds),
                               enabled=not quiet) as advance:
-                out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=advance, n_scans=n, keep_wall_points=refine)
-                refined = refine_reference(ds, out, progress=advance) if refine else None
+                out = run_mcl(ds, opts, progress=advance)
+            refined, init_src = out["refined"], out["start"]
+            vcfg, scfg = out["virtual_scan_config"], out["supervision_config"]
             sugg = out["suggested"]
             inval = mask_from_ranges(sugg, n)
             summary = {

@@ -6,10 +6,14 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import fields
 from typing import Literal
 
 from pydantic import BaseModel, Field, field_validator
 
+from ..pipelines.reference import MCL_DEFAULTS as D
+from ..pipelines.reference import MclOptions, parse_xy_yaw
+from ..pipelines.slam import ALL_STRATEGIES
 from .registry import job_kind
 from .results import dataset_row, load_trajectory, register_dataset_parts, save_trajectory
 
@@ -96,12 +100,9 @@ def _register(ctx, name: str) -> dict:
 
 # --- pipelines ------------------------------------------------------------------------------
 
-SLAM_STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum", "odometry", "odometry-gyro", "gps")
-
-
 class SlamParams(BaseModel):
     dataset: str
-    strategy: Literal[SLAM_STRATEGIES]  # type: ignore[valid-type]
+    strategy: Literal[ALL_STRATEGIES]  # type: ignore[valid-type]
     n_scans: int | None = Field(None, ge=1, description="only the first N scans")
     odometry: Literal["auto", "scan", "gyro", "wheel"] = "auto"
     run_id: str | None = None
@@ -145,53 +146,63 @@ __all__ = ["METRIC_VERSION", "load_trajectory"]
 
 
 class MclParams(BaseModel):
+    """The CLI's options of `refpath run mcl`, with the same defaults (pipelines.reference.MclOptions)."""
+
     dataset: str
-    particles: int = Field(200, ge=1, description="the paper: 200")
-    sigma: float = Field(0.30, gt=0, description="sensor model sigma, m (the paper: 0.30)")
-    seed: int = 0
-    points: int = Field(100, ge=1, description="points per virtual 2D scan")
-    global_start: bool = Field(False, description="global localisation from an unknown start")
-    n_scans: int | None = Field(None, ge=1)
-    keep_particles: bool = True
-    refine: bool = Field(False, description="also the refined reference: wall points registered against the map, "
-                                           "smoothed with the OdometryGyro; stored as refined_poses and as a "
-                                           "reference run of its own (<run_id>-refined) to annotate and release")
+    particles: int = Field(D.particles, ge=1, description="the paper: 200")
+    sigma: float = Field(D.sigma, gt=0, description="sensor model sigma, m (the paper: 0.30)")
+    seed: int = D.seed
+    points: int = Field(D.points, ge=1, description="points per virtual 2D scan")
+    start: str | None = Field(D.start, description="start pose 'x,y,yaw' (m, m, deg); default: the dataset's "
+                                                    "start pose (manifest or truth)")
+    global_start: bool = Field(D.global_start, description="global localisation from an unknown start")
+    global_particles: int = Field(D.global_particles, ge=1, description="particles of the global phase")
+    kld: bool = Field(D.kld, description="KLD-adaptive particle count")
+    true_classes: bool = Field(D.true_classes, description="simulated data: the stored point classes instead of "
+                                                          "classifying (an upper bound)")
+    n_scans: int | None = Field(D.n_scans, ge=1)
+    keep_particles: bool = D.keep_particles
+    refine: bool = Field(D.refine, description="also the refined reference: wall points registered against the map, "
+                                              "smoothed with the OdometryGyro; stored as refined_poses and as a "
+                                              "reference run of its own (<run_id>-refined) to annotate and release")
     run_id: str | None = None
+
+    @field_validator("start")
+    @classmethod
+    def _start_pose(cls, v: str | None) -> str | None:
+        if v:
+            parse_xy_yaw(v, "start")  # a bad pose is refused at submission, not when the job runs
+        return v
+
+    def options(self) -> MclOptions:
+        return MclOptions(**self.model_dump(include={f.name for f in fields(MclOptions)}))
 
 
 @job_kind("mcl", MclParams)
 def mcl(ctx, p: MclParams) -> dict:
     """The reference path: MCL of virtual 2D scans against the map, with supervision signals."""
 
-    from ..algorithms import mcl as mcl_alg
-    from ..algorithms import supervision, virtual_scan
     from ..pipelines.reference import (
         artifact_arrays,
         error_arrays,
         reference_trajectory,
-        refine_reference,
         refined_arrays,
-        run_mcl_on_dataset,
-        start_pose,
+        run_mcl,
     )
 
+    opts = p.options()
     ds = ctx.store.read_dataset(p.dataset, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
-    init, init_src = start_pose(ds, None, p.global_start)
-    mcfg = mcl_alg.MclConfig(n_particles=p.particles, sigma=p.sigma, seed=p.seed, init_pose=init,
-                             keep_particles=p.keep_particles)
-    vcfg = virtual_scan.VirtualScanConfig(n_points=p.points, seed=p.seed)
-    scfg = supervision.SupervisionConfig()
-    n = ds.manifest.n_scans if p.n_scans is None else min(p.n_scans, ds.manifest.n_scans)
+    n = opts.scans(ds)
     done = [0]
-    steps = (3 if p.refine else 2) * n  # virtual scans, filter steps, then registrations
+    steps = opts.steps(ds)
     what = "virtual scans + MCL" + (" + refinement" if p.refine else "")
 
     def advance(k=1):
         done[0] += k
         ctx.progress(0.02 + 0.93 * done[0] / steps, f"{what} {done[0]}/{steps}")
 
-    out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=advance, n_scans=n, keep_wall_points=p.refine)
-    refined = refine_reference(ds, out, progress=advance) if p.refine else None
+    out = run_mcl(ds, opts, progress=advance)
+    refined, init_src, vcfg = out["refined"], out["start"], out["virtual_scan_config"]
     traj = reference_trajectory(ds, out["result"].estimates)
     run_id = p.run_id or f"mcl-job{ctx.job_id}"
     suggested = [list(r) for r in out["suggested"]]

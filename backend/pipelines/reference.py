@@ -4,6 +4,7 @@ and the map-ICP validation. Shared by the CLI and the job kinds, so neither impo
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -36,6 +37,67 @@ def start_pose(ds, start: str | None, global_start: bool):
         p = ds.truth.poses[0]
         return (float(p[0]), float(p[1]), float(p[5])), "truth of scan 1"
     return None, "global (no start pose known)"
+
+
+@dataclass(frozen=True)
+class MclOptions:
+    """The options of a reference run, with the one set of defaults that `refpath run mcl`
+    and the mcl job kind both take (the CLI's flags, the job's parameters)."""
+
+    particles: int = 200  # the paper: 200
+    sigma: float = 0.30  # sensor model sigma, m (the paper: 0.30)
+    seed: int = 0  # of the filter and the downsampling
+    points: int = 100  # per virtual 2D scan
+    start: str | None = None  # "x,y,yaw" (m, m, deg); None: the dataset's start pose (manifest or truth)
+    global_start: bool = False  # global localisation from an unknown start
+    global_particles: int = 30000  # particles of the global phase
+    kld: bool = False  # KLD-adaptive particle count
+    true_classes: bool = False  # simulated data: the stored point classes instead of classifying
+    n_scans: int | None = None  # only the first N scans
+    keep_particles: bool = True
+    refine: bool = False  # also the refined reference (refine_reference)
+
+    def check(self) -> None:
+        """ValueError naming the option (as the CLI spells it) on a value the run cannot take."""
+        for name, flag, lo in (("particles", "--particles", 1), ("points", "--points", 1),
+                               ("global_particles", "--global-particles", 1), ("n_scans", "--scans", 1)):
+            v = getattr(self, name)
+            if v is not None and v < lo:
+                raise ValueError(f"{flag} must be at least {lo}")
+        if not self.sigma > 0:
+            raise ValueError("--sigma must be positive")
+        if self.start:
+            parse_xy_yaw(self.start, "--start")
+
+    def scans(self, ds) -> int:
+        return ds.manifest.n_scans if self.n_scans is None else min(int(self.n_scans), ds.manifest.n_scans)
+
+    def steps(self, ds) -> int:
+        """Progress steps of run_mcl: virtual scans, filter steps, then registrations."""
+        return (3 if self.refine else 2) * self.scans(ds)
+
+
+MCL_DEFAULTS = MclOptions()
+
+
+def run_mcl(ds, opts: MclOptions = MCL_DEFAULTS, progress=None) -> dict:
+    """The reference path over a Dataset, the one entry point of the CLI and the mcl job:
+    virtual scans, MCL, signals, suggestions and the predicted error (run_mcl_on_dataset),
+    then the refinement if asked. Returns run_mcl_on_dataset's dict with "start" (where the
+    start pose came from), the configs used and "refined" (refine_reference's dict or None)."""
+    from ..algorithms import mcl, supervision, virtual_scan
+
+    opts.check()
+    init, init_src = start_pose(ds, opts.start, opts.global_start)
+    mcfg = mcl.MclConfig(n_particles=opts.particles, sigma=opts.sigma, seed=opts.seed, init_pose=init, kld=opts.kld,
+                         global_particles=opts.global_particles, keep_particles=opts.keep_particles)
+    vcfg = virtual_scan.VirtualScanConfig(n_points=opts.points, seed=opts.seed, use_true_classes=opts.true_classes)
+    scfg = supervision.SupervisionConfig()
+    out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=progress, n_scans=opts.scans(ds),
+                             keep_wall_points=opts.refine)
+    out["refined"] = refine_reference(ds, out, progress=progress) if opts.refine else None
+    out.update(start=init_src, virtual_scan_config=vcfg, supervision_config=scfg)
+    return out
 
 
 def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int | None = None,

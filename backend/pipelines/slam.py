@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-ALL_STRATEGIES = ("pairwise-icp", "metascan-icp", "pairwise-lum", "metascan-lum", "odometry", "odometry-gyro", "gps")
+from ..algorithms.strategy_names import BASELINES, STRATEGIES
+
+ALL_STRATEGIES = STRATEGIES + BASELINES  # what `refpath run slam` and the slam job accept
 
 
 def run_slam_on_dataset(ds, strategy: str, n_scans: int | None = None, odometry: str = "auto", progress=None,

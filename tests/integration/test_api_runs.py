@@ -66,6 +66,47 @@ def test_mcl_job_with_refine_stores_the_refined_reference(loop, server_settings)
             c.get(f"{base}/{k}.bin", headers=h["supervisor"]).content, k
 
 
+def test_mcl_job_takes_the_cli_options(loop, server_settings):
+    """The job and `refpath run mcl` share one entry point (pipelines.reference.run_mcl) and
+    options: the same options give the same reference from both; a bad start is refused at
+    submission."""
+    from pathlib import Path
+
+    from typer.testing import CliRunner
+
+    from backend.cli import app
+    from backend.store import Store
+    from tests.integration.test_mcl_cli import _synthetic_dataset
+
+    c, h, _ds = loop
+    store = Store(server_settings.datasets_dir)
+    ds = _synthetic_dataset()  # wall classes: --true-classes applies
+    store.write_dataset(ds)
+    assert c.post("/api/datasets/sync", headers=h["admin"]).json()["added"] == [ds.manifest.name]
+    x, y, *_, yaw = ds.manifest.extra["start_pose"]
+    start = f"{x},{y},{np.rad2deg(yaw)}"
+    res = _run(server_settings, "mcl", {"dataset": ds.manifest.name, "n_scans": 12, "particles": 60, "seed": 3,
+                                        "kld": True, "global_particles": 500, "true_classes": True, "start": start,
+                                        "keep_particles": False})
+    r = CliRunner().invoke(app, ["run", "mcl", str(Path(server_settings.datasets_dir) / ds.manifest.name),
+                                 "--scans", "12", "--particles", "60", "--seed", "3", "--kld", "--global-particles",
+                                 "500", "--true-classes", "--start", start, "--no-particles", "--run-id", "cli",
+                                 "--quiet", "--json"])
+    assert r.exit_code == 0, r.output
+    job_arrays, job_meta = store.read_artifact(ds.manifest.name, "mcl", res["run_id"])
+    cli_arrays, cli_meta = store.read_artifact(ds.manifest.name, "mcl", "cli")
+    cfg = job_meta["mcl_config"]
+    assert cfg == cli_meta["mcl_config"] and job_meta["virtual_scan_config"] == cli_meta["virtual_scan_config"]
+    assert cfg["kld"] and cfg["global_particles"] == 500 and np.allclose(cfg["init_pose"], [x, y, yaw])
+    assert job_meta["virtual_scan_config"]["use_true_classes"]
+    assert job_meta["start"] == cli_meta["start"] == "option"
+    assert "particles" not in job_arrays and "particles" not in cli_arrays
+    np.testing.assert_array_equal(job_arrays["estimates"], cli_arrays["estimates"])
+    np.testing.assert_array_equal(job_arrays["n_particles"], cli_arrays["n_particles"])
+    with pytest.raises(ValueError, match="parameter start: .*expected x,y,yaw"):
+        _run(server_settings, "mcl", {"dataset": "loop", "start": "30,0"})
+
+
 def test_mcl_reference_and_artifacts(loop, server_settings):
     c, h, ds = loop
     res = _run(server_settings, "mcl", {"dataset": "loop", "n_scans": 20, "particles": 40})
