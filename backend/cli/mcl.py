@@ -124,7 +124,9 @@ def register(app: typer.Typer) -> None:
             msg = f"MCL on {name}: {n} scans, suggested invalid {sugg or 'none'}"
             if "position_rms_m" in summary:
                 msg += f"; vs truth outside them: {summary['position_rms_m']:.3f} m, {summary['yaw_rms_deg']:.2f} deg"
-            msg += f"; predicted sigma {summary['predicted_sigma_m']:.3f} m, {summary['predicted_sigma_yaw_deg']:.3f} deg"
+            if summary.get("predicted_sigma_m") is not None:
+                msg += (f"; predicted sigma {summary['predicted_sigma_m']:.3f} m, "
+                        f"{summary['predicted_sigma_yaw_deg']:.3f} deg")
             if "coverage_2sigma" in summary:
                 msg += f" (truth inside 1/2 sigma: {summary['coverage_1sigma']:.0%} / {summary['coverage_2sigma']:.0%})"
             if "refined" in summary and "position_rms_m" in summary["refined"]:

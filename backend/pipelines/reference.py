@@ -300,7 +300,9 @@ def error_summary(ds, err: dict, estimates, valid_mask) -> dict:
 
     valid = np.asarray(valid_mask, bool)
     s_m, s_yaw = re_.rms_sigma(err["covariances"], valid)
-    out = {"predicted_sigma_m": s_m, "predicted_sigma_yaw_deg": s_yaw}
+    # None, not NaN, where no valid scan has a finite prediction: the figures go into JSON files
+    out = {"predicted_sigma_m": s_m if np.isfinite(s_m) else None,
+           "predicted_sigma_yaw_deg": s_yaw if np.isfinite(s_yaw) else None}
     if ds.truth is not None:
         n = len(estimates)
         e = re_.errors(estimates, ds.truth.poses[:n][:, [0, 1, 5]])
