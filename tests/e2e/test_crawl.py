@@ -316,9 +316,19 @@ def _crawl_role(browser, demo: Demo, role: str, upload: Path | None, every_refer
     crawl.attach(page)
     facts: dict = {"trajectories": 0, "scans": 0, "downloads": 0, "pages": 0}
     state = {"every_reference": every_reference, "upload": upload}
+    def failed(at: str, e: Exception) -> None:
+        shot = ARTIFACTS / f"crawl-{role}-{len(crawl.visited)}.png"
+        shot.parent.mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(shot))
+        crawl.errors.append(f"{at}: {type(e).__name__}: {str(e).splitlines()[0]} (screenshot {shot})")
+
     try:
-        _login(page, crawl, user, password)
-        assert page.text_content("[data-testid=whoami]").startswith(f"{user} ({role})")
+        try:
+            _login(page, crawl, user, password)
+            assert page.text_content("[data-testid=whoami]").startswith(f"{user} ({role})")
+        except Exception as e:  # noqa: BLE001 - reported with the rest
+            failed(f"login as {user}", e)
+            return crawl, facts
         todo = [f"{demo.url}/?page=datasets", f"{demo.url}/?page=admin"]  # admin: every role, to see the refusal
         seen: set[str] = set()
         while todo:
@@ -329,10 +339,7 @@ def _crawl_role(browser, demo: Demo, role: str, upload: Path | None, every_refer
             try:
                 todo += [u for u in _visit(page, crawl, url, role, facts, state) if u not in seen]
             except Exception as e:  # noqa: BLE001 - reported with the rest; the crawl goes on
-                shot = ARTIFACTS / f"crawl-{role}-{len(seen)}.png"
-                shot.parent.mkdir(parents=True, exist_ok=True)
-                page.screenshot(path=str(shot))
-                crawl.errors.append(f"{url}: {type(e).__name__}: {str(e).splitlines()[0]} (screenshot {shot})")
+                failed(url, e)
         facts["pages"] = len(seen)
         facts["probes"] = {f"{m} {p}": _probe(page, m, p) for m, p, _ in PROBES[role]}
         crawl.settle(page)
