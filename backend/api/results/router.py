@@ -58,8 +58,21 @@ def score_errors(score_id: int, request: Request, user: CurrentUser, db: Db):
 
 @router.get("/datasets/{name}/leaderboard", response_model=LeaderboardOut)
 def leaderboard(name: str, user: CurrentUser, db: Db, include_runs: bool = False):
-    """Submissions ranked by the paper's sigma of the position error (current mask and metric)."""
-    return service.leaderboard(db, get_dataset(db, name), include_runs)
+    """Submissions ranked by the paper's sigma of the position error (current mask and metric);
+    `errors_url` where the caller may read the row's per-scan errors."""
+    ds = get_dataset(db, name)
+    board = service.leaderboard(db, ds, include_runs)
+    for r in board["rows"]:
+        r["errors_url"] = f"/api/scores/{r['score_id']}/errors.bin" if _sees_errors(user, ds, r) else None
+    return board
+
+
+def _sees_errors(user, ds: DatasetRow, row: dict) -> bool:
+    """As score_errors decides: a submission's per-scan errors are its author's (and the
+    supervisors'); a hidden dataset's are nobody's but those who see its reference."""
+    if ds.hidden and not sees_hidden(user):
+        return False
+    return row["submission_id"] is None or user.role in ("admin", "supervisor") or row["user"] == user.username
 
 
 @router.post("/datasets/{name}/rescore", response_model=RescoreOut)

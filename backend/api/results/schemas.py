@@ -42,6 +42,7 @@ class LeaderboardRow(BaseModel):
     interval: list[float] | None = Field(None, description="rank_by +- the reference's predicted sigma over the "
                                          "same scans: what the reference can tell apart")
     tied: bool = Field(False, description="its interval overlaps the best of its rank: not ranked apart")
+    errors_url: str | None = Field(None, description="its per-scan errors, where the caller may read them")
     others: list[OtherSubmission] = Field(default_factory=list,
                                           description="the same user's other scored runs of the method, best first")
 

@@ -19,7 +19,7 @@ interface Leaderboard {
   metric_version: string;
   rank_by: string;
   rows: (ScoreRow & { score_id: number; trajectory_id: number | null; submission_id: number | null;
-    tied?: boolean; interval?: [number, number] | null; others?: { submission_id: number | null; scores: Record<string, unknown> }[] })[];
+    tied?: boolean; interval?: [number, number] | null; errors_url?: string | null; others?: { submission_id: number | null; scores: Record<string, unknown> }[] })[];
 }
 
 interface MaskRelease {
@@ -279,8 +279,10 @@ function drillDown(name: string, ms: MethodErrors[]): HTMLElement {
 }
 
 /** Every method's errors; a failed request is shown with a retry, not skipped. */
-async function plotsInto(card: HTMLElement, name: string, rows: Row[], mask: MaskRelease | null): Promise<void> {
-  const loaded = await Promise.all(rows.map((r) => settle(() => getArray(`/api/scores/${r.score_id}/errors.bin`))));
+async function plotsInto(card: HTMLElement, name: string, allRows: Row[], mask: MaskRelease | null): Promise<void> {
+  // Only the rows whose per-scan errors the server lets this user read (another submitter's are theirs).
+  const rows = allRows.filter((r) => r.errors_url);
+  const loaded = await Promise.all(rows.map((r) => settle(() => getArray(r.errors_url!))));
   const ms: MethodErrors[] = [];
   const failed: { r: Row; e: Error }[] = [];
   loaded.forEach((l, i) => {
@@ -291,7 +293,7 @@ async function plotsInto(card: HTMLElement, name: string, rows: Row[], mask: Mas
   card.replaceChildren(head);
   if (failed.length)
     card.append(failureBox(`the per-scan errors of ${failed.map((f) => f.r.method).join(", ")}`, failed[0]!.e,
-      () => plotsInto(card, name, rows, mask)));
+      () => plotsInto(card, name, allRows, mask)));
   if (!ms.length) {
     if (!failed.length) card.append(h("p", { class: "muted" }, "no per-scan errors to plot"));
     return;

@@ -6,12 +6,12 @@ import type { User } from "../api";
 import { clampScan } from "../keys";
 import { parseWorkspaceUrl } from "../urlstate";
 import { Workspace } from "../workspace/controller";
-import { SliceCache, openWorkspace } from "../workspace/load";
+import { SliceCache, openWorkspace, readsSupervision } from "../workspace/load";
 
 export async function workspacePage(root: HTMLElement, user: User, name: string): Promise<void> {
   const url = parseWorkspaceUrl(location.search, location.hash);
   const enc = encodeURIComponent(name);
   const opening = await openWorkspace(name, url.traj, (n) => clampScan(url.scan ?? 1, n),
-    (n) => new SliceCache((s) => `/api/datasets/${enc}/scans/${s}.bin`, n));
+    (n) => new SliceCache((s) => `/api/datasets/${enc}/scans/${s}.bin`, n), readsSupervision(user.role));
   await new Workspace(root, user, name, opening).start();
 }

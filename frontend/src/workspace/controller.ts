@@ -17,7 +17,7 @@ import { type WorkspaceState, citation, parseWorkspaceUrl, workspaceLink, worksp
 import { viewerRange } from "../viewer3d";
 import { frameFor } from "./frame";
 import { type Layout, buildLayout, copyText, showHelp } from "./layout";
-import { type McArrays, type Opening, type ScanMcl, type SliceCache, type StreamSpec, loadMcl, loadStream } from "./load";
+import { type McArrays, type Opening, type ScanMcl, type SliceCache, type StreamSpec, loadMcl, loadStream, readsSupervision } from "./load";
 import { type Failure, SidePanel } from "./side";
 import { type SignalSet, computeSignals, rangeTracks } from "./tracks";
 import { openViewer } from "./viewer";
@@ -503,7 +503,7 @@ export class Workspace {
 
   private startLive(): void {
     const ref = this.o.ref;
-    if (!ref) return;
+    if (!ref || !readsSupervision(this.user.role)) return;
     this.live = new LiveFeed(`/api/datasets/${this.enc}/annotations/stream?trajectory_id=${ref.id}`,
       browserDeps(() => this.fetchSnapshot()), (s) => this.applySnapshot(s));
     window.addEventListener("pagehide", () => this.live?.stop());
@@ -515,7 +515,7 @@ export class Workspace {
   /** The whole MCL run's arrays: the timeline's signals, every scan's virtual scan and particles. */
   async loadWholeRun(): Promise<void> {
     const ref = this.o.ref;
-    if (!ref) {
+    if (!ref || ref.method !== "mcl") { // only an MCL run has virtual scans, particles and signals
       this.mclState = "missing";
       return;
     }

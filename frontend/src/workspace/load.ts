@@ -121,8 +121,14 @@ function needed<T>(l: Loaded<T>, what: string): T | null {
   return l.state === "ok" ? l.value : null;
 }
 
+/** Supervision records (annotations, consensus, their live stream) are read by supervisors,
+ * viewers and admins; a submitter sees the reference and its scans without them. */
+export function readsSupervision(role: string): boolean {
+  return role === "supervisor" || role === "viewer" || role === "admin";
+}
+
 export async function openWorkspace(name: string, wantedTraj: number | null, startScan: (n: number) => number,
-  slices: (n: number) => SliceCache): Promise<Opening & { slices: SliceCache; scan: number }> {
+  slices: (n: number) => SliceCache, supervision = true): Promise<Opening & { slices: SliceCache; scan: number }> {
   const enc = encodeURIComponent(name);
   const [ds, trajs] = await Promise.all([
     get<Dataset>(`/api/datasets/${enc}`),
@@ -135,7 +141,7 @@ export async function openWorkspace(name: string, wantedTraj: number | null, sta
     ? `/api/datasets/${enc}/artifacts/mcl/${encodeURIComponent(ref.run_id)}` : null;
   if (!mclBase) cache.ensure(scan); // no MCL run: the raw scan's wall slice, at once
   const [annotations, map, refPoses, firstMcl] = await Promise.all([
-    ref ? get<Annotation[]>(`/api/datasets/${enc}/annotations?trajectory_id=${ref.id}`) : Promise.resolve([]),
+    ref && supervision ? get<Annotation[]>(`/api/datasets/${enc}/annotations?trajectory_id=${ref.id}`) : Promise.resolve([]),
     loadArray(`/api/datasets/${enc}/map.bin`),
     ref ? loadArray(`/api/trajectories/${ref.id}/poses.bin`) : Promise.resolve(null),
     mclBase ? loadScanMcl(mclBase, scan) : Promise.resolve(null),
