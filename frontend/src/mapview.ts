@@ -202,12 +202,13 @@ export class MapView {
           id: "pose",
           data: [0],
           getPosition: () => [x, y],
-          getFillColor: [220, 30, 30],
-          getLineColor: [255, 255, 255],
+          // a ring, not a disc: a converged particle cloud (a few cm) stays visible inside it
+          filled: false,
+          getLineColor: [220, 30, 30],
           stroked: true,
           lineWidthUnits: "pixels",
-          getLineWidth: 1.5,
-          getRadius: 6,
+          getLineWidth: 2,
+          getRadius: 7,
           radiusUnits: "pixels",
         }),
       );

@@ -6,13 +6,13 @@ export const PALETTE: [number, number, number][] = [
   [230, 120, 20], // orange
   [20, 150, 140], // teal
   [150, 60, 170], // purple
-  [200, 40, 120], // magenta
   [110, 150, 30], // olive
-  [140, 90, 50], // brown
+  [200, 40, 120], // magenta
   [60, 170, 230], // sky
-  [120, 120, 120], // grey
+  [140, 90, 50], // brown
   [220, 170, 0], // amber
-];
+  [120, 120, 120], // grey
+]; // neighbours differ in hue: runs and submissions made one after the other have adjacent ids
 
 export const rgbHex = ([r, g, b]: [number, number, number]): string =>
   `#${[r, g, b].map((v) => v.toString(16).padStart(2, "0")).join("")}`;

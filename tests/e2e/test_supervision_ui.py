@@ -474,7 +474,7 @@ def test_deep_link_opens_scan_and_selection(server, browser):
     other = ctx2.new_page()
     login(other, server, "bob")
     other.goto(link)
-    other.wait_for_function("window.__refpath && window.__refpath.ready", timeout=30_000)
+    other.wait_for_function("window.__refpath && window.__refpath.ready", timeout=READY_MS)
     assert _scan(other) == 38
     other.wait_for_selector("[data-testid=selection]:has-text('selection 30–40')")
     ctx2.close()
