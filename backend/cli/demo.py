@@ -83,7 +83,6 @@ def register(app: typer.Typer) -> None:
         import sqlalchemy as sa
 
         from ..api.datasets.service import sync_datasets
-        from ..api.results.service import rescore_stale
         from ..db import create_engine, migrate, session_factory
         from ..db.models import DatasetRow, TrajectoryRow
         from ..jobs import service as jobs
@@ -156,8 +155,6 @@ def register(app: typer.Typer) -> None:
                 err_console.print(f"supervision: alice and bob annotated MCL run {released['trajectory_id']} "
                                   f"(invalid {released['invalid'] or 'none'}), approved each other, "
                                   f"released mask version {released['version']}")
-            with sessions() as db:
-                rescore_stale(db, db.scalar(sa.select(DatasetRow).where(DatasetRow.name == name)), executor)
             scored = run({f"score {m}": ("score", {"trajectory_id": tid, "against": "reference"})
                           for m, tid in latest.items() if m != "mcl"})
             _print_scores(name, scored, "against the released MCL reference (valid scans)")
