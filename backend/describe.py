@@ -17,10 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FormatError
+from .formats.scan_names import RTS_ODOMETRY_NAME, RTS_SCAN, UOS_SCAN
 
-_UOS_SCAN = re.compile(r"^scan(\d+)\.3d$", re.IGNORECASE)
-_RTS_SCAN = re.compile(r"^scan3d_(\d+)_(\d+)\.3d$", re.IGNORECASE)
-_RTS_ODOMETRY = "odometry_0_sync_interpol.dat"
 _CARMEN_KINDS = ("ODOM", "FLASER", "RLASER", "ROBOTLASER1", "PARAM", "SYNC", "TRUEPOS", "RAWLASER1", "NMEA")
 # Folders of scans up to this many bytes are parsed in full; bigger ones are counted by lines.
 _FULL_PARSE_BYTES = 100 * 2**20
@@ -115,8 +113,8 @@ def _describe_dir(p: Path) -> dict:
     if rosbag.is_bag(p):
         return _describe_bag(p)
     names = [e.name for e in p.iterdir() if e.is_file()]
-    rts = sorted((int(m.group(2)), n) for n in names if (m := _RTS_SCAN.match(n)))
-    uos = sorted((int(m.group(1)), n) for n in names if (m := _UOS_SCAN.match(n)))
+    rts = sorted((int(m.group(2)), n) for n in names if (m := RTS_SCAN.match(n)))
+    uos = sorted((int(m.group(1)), n) for n in names if (m := UOS_SCAN.match(n)))
     if rts:
         return _describe_scan_folder(p, [n for _, n in rts], "rts-folder", "rts")
     if uos:
@@ -152,7 +150,7 @@ def _describe_scan_folder(p: Path, files: list[str], fmt: str, cloud_fmt: str) -
     if lo is not None:
         out["extent"] = {"min": lo.round(4).tolist(), "max": hi.round(4).tolist()}
     if fmt == "rts" or fmt == "rts-folder":
-        odo = p / _RTS_ODOMETRY
+        odo = p / RTS_ODOMETRY_NAME
         if odo.is_file():
             try:
                 from .formats.trajectories import describe_trajectory

@@ -15,14 +15,11 @@ import numpy as np
 from .algorithms.trajectory import Trajectory
 from .dataset import Dataset, Manifest, ReferenceMap, Scans
 from .errors import FormatError
+from .formats.scan_names import RTS_ODOMETRY_NAME, RTS_SCAN, UOS_SCAN
 from .store import validate_name
 
 IMPORT_FORMATS = ("carmen", "rosbag", "uos", "rts", "map")
 Progress = Callable[[int, int | None], None]  # (done, total or None)
-
-_UOS_SCAN = re.compile(r"^scan(\d+)\.3d$", re.IGNORECASE)
-_RTS_SCAN = re.compile(r"^scan3d_(\d+)_(\d+)\.3d$", re.IGNORECASE)
-RTS_ODOMETRY = "odometry_0_sync_interpol.dat"
 
 
 def import_dataset(fmt: str, path, name: str, crs: str | None = None, offset=None, map_path=None,
@@ -176,7 +173,7 @@ def import_uos(folder, name: str, progress: Progress | None = None) -> Dataset:
     from .formats.pointclouds import read_uos
 
     folder = Path(folder)
-    files = _numbered(folder, _UOS_SCAN, 1, "uos scanNNN.3d")
+    files = _numbered(folder, UOS_SCAN, 1, "uos scanNNN.3d")
     clouds = []
     for k, (_, p) in enumerate(files):
         clouds.append(read_uos(p))
@@ -204,8 +201,8 @@ def import_rts(folder, name: str, progress: Progress | None = None, time_scale: 
     from .formats.trajectories import read_rts_odometry
 
     folder = Path(folder)
-    files = _numbered(folder, _RTS_SCAN, 2, "rts scan3d_0_N.3d")
-    odo_path = folder / RTS_ODOMETRY
+    files = _numbered(folder, RTS_SCAN, 2, "rts scan3d_0_N.3d")
+    odo_path = folder / RTS_ODOMETRY_NAME
     if not odo_path.is_file():
         raise FormatError(odo_path, "missing: an rts folder needs its odometry file")
     odo_all = read_rts_odometry(odo_path, time_scale=time_scale)
@@ -223,7 +220,7 @@ def import_rts(folder, name: str, progress: Progress | None = None, time_scale: 
             progress(k + 1, len(files))
     n = len(files)
     odo = Trajectory(odo.timestamps, odo.poses, indices=np.arange(n), name="rts odometry",
-                     meta={"source": RTS_ODOMETRY, "time_scale": time_scale})
+                     meta={"source": RTS_ODOMETRY_NAME, "time_scale": time_scale})
     man = Manifest(name=name, n_scans=n, scan_kind="3d",
                    provenance={"scan_numbers": [int(numbers[0]), int(numbers[-1])]})
     return Dataset(man, odo.timestamps.copy(), scans=_scans_from_clouds(clouds), odometry=odo)

@@ -35,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from backend.formats import carmen, maps, nmea, rosbag
+from backend.formats import carmen, crs, maps, nmea, rosbag
 
 DATA = Path(os.environ.get("REFPATH_SHARED_DATA", ROOT.parent / "shared" / "data"))
 INTEL = DATA / "radish" / "intel.clf.bz2"
@@ -102,7 +102,7 @@ def osmium_buildings(path):
         elif o.is_way() and o.tags.get("building", "no") != "no":
             rings.append(np.array([loc[nd.ref] for nd in o.nodes]))
     allp = np.vstack(rings)
-    e, _ = maps.transform_xy(allp[:, 0], allp[:, 1], "EPSG:4326", "EPSG:31467")
+    e, _ = crs.transform_xy(allp[:, 0], allp[:, 1], "EPSG:4326", "EPSG:31467")
     return len(rings), len(e)
 
 

@@ -11,7 +11,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from ..errors import RefpathError
-from ..formats._textio import json_default
+from ..json_values import json_default
 
 # soft_wrap: a message is one line (the terminal wraps it), so that logs and scripts can grep
 # it whole; rich would otherwise break it at 80 columns wherever a long path pushes it.
@@ -25,6 +25,25 @@ run_app = typer.Typer(help="Run a pipeline on a dataset (mcl, slam, ...).", no_a
 
 def print_json(obj) -> None:
     sys.stdout.write(json.dumps(obj, default=json_default, indent=2) + "\n")
+
+
+def parse_ranges(text: str, option: str | None = None) -> list[tuple[int, int]]:
+    """'1-197, 242-924' (or '5'): 1-based inclusive scan ranges -> [(1, 197), (242, 924)].
+    ValueError names the option and the bad part."""
+    where = f"{option}: " if option else ""
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        a, sep, b = part.partition("-")
+        try:
+            out.append((int(a), int(b) if sep else int(a)))
+        except ValueError:
+            raise ValueError(f"{where}{part!r} is not a scan number or a range like 10-20") from None
+    if not out:
+        raise ValueError(f"{where}no scan range given")
+    return out
 
 
 def fail(message: str, code: int = 2):

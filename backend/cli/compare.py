@@ -6,7 +6,7 @@ from typing import Annotated
 
 import typer
 
-from ._common import err_console, print_json, user_errors
+from ._common import err_console, parse_ranges, print_json, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -33,7 +33,6 @@ def register(app: typer.Typer) -> None:
         from ..runs import load_runs
         from ..store import resolve_dataset
         from ._reference_error import reference_covariances
-        from .score import parse_ranges
 
         with user_errors():
             mask = None
@@ -41,7 +40,7 @@ def register(app: typer.Typer) -> None:
                 from ..algorithms.ranges import mask_from_ranges
 
                 st, name = resolve_dataset(dataset)
-                mask = mask_from_ranges(parse_ranges(valid), st.read_manifest(name).n_scans)
+                mask = mask_from_ranges(parse_ranges(valid, "--valid"), st.read_manifest(name).n_scans)
             runs = load_runs(dataset, progress=lambda msg: err_console.print(msg, highlight=False), valid=mask,
                              reference=reference)
             result = compare_runs(runs, factor, min_coverage=min_coverage)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import typer
 
-from ._common import err_console, print_json, user_errors
+from ._common import err_console, parse_ranges, print_json, user_errors
 
 TRAJECTORIES = ("truth", "odometry", "odometry_gyro")
 # What the robot itself had, best first: a scan export by default carries these as the
@@ -52,20 +52,7 @@ def _parse_scan_ranges(text: str, n: int) -> np.ndarray:
     """'1-10,20,30-40' (1-based, inclusive) -> sorted 0-based indices."""
     from ..algorithms.ranges import mask_from_ranges
 
-    ranges = []
-    for part in text.split(","):
-        part = part.strip()
-        if not part:
-            continue
-        a, _, b = part.partition("-")
-        try:
-            first, last = int(a), int(b) if b else int(a)
-        except ValueError:
-            raise ValueError(f"--scans: {part!r} is not a scan number or a range like 10-20") from None
-        ranges.append((first, last))
-    if not ranges:
-        raise ValueError("--scans: no scan numbers given")
-    return np.flatnonzero(mask_from_ranges(ranges, n))
+    return np.flatnonzero(mask_from_ranges(parse_ranges(text, "--scans"), n))
 
 
 def _pick_trajectory(ds, which: str | None, required: bool = True, default=TRAJECTORIES):

@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from ._common import err_console, print_json, user_errors
+from ._common import err_console, parse_ranges, print_json, user_errors
 
 STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max", "sse", "n")
 FORMATS_HELP = "tum|kitti|csv|frames|pose (default: detected from the file)"
@@ -54,22 +54,6 @@ def _read(path: Path, fmt: str | None):
     from ..formats.trajectories import read_trajectory
 
     return read_trajectory(path, fmt)
-
-
-def parse_ranges(text: str) -> list[tuple[int, int]]:
-    """'1-197,242-924' (or '5') -> [(1, 197), (242, 924)]; ValueError names the bad part."""
-    out = []
-    for part in text.replace(" ", "").split(","):
-        if not part:
-            continue
-        a, sep, b = part.partition("-")
-        try:
-            out.append((int(a), int(b) if sep else int(a)))
-        except ValueError:
-            raise ValueError(f"--valid: {part!r} is not a scan range like 1-197") from None
-    if not out:
-        raise ValueError("--valid: no scan range given")
-    return out
 
 
 def register(app: typer.Typer) -> None:
@@ -202,7 +186,7 @@ def register(app: typer.Typer) -> None:
                 from ..store import resolve_dataset
 
                 st, name = resolve_dataset(dataset)
-                mask = mask_from_ranges(parse_ranges(valid), st.read_manifest(name).n_scans)
+                mask = mask_from_ranges(parse_ranges(valid, "--valid"), st.read_manifest(name).n_scans)
             rep = build_report(dataset, wrap_yaw=wrap_yaw, valid=mask,
                                progress=lambda msg: err_console.print(msg, highlight=False))
             written = write_report(rep, out)

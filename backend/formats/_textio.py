@@ -141,6 +141,15 @@ def iter_csv_records(path, text: str):
         yield reader.line_num, [t.strip() for t in rec]
 
 
+def is_float(token: str) -> bool:
+    """Whether Python's float() takes the token: to name the bad one after a bulk parse failed."""
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
+
+
 def data_line_numbers(path, comments="#", skip_lines=0) -> np.ndarray:
     """1-based file line numbers of the data rows (for errors found after parsing)."""
     return np.array([no for no, _ in iter_data_lines(path, comments, skip_lines)], dtype=np.int64)
@@ -200,12 +209,3 @@ def write_rows_atomic(path, values, fmt: str, header: str = "", sep: str = " ",
                       transform: Callable[[str], str] | None = None) -> Path:
     text = header + format_rows(values, fmt, sep)
     return write_text_atomic(path, transform(text) if transform else text)
-
-
-def json_default(o):
-    """`json.dumps(default=...)` for numpy scalars and arrays."""
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")

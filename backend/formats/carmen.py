@@ -21,6 +21,7 @@ import numpy as np
 from ..algorithms import geometry
 from ..algorithms.trajectory import Trajectory
 from ..errors import FormatError
+from ._textio import is_float
 
 LASER_KINDS = ("FLASER", "RLASER", "ROBOTLASER1")
 # SICK scanners report "no echo" as their maximum reading (81.83 m, 81.91 m in the
@@ -128,20 +129,12 @@ def _floats(path, lineno, tok, what):
     try:
         v = list(map(float, tok))
     except ValueError:
-        bad = next(t for t in tok if not _isfloat(t))
+        bad = next(t for t in tok if not is_float(t))
         raise FormatError(path, f"{what}: not a number: {bad!r}", line=lineno) from None
     # One sum instead of a test per value: NaN/inf anywhere make it non-finite.
     if not math.isfinite(sum(v)) and not all(math.isfinite(x) for x in v):
         raise FormatError(path, f"{what}: non-finite value (NaN or inf)", line=lineno)
     return v
-
-
-def _isfloat(t):
-    try:
-        float(t)
-        return True
-    except ValueError:
-        return False
 
 
 def _count(path, lineno, tok, k, what):

@@ -4,33 +4,27 @@ Readers: OpenStreetMap XML buildings, GeoJSON, DXF (LINE, LWPOLYLINE), the paper
 segment text format (`x1 z1 x2 z2` per line, metres, offset Gauss-Krüger frame) and
 CSV segments (`x1,y1,x2,y2[,building]`). Writers: geojson, segments, csv.
 
-The map frame is a projected CRS minus an offset (easting, northing). Geographic input
-is projected with pyproj: into EPSG:31467 with the paper's offset inside Germany,
-elsewhere into the UTM zone of the map centre with the rounded centre as offset.
+The map frame is a projected CRS minus an offset (easting, northing); geographic input
+is projected into it by crs.py.
 """
 
 from __future__ import annotations
 
 import json
 import math
-import os
 import re
-import warnings
 import xml.parsers.expat
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from ..dataset import PAPER_CRS, PAPER_OFFSET, ReferenceMap
 from ..errors import FormatError
-from ._textio import iter_csv_records, write_text_atomic
+from ._textio import is_float, iter_csv_records, write_text_atomic
+from .crs import WGS84, default_frame, is_geographic, map_to_lonlat, normalise_crs, same_crs, transform_xy
 
 MAP_FORMATS = ("osm", "geojson", "dxf", "segments", "csv")
-WGS84 = "EPSG:4326"
-# Rough bounding box of Germany (lon, lat): maps centred here default to the paper's frame.
-_GERMANY = (5.8, 47.2, 15.1, 55.1)
 # Coordinates this large are absolute projected coordinates, not an offset local frame
 # (a local map spans far less than 100 km, projected eastings/northings exceed it).
 _ABSOLUTE = 1e5
@@ -46,97 +40,6 @@ class MapFile:
     offset: tuple[float, float]
     source_format: str
     meta: dict = field(default_factory=dict)  # building names, source CRS, skipped items
-
-
-# ---------------------------------------------------------------- projections
-
-@lru_cache(maxsize=1)
-def ensure_proj_grids() -> bool:
-    """Make PROJ see the system grids (Debian proj-data: BETA2007.gsb for DHDN).
-
-    pyproj's wheel ships its own data dir without grids; appending /usr/share/proj
-    lets PROJ pick the BETA2007 datum shift (~1 m instead of the ~3 m Helmert fallback).
-    Returns whether the grid is now available.
-    """
-    import pyproj
-
-    present = [d for d in pyproj.datadir.get_data_dir().split(os.pathsep) if d]
-    for d in ("/usr/share/proj", "/usr/local/share/proj"):
-        if os.path.isfile(os.path.join(d, "BETA2007.gsb")) and d not in present:
-            pyproj.datadir.append_data_dir(d)
-    return any(os.path.isfile(os.path.join(d, n))
-               for d in pyproj.datadir.get_data_dir().split(os.pathsep)
-               for n in ("BETA2007.gsb", "de_adv_BETA2007.tif"))
-
-
-@lru_cache(maxsize=32)
-def _transformer(src: str, dst: str):
-    from pyproj import Transformer
-
-    ensure_proj_grids()
-    with warnings.catch_warnings():  # "best transformation not available": we did what we could
-        warnings.simplefilter("ignore", UserWarning)
-        return Transformer.from_crs(src, dst, always_xy=True)
-
-
-def transform_xy(x, y, src: str, dst: str):
-    """Coordinates (x = easting/lon, y = northing/lat) from CRS src to dst."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    if _same_crs(src, dst):
-        return x.copy(), y.copy()
-    return _transformer(src, dst).transform(x, y)
-
-
-def lonlat_to_map(lon, lat, crs: str = PAPER_CRS, offset=PAPER_OFFSET) -> np.ndarray:
-    """(K,) lon/lat degrees (WGS84) -> (K, 2) map-frame x, y in metres."""
-    e, n = transform_xy(lon, lat, WGS84, crs)
-    return np.stack([np.asarray(e) - offset[0], np.asarray(n) - offset[1]], axis=-1)
-
-
-def map_to_lonlat(x, y, crs: str = PAPER_CRS, offset=PAPER_OFFSET) -> np.ndarray:
-    """(K,) map-frame x, y -> (K, 2) lon, lat degrees (WGS84)."""
-    lon, lat = transform_xy(np.asarray(x, float) + offset[0], np.asarray(y, float) + offset[1], crs, WGS84)
-    return np.stack([lon, lat], axis=-1)
-
-
-def utm_crs(lon: float, lat: float) -> str:
-    zone = math.floor((lon + 180.0) / 6.0) % 60 + 1
-    return f"EPSG:{32600 + zone if lat >= 0 else 32700 + zone}"
-
-
-def default_frame(lon: float, lat: float, crs: str | None = None, offset=None) -> tuple[str, tuple[float, float]]:
-    """The (CRS, offset) a map centred at lon/lat gets unless the user says otherwise."""
-    in_germany = _GERMANY[0] <= lon <= _GERMANY[2] and _GERMANY[1] <= lat <= _GERMANY[3]
-    if crs is None:
-        crs = PAPER_CRS if in_germany else utm_crs(lon, lat)
-    if offset is None:
-        if _same_crs(crs, PAPER_CRS):
-            offset = PAPER_OFFSET
-        else:
-            e, n = transform_xy([lon], [lat], WGS84, crs)
-            offset = (round(float(e[0]), -2), round(float(n[0]), -2))
-    return crs, (float(offset[0]), float(offset[1]))
-
-
-def _same_crs(a: str, b: str) -> bool:
-    return str(a).strip().upper() == str(b).strip().upper()
-
-
-def _normalise_crs(value, path, field_name="crs") -> str:
-    import pyproj
-
-    try:
-        c = pyproj.CRS.from_user_input(value)
-    except Exception as e:  # noqa: BLE001 - pyproj raises CRSError and friends
-        raise FormatError(path, f"unknown CRS {value!r}: {e}", field=field_name) from None
-    epsg = c.to_epsg()
-    return f"EPSG:{epsg}" if epsg else c.to_string()
-
-
-def _is_geographic(crs: str) -> bool:
-    import pyproj
-
-    return pyproj.CRS.from_user_input(crs).is_geographic
 
 
 # ---------------------------------------------------------------- public API
@@ -174,8 +77,8 @@ def read_map(path, fmt: str | None = None, crs: str | None = None, offset=None) 
     if fmt not in MAP_FORMATS:
         raise FormatError(path, f"not a map file this reader knows (formats: {', '.join(MAP_FORMATS)})")
     if crs is not None:
-        crs = _normalise_crs(crs, path)
-        if _is_geographic(crs):
+        crs = normalise_crs(crs, path)
+        if is_geographic(crs):
             raise ValueError(f"{crs} is geographic (degrees): the map frame needs a projected CRS in metres, "
                              f"e.g. {PAPER_CRS} or a UTM zone")
     if offset is not None:
@@ -197,7 +100,7 @@ def write_map(map_, path, fmt: str | None = None, crs: str | None = None, offset
         offset = offset if offset is not None else map_.offset
         map_ = map_.map
     crs = crs or PAPER_CRS
-    offset = tuple(offset) if offset is not None else (PAPER_OFFSET if _same_crs(crs, PAPER_CRS) else (0.0, 0.0))
+    offset = tuple(offset) if offset is not None else (PAPER_OFFSET if same_crs(crs, PAPER_CRS) else (0.0, 0.0))
     if fmt is None:
         name = path.name.lower()
         fmt = ("geojson" if name.endswith((".geojson", ".json")) else "csv" if name.endswith(".csv")
@@ -319,7 +222,7 @@ def _assemble(path, parts, xy_crs: str | None, crs, offset, fmt, meta, heights=N
         crs = crs or PAPER_CRS
         absolute = len(seg) and np.nanmedian(np.abs(seg)) > _ABSOLUTE
         if offset is None:
-            offset = PAPER_OFFSET if _same_crs(crs, PAPER_CRS) else (0.0, 0.0)
+            offset = PAPER_OFFSET if same_crs(crs, PAPER_CRS) else (0.0, 0.0)
         if absolute:
             seg = seg - np.array([offset[0], offset[1], offset[0], offset[1]])
         meta["coordinates"] = "absolute" if absolute else "map frame"
@@ -518,10 +421,10 @@ def _read_geojson(path: Path, crs, offset) -> MapFile:
     if isinstance(doc.get("crs"), dict):
         name = (doc["crs"].get("properties") or {}).get("name")
         if name:
-            src = _normalise_crs(name, path, "crs")
+            src = normalise_crs(name, path, "crs")
     ours = doc.get("refpath") if isinstance(doc.get("refpath"), dict) else {}
     if crs is None and ours.get("crs"):
-        crs = _normalise_crs(ours["crs"], path, "refpath.crs")
+        crs = normalise_crs(ours["crs"], path, "refpath.crs")
         if offset is None and ours.get("offset") is not None:
             offset = tuple(float(v) for v in ours["offset"])
 
@@ -559,7 +462,7 @@ def _read_geojson(path: Path, crs, offset) -> MapFile:
         meta["names"].append(str(props.get("name", "")))
     if not parts:
         raise FormatError(path, "no LineString, Polygon or MultiPolygon geometry in the file")
-    if not _is_geographic(src) and np.nanmedian(np.abs(np.vstack([p for _, p in parts]))) < _ABSOLUTE:
+    if not is_geographic(src) and np.nanmedian(np.abs(np.vstack([p for _, p in parts]))) < _ABSOLUTE:
         # Projected coordinates that are already offset: the map frame of that CRS.
         return _assemble(path, parts, None, crs or src, offset, "geojson", meta, heights)
     return _assemble(path, parts, src, crs, offset, "geojson", meta, heights)
@@ -720,7 +623,7 @@ def _parse_numeric_rows(path: Path, rows, ncols: tuple[int, ...], what: str):
         try:
             vals = [float(t) for t in tok]
         except ValueError:
-            bad = next(t for t in tok if not _is_float(t))
+            bad = next(t for t in tok if not is_float(t))
             raise FormatError(path, f"not a number: {bad!r}", line=lineno) from None
         if not all(math.isfinite(v) for v in vals):
             raise FormatError(path, "non-finite value (NaN or inf)", line=lineno)
@@ -728,14 +631,6 @@ def _parse_numeric_rows(path: Path, rows, ncols: tuple[int, ...], what: str):
             raise FormatError(path, f"value beyond ±{MAX_COORDINATE_M:g} (no map is that large)", line=lineno)
         out.append(vals + [math.nan] * (width - len(vals)))
     return np.array(out, float).reshape(-1, width)
-
-
-def _is_float(t: str) -> bool:
-    try:
-        float(t)
-        return True
-    except ValueError:
-        return False
 
 
 def _segments_with_ids(path, table, fmt, crs, offset) -> MapFile:
@@ -770,7 +665,7 @@ def _read_csv(path: Path, crs, offset) -> MapFile:
     for lineno, tok in iter_csv_records(path, text):
         if not tok or all(t == "" for t in tok) or tok[0].startswith("#"):
             continue
-        if header is None and not rows and not _is_float(tok[0]):
+        if header is None and not rows and not is_float(tok[0]):
             header = [t.lower() for t in tok]
             if header[:4] != ["x1", "y1", "x2", "y2"]:
                 raise FormatError(path, f"CSV header must start with x1,y1,x2,y2, found {','.join(tok)}", line=lineno)

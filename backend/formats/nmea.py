@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FormatError
-from ._textio import iter_csv_records, write_text_atomic
+from ._textio import is_float, iter_csv_records, write_text_atomic
 from .carmen import read_lines
 
 
@@ -35,7 +35,7 @@ class NmeaFixes:
     def to_gps(self, crs: str | None = None, offset=None):
         """As the Dataset's GpsFixes, projected into the map frame (default: the paper's)."""
         from ..dataset import PAPER_CRS, PAPER_OFFSET, GpsFixes
-        from .maps import lonlat_to_map
+        from .crs import lonlat_to_map
 
         crs = crs or PAPER_CRS
         offset = offset if offset is not None else PAPER_OFFSET
@@ -298,7 +298,7 @@ def read_gps_csv(path) -> NmeaFixes:
     for lineno, tok in iter_csv_records(path, text):
         if not tok or all(x == "" for x in tok) or tok[0].startswith("#"):
             continue
-        if cols is None and not rows and not _isfloat(tok[0]):
+        if cols is None and not rows and not is_float(tok[0]):
             names = [x.lower() for x in tok]
             cols = {}
             for key, aliases in _CSV_NAMES.items():
@@ -355,11 +355,3 @@ def write_gps_csv(path, fixes: NmeaFixes) -> Path:
 
 def _s(v, d):
     return f"{v:.{d}f}" if math.isfinite(v) else ""
-
-
-def _isfloat(t: str) -> bool:
-    try:
-        float(t)
-        return True
-    except ValueError:
-        return False

@@ -28,6 +28,7 @@ from ._textio import (
     read_numeric_table,
     write_text_atomic,
 )
+from .scan_names import RTS_SCAN
 
 # A uos scan's pose lives in a `.pose` file beside it: a trajectory file, read and written there
 # (the rts odometry and raw-pose names stay importable from here).
@@ -49,8 +50,6 @@ MAX_COORDINATE_M = 1e9  # |coordinate| beyond this is a broken file (Earth's rad
 FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 _UOS_HEADER = re.compile(r"^\s*\d+\s*x\s*\d+\s*$", re.IGNORECASE)
-_RTS_NAME = re.compile(r"^scan3d_\d+_\d+\.3d$", re.IGNORECASE)
-_UOS_NAME = re.compile(r"^scan(\d+)\.3d$", re.IGNORECASE)
 _EXT = {".xyz": "xyz", ".ply": "ply", ".pcd": "pcd", ".las": "las", ".laz": "laz"}
 _INTENSITY_NAMES = ("intensity", "scalar_intensity", "reflectance", "scalar_reflectance", "remission")
 
@@ -121,7 +120,7 @@ def detect_pointcloud_format(path) -> str | None:
     if p.is_dir():
         return None
     name = p.name
-    if _RTS_NAME.match(name):
+    if RTS_SCAN.match(name):
         return "rts"
     suffix = p.suffix.lower()
     if suffix == ".3d":

@@ -6,7 +6,8 @@ import io
 import json
 from pathlib import Path
 
-from ._textio import json_default, write_bytes_atomic
+from ..json_values import json_default
+from ._textio import write_bytes_atomic
 
 TABLE_FORMATS = ("md", "csv", "tex", "json")
 FIGURE_FORMATS = ("png", "svg")

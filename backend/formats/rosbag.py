@@ -346,7 +346,7 @@ def bag_to_dataset(contents: BagContents, name: str, scan_topic: str | None = No
         fixes = contents.gps[gps_topic]
         ok = np.isfinite(fixes.latlon).all(axis=1)
         if ok.any():
-            from .maps import default_frame
+            from .crs import default_frame
 
             crs_out, off_out = default_frame(float(np.median(fixes.latlon[ok, 1])),
                                              float(np.median(fixes.latlon[ok, 0])), crs, offset)

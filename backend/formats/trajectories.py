@@ -38,6 +38,7 @@ from ._textio import (
     read_numeric_table,
     write_text_atomic,
 )
+from .scan_names import RTS_ODOMETRY_NAME
 
 FORMATS = ("tum", "kitti", "csv", "frames", "pose", "rts")
 WRITE_FORMATS = ("tum", "kitti", "csv", "frames", "pose")
@@ -47,7 +48,6 @@ _CSV_ALIASES = {"index": ("index", "scan", "scan_index", "scan_number", "idx"),
                 "timestamp": ("timestamp", "time", "t", "stamp"),
                 "x": ("x",), "y": ("y",), "z": ("z",),
                 "roll": ("roll",), "pitch": ("pitch",), "yaw": ("yaw", "theta", "heading")}
-RTS_ODOMETRY_NAME = "odometry_0_sync_interpol.dat"
 ROT_TOL = 1e-3  # |R^T R - I| allowed in files (they are printed with ~6 digits)
 
 

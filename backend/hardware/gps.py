@@ -89,7 +89,7 @@ def _gauss_markov(k, dt, sigma, tau, rng, dims=1):
 def gps_fixes(t: np.ndarray, true_xyz: np.ndarray, blockage: np.ndarray, rng: np.random.Generator,
               cfg: GpsConfig = GpsConfig(), crs: str = PAPER_CRS, offset=PAPER_OFFSET) -> GpsFixes:
     """Simulated fixes, as NMEA sentences parsed back by the formats module."""
-    from ..formats.maps import map_to_lonlat
+    from ..formats.crs import map_to_lonlat
     from ..formats.nmea import nmea_text, parse_nmea_lines
 
     err, e_up, fix, hdop = simulate_gps_errors(t, blockage, rng, cfg)

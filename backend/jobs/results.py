@@ -7,8 +7,6 @@ A trajectory row's `artifact_path` is `<kind>/<run_id>` of a store artifact hold
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
@@ -81,26 +79,3 @@ def load_trajectory(store, dataset: str, row: TrajectoryRow) -> Trajectory:
     ts = np.asarray(arrays["timestamps"], dtype=np.float64) if "timestamps" in arrays \
         else (idx.astype(float) if idx is not None else np.arange(len(poses), dtype=float))
     return Trajectory(ts, poses, indices=idx, name=row.method or row.kind, meta=dict(meta))
-
-
-def jsonable(result: Any) -> dict | None:
-    """JSON-safe: numpy scalars and arrays to Python, NaN/inf to None (PostgreSQL's JSON
-    type rejects NaN). For the result and score rows that jobs write."""
-    import math
-
-    def walk(o):
-        if isinstance(o, dict):
-            return {str(k): walk(v) for k, v in o.items()}
-        if isinstance(o, (list, tuple)):
-            return [walk(v) for v in o]
-        if isinstance(o, np.ndarray):
-            return walk(o.tolist())
-        if isinstance(o, np.generic):
-            o = o.item()
-        if isinstance(o, float):
-            return o if math.isfinite(o) else None
-        if o is None or isinstance(o, (str, int, bool)):
-            return o
-        return str(o)
-
-    return None if result is None else walk(result)

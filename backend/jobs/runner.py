@@ -12,9 +12,9 @@ import sqlalchemy as sa
 
 from ..db import get_engine, session_factory
 from ..errors import RefpathError
+from ..json_values import jsonable
 from . import service
 from .registry import JobCancelled, get_kind
-from .results import jsonable
 from .worker import worker_name
 
 HEARTBEAT_S = 5.0

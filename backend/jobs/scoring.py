@@ -13,9 +13,10 @@ from pydantic import BaseModel, Field
 from ..algorithms.ranges import mask_from_ranges
 from ..db.models import DatasetRow, MaskRelease, Score, Submission, TrajectoryRow
 from ..errors import DatasetError
+from ..json_values import jsonable
 from .kinds import METRIC_VERSION
 from .registry import job_kind
-from .results import jsonable, load_trajectory
+from .results import load_trajectory
 
 SCORE_KEYS = ("rms_pos", "max_pos", "mean_pos", "median_pos", "rms_yaw_deg", "max_yaw_deg", "mean_yaw_deg",
               "median_yaw_deg", "n", "n_valid", "coverage", "n_matched", "n_ref", "n_est")

@@ -8,6 +8,7 @@ import pytest
 from backend.dataset import PAPER_CRS, PAPER_OFFSET
 from backend.formats import maps
 from backend.formats.carmen import carmen_to_dataset, read_carmen, read_relations
+from backend.formats.crs import map_to_lonlat
 from backend.formats.rosbag import bag_to_dataset, describe_bag, read_bag
 from tests.conftest import real_file
 
@@ -23,7 +24,7 @@ def test_hannover_osm_buildings_in_the_paper_frame():
     assert mf.map.n_buildings == 39 and len(mf.map.segments) == 563
     # the campus lies within a few km of the paper's origin (52.3888 N, 9.7113 E)
     assert np.abs(mf.map.segments).max() < 3000
-    lon, lat = maps.map_to_lonlat(mf.map.segments[:, 0], mf.map.segments[:, 1]).T
+    lon, lat = map_to_lonlat(mf.map.segments[:, 0], mf.map.segments[:, 1]).T
     assert 52.380 < lat.min() and lat.max() < 52.388 and 9.711 < lon.min() and lon.max() < 9.722
     assert "Verfügungsgebäude" in mf.meta["names"]
 

@@ -124,7 +124,7 @@ def test_report_reads_mcl_estimates_and_valid_ranges(tmp_path):
     the supervised ranges given on the command line override the automatic suggestion."""
     from backend.algorithms.ranges import mask_from_ranges
     from backend.cli import app
-    from backend.cli.score import parse_ranges
+    from backend.cli._common import parse_ranges
     from backend.runs import build_report
 
     st = store_mod.Store(tmp_path / "store")

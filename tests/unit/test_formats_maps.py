@@ -9,7 +9,7 @@ import pytest
 
 from backend.dataset import PAPER_CRS, PAPER_OFFSET, ReferenceMap
 from backend.errors import FormatError
-from backend.formats import maps
+from backend.formats.crs import default_frame, ensure_proj_grids, lonlat_to_map, map_to_lonlat
 from backend.formats.maps import read_map, write_map
 
 SQUARE = np.array([[0, 0, 10, 0], [10, 0, 10, 5], [10, 5, 0, 5], [0, 5, 0, 0]], float)
@@ -23,26 +23,26 @@ def _seg_text(rows):
 # ---------------------------------------------------------------- projections
 
 def test_paper_offset_converts_to_hannover():
-    lonlat = maps.map_to_lonlat([0.0], [0.0], PAPER_CRS, PAPER_OFFSET)[0]
+    lonlat = map_to_lonlat([0.0], [0.0], PAPER_CRS, PAPER_OFFSET)[0]
     assert lonlat[1] == pytest.approx(52.3888, abs=1e-4)
     assert lonlat[0] == pytest.approx(9.7113, abs=1e-4)
-    back = maps.lonlat_to_map([lonlat[0]], [lonlat[1]])[0]
+    back = lonlat_to_map([lonlat[0]], [lonlat[1]])[0]
     assert np.abs(back).max() < 1e-3
 
 
 def test_beta2007_grid_is_found():
     # proj-data's BETA2007.gsb is installed on this machine type (make setup)
-    assert maps.ensure_proj_grids()
+    assert ensure_proj_grids()
 
 
 def test_default_frame_germany_and_elsewhere():
-    assert maps.default_frame(9.7, 52.4) == (PAPER_CRS, PAPER_OFFSET)
-    crs, off = maps.default_frame(-97.74, 30.28)  # Austin, Texas: UTM 14N
+    assert default_frame(9.7, 52.4) == (PAPER_CRS, PAPER_OFFSET)
+    crs, off = default_frame(-97.74, 30.28)  # Austin, Texas: UTM 14N
     assert crs == "EPSG:32614"
     assert off[0] % 100 == 0 and off[1] % 100 == 0
     assert 5e5 < off[0] + 1e5 and 3.3e6 < off[1] < 3.4e6
-    assert maps.default_frame(151.2, -33.9)[0] == "EPSG:32756"  # Sydney, southern hemisphere
-    assert maps.default_frame(9.7, 52.4, crs="EPSG:25832")[0] == "EPSG:25832"
+    assert default_frame(151.2, -33.9)[0] == "EPSG:32756"  # Sydney, southern hemisphere
+    assert default_frame(9.7, 52.4, crs="EPSG:25832")[0] == "EPSG:25832"
 
 
 # ---------------------------------------------------------------- segment text

@@ -415,7 +415,7 @@ def test_interrupted_overwrite_keeps_the_old_version(store, monkeypatch):
 
 
 def test_overwrite_never_leaves_a_moment_without_the_dataset(store, monkeypatch):
-    from backend import store as store_mod
+    from backend.store import fs as store_mod
 
     store.write_dataset(make_dataset(seed=1))
     if not store_mod._rename_exchange(store.path("campus"), store.path("campus")):
@@ -429,7 +429,7 @@ def test_overwrite_never_leaves_a_moment_without_the_dataset(store, monkeypatch)
 
 
 def test_failed_rename_into_place_restores_the_old_version(store, monkeypatch):
-    from backend import store as store_mod
+    from backend.store import fs as store_mod
 
     old = make_dataset(seed=1)
     store.write_dataset(old)
