@@ -4,17 +4,13 @@ import "./style.css";
 import { type User, logout, me } from "./api";
 import { h } from "./dom";
 import { failureBox } from "./failures";
+import { pageUrl } from "./urlstate";
 import { loginPage } from "./pages/login";
 import { datasetsPage } from "./pages/datasets";
 import { workspacePage } from "./pages/workspace";
 import { resultsPage } from "./pages/results";
 import { submissionsPage } from "./pages/submissions";
 import { adminPage } from "./pages/admin";
-
-export function pageUrl(page: string, ds?: string, hash = ""): string {
-  const q = new URLSearchParams({ page, ...(ds ? { ds } : {}) });
-  return `/?${q.toString()}${hash}`;
-}
 
 function header(user: User, ds: string | null): HTMLElement {
   return h(

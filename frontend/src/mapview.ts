@@ -71,6 +71,9 @@ export class MapView {
       controller: { keyboard: false },
       layers: [],
       useDevicePixels: true,
+      // No MSAA and no preserved drawing buffer: in software WebGL (SwiftShader) they double the
+      // GPU process's work per frame; lines and dots stay legible without them.
+      deviceProps: { webgl: { antialias: false, preserveDrawingBuffer: false } },
       onAfterRender: () => {
         this.frames++;
         const ws = this.waiters;
@@ -231,10 +234,17 @@ export class MapView {
         }),
       );
     }
+    // No deck.redraw() here: deck.gl takes new layers in its next animation frame, so a redraw now
+    // would draw the previous scan once more (two frames per step, docs/benchmarks-ui.md). The
+    // promise resolves on the frame that shows this scan; should deck.gl find nothing to draw,
+    // a redraw after two animation frames (the layers are taken by then) ends the wait.
     return new Promise((resolve) => {
       this.waiters.push(resolve);
       this.deck.setProps({ layers: [...(this.mapLayer ? [this.mapLayer] : []), ...this.staticLayers, ...dynamic] });
-      this.deck.redraw("scan");
+      const before = this.frames;
+      requestAnimationFrame(() => requestAnimationFrame(() => {
+        if (this.frames === before) this.deck.redraw("scan");
+      }));
     });
   }
 }

@@ -2,6 +2,12 @@
 // ?page=workspace&ds=NAME&traj=ID&scan=N&sel=A-B (the older #scan=N is still read).
 // The workspace rewrites it with replaceState as the supervisor steps (no history spam).
 
+/** The link to a page (`?page=...&ds=...`), with an optional hash. */
+export function pageUrl(page: string, ds?: string, hash = ""): string {
+  const q = new URLSearchParams({ page, ...(ds ? { ds } : {}) });
+  return `/?${q.toString()}${hash}`;
+}
+
 export interface WorkspaceState {
   ds: string;
   traj: number | null;

@@ -1,5 +1,5 @@
 import { describe, expect, it } from "vitest";
-import { citation, citeScans, parseSel, parseWorkspaceUrl, workspaceLink, workspaceSearch } from "../src/urlstate";
+import { citation, citeScans, pageUrl, parseSel, parseWorkspaceUrl, workspaceLink, workspaceSearch } from "../src/urlstate";
 
 describe("the workspace's URL state", () => {
   it("reads dataset, run, scan and selection", () => {
@@ -57,5 +57,13 @@ describe("scan citations in comments", () => {
     expect(citation(35, [30, 30])).toBe("scan 30: ");
     const [c] = citeScans(citation(35, [30, 40]) + "lost");
     expect(c).toEqual({ text: "scans 30–40", scan: 30, sel: [30, 40] });
+  });
+});
+
+describe("page links", () => {
+  it("name the page and the dataset, and escape them", () => {
+    expect(pageUrl("datasets")).toBe("/?page=datasets");
+    expect(pageUrl("results", "campus mini&x")).toBe("/?page=results&ds=campus+mini%26x");
+    expect(pageUrl("workspace", "c", "#scan=3")).toBe("/?page=workspace&ds=c#scan=3");
   });
 });

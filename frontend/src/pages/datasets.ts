@@ -2,7 +2,7 @@
 import { type Dataset, type User, get, getOrNull } from "../api";
 import { h } from "../dom";
 import { failureText } from "../failures";
-import { pageUrl } from "../main";
+import { pageUrl } from "../urlstate";
 
 interface Job {
   id: number;

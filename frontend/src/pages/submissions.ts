@@ -2,7 +2,7 @@
 import { ApiError, type User, get, getOrNull } from "../api";
 import { h } from "../dom";
 import { failureBox } from "../failures";
-import { pageUrl } from "../main";
+import { pageUrl } from "../urlstate";
 import { COLUMNS, fmt } from "../tables";
 
 interface Submission {

@@ -23,7 +23,7 @@ import { type McArrays, type Opening, type ScanMcl, type SliceCache, type Stream
 import { type Failure, SidePanel } from "./side";
 import { type SignalSet, computeSignals, rangeTracks } from "./tracks";
 import { openViewer } from "./viewer";
-import { buildMapBar, buildToolbar, legendFor } from "./widgets";
+import { type WorkspaceControls, buildMapBar, buildToolbar, legendFor } from "./widgets";
 
 declare global {
   interface Window {
@@ -59,7 +59,7 @@ function boundsOf(segments: Float32Array, ref: Poses2D | null): [number, number,
 
 type Sel = { first: number; last: number } | null;
 
-export class Workspace {
+export class Workspace implements WorkspaceControls {
   readonly n: number;
   readonly enc: string;
   readonly refPoses: Poses2D | null;
@@ -181,6 +181,9 @@ export class Workspace {
     window.addEventListener("keydown", (e) => this.onKey(e));
     new ResizeObserver(() => {
       this.mapSize = null;
+      // following, the scale is metres across the map: a resized map keeps them
+      const v = this.follow ? this.followView() : null;
+      if (v) this.view.setView(v);
     }).observe(this.ui.map);
     window.addEventListener("hashchange", () => {
       const s = parseWorkspaceUrl("", location.hash).scan;

@@ -1,10 +1,33 @@
 // The workspace's controls: the toolbar over the timeline, the bar on the map (follow,
 // scale, link to this view) and the map's legend.
 import { h } from "../dom";
-import type { Workspace } from "./controller";
-import { showHelp } from "./layout";
+import { type Layout, showHelp } from "./layout";
+import type { McArrays, ScanMcl } from "./load";
 
-export function buildToolbar(ws: Workspace): { play: HTMLButtonElement; speed: HTMLSelectElement } {
+/** What the controls drive: the workspace controller, as far as they see it (no import of it,
+ * so that the controller can build its controls without a cycle between the two files). */
+export interface WorkspaceControls {
+  readonly ui: Layout;
+  readonly session: { undo(): void; redo(): void };
+  scan: number;
+  playing: number | null;
+  follow: boolean;
+  mcl: McArrays | null;
+  firstMcl: ScanMcl | null;
+  mclState: "ok" | "missing" | "loading" | "failed";
+  togglePlay(): void;
+  goto(scan: number): void;
+  setStart(): void;
+  setEnd(): void;
+  label(l: "valid" | "invalid"): void;
+  setFollow(on: boolean): void;
+  setMetres(m: number): void;
+  copyLink(): Promise<void> | void;
+  predictedShown(): { magnification: number } | null;
+  mclExpected(): boolean;
+}
+
+export function buildToolbar(ws: WorkspaceControls): { play: HTMLButtonElement; speed: HTMLSelectElement } {
   const speed = h("select", { "data-testid": "speed", title: "scans per second" },
     ...[1, 2, 5, 10, 20].map((v) => h("option", { value: String(v), ...(v === 5 ? { selected: true } : {}) }, `${v} scans/s`)));
   const play = h("button", { onclick: () => ws.togglePlay(), "data-testid": "play" }, "▶ play");
@@ -31,7 +54,7 @@ export function buildToolbar(ws: Workspace): { play: HTMLButtonElement; speed: H
   return { play, speed };
 }
 
-export function buildMapBar(ws: Workspace): { follow: HTMLButtonElement; metres: HTMLInputElement; link: HTMLButtonElement } {
+export function buildMapBar(ws: WorkspaceControls): { follow: HTMLButtonElement; metres: HTMLInputElement; link: HTMLButtonElement } {
   const follow = h("button", { "data-testid": "follow", title: "keep the robot centred (F); panning the map stops it" }, "follow (F)");
   follow.addEventListener("click", () => ws.setFollow(!ws.follow));
   const metres = h("input", { type: "number", min: "5", max: "2000", step: "5", "data-testid": "follow-metres",
@@ -44,7 +67,7 @@ export function buildMapBar(ws: Workspace): { follow: HTMLButtonElement; metres:
   return { follow, metres, link };
 }
 
-export function legendFor(ws: Workspace): HTMLElement[] {
+export function legendFor(ws: WorkspaceControls): HTMLElement[] {
   const particles = ws.mcl?.particles || ws.firstMcl?.particles;
   const predicted = ws.predictedShown();
   const out: HTMLElement[] = [
