@@ -15,7 +15,8 @@ from ._common import err_console, fail, print_json, progress_bar, run_app, user_
 
 
 def _parse_settings(items: list[str]) -> dict:
-    """--set KEY=VALUE items as SlamConfig overrides: VALUE a Python literal, or else a plain string."""
+    """--set KEY=VALUE items as SlamConfig overrides (flat keys): KEY a setting's `section.key` or its
+    flat name (`loops.loop_dist` or `loop_dist`), VALUE a Python literal, or else a plain string."""
     from ..algorithms.slam import SlamConfig
 
     out = {}
@@ -46,8 +47,9 @@ def register(app: typer.Typer) -> None:
         loop_2d: bool = typer.Option(None, "--loop-2d/--loop-3d", help="Loop distance in the plane or in 3D (paper: 3D)."),
         relax: str = typer.Option(None, "--relax", help="LUM: 'loop' (each detected loop, paper) or 'end' (once)."),
         method: str = typer.Option(None, "--method", help="ICP: 'point' (paper) or 'plane'."),
-        settings: list[str] = typer.Option(None, "--set", help="A SLAM setting KEY=VALUE (a SlamConfig field; "
-                                           "repeatable), e.g. --set deskew_sweep=0.0067 --set method=point."),
+        settings: list[str] = typer.Option(None, "--set", help="A SLAM setting KEY=VALUE, KEY as section.key or "
+                                           "its flat name (repeatable), e.g. --set deskew.deskew_sweep=0.0067 "
+                                           "--set method=point."),
         run_id: str = typer.Option(None, "--run-id", help="Artifact name (default: strategy and UTC time)."),
         no_store: bool = typer.Option(False, "--no-store", help="Do not store the run as an artifact."),
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),

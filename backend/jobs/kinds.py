@@ -113,7 +113,8 @@ class SlamParams(BaseModel):
     n_scans: int | None = Field(None, ge=1, description="only the first N scans")
     odometry: Literal["auto", "scan", "gyro", "wheel"] = "auto"
     run_id: str | None = None
-    overrides: dict = Field(default_factory=dict, description="SlamConfig fields, e.g. loop_dist, relax, method")
+    overrides: dict = Field(default_factory=dict,
+                            description="SLAM settings by section.key or flat name, e.g. loops.loop_dist, relax, method")
 
     @field_validator("overrides")
     @classmethod
