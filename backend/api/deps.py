@@ -1,4 +1,6 @@
-"""Request dependencies: a database session, the caller's identity and role checks.
+"""Request dependencies: a database session, what the app holds (the store, the job
+executor, config, settings, engine, session factory, principal cache), the caller's
+identity and role checks.
 
 Callers authenticate with `Authorization: Bearer <api token>` (scripts) or with the
 session cookie (the browser). Cookie-authenticated state-changing requests must also
@@ -15,12 +17,17 @@ from typing import Annotated
 
 import sqlalchemy as sa
 from fastapi import Depends, Request
-from sqlalchemy.orm import Session
+from fastapi.requests import HTTPConnection
+from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
 from ..db.base import utcnow
 from ..db.models import User
+from ..settings import Settings
+from ..store import Store
+from .config import ApiConfig
 from .errors import ApiError, forbidden
+from .principals import PrincipalCache
 
 SESSION_COOKIE = "refpath_session"
 CSRF_HEADER = "X-CSRF-Token"
@@ -89,6 +96,63 @@ def get_db(request: Request, _slot: Annotated[None, Depends(_db_slot)]) -> Itera
 
 
 Db = Annotated[Session, Depends(get_db)]
+
+
+# --- what the app holds (app.state, set up by app.py), one dependency each ------------------
+# Async and without I/O: they run on the event loop, no thread-pool hop. An HTTPConnection,
+# so that websocket routes can use them too.
+
+async def get_store(conn: HTTPConnection) -> Store:
+    return conn.app.state.store
+
+
+StoreDep = Annotated[Store, Depends(get_store)]
+
+
+async def get_executor(conn: HTTPConnection):
+    """The Dask job executor (backend.jobs.executor.JobExecutor), or None: a server without jobs."""
+    return conn.app.state.executor
+
+
+Executor = Annotated[object | None, Depends(get_executor)]
+
+
+async def get_config(conn: HTTPConnection) -> ApiConfig:
+    return conn.app.state.config
+
+
+Config = Annotated[ApiConfig, Depends(get_config)]
+
+
+async def get_app_settings(conn: HTTPConnection) -> Settings:
+    return conn.app.state.settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
+
+
+async def get_principals(conn: HTTPConnection) -> PrincipalCache:
+    """The hot path's cache of callers: cleared by every route that revokes or changes one."""
+    return conn.app.state.principals
+
+
+Principals = Annotated[PrincipalCache, Depends(get_principals)]
+
+
+async def get_app_engine(conn: HTTPConnection) -> sa.Engine:
+    return conn.app.state.engine
+
+
+Engine = Annotated[sa.Engine, Depends(get_app_engine)]
+
+
+async def get_sessions(conn: HTTPConnection) -> sessionmaker:
+    """The session factory, for work that opens short sessions of its own (event streams,
+    websockets) instead of holding the request's `Db` for its whole life."""
+    return conn.app.state.sessions
+
+
+Sessions = Annotated[sessionmaker, Depends(get_sessions)]
 
 
 def _credential(request: Request) -> tuple[str, str] | None:

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-import sqlalchemy as sa
-from fastapi import APIRouter, Request, Response
+from typing import Annotated
 
-from ...db.models import ApiToken
-from ..deps import SESSION_COOKIE, CurrentUser, Db
+from fastapi import APIRouter, Depends, Request, Response
+from fastapi.requests import HTTPConnection
+
+from ..config import ApiConfig
+from ..deps import SESSION_COOKIE, Config, CurrentUser, Db, Principals
 from ..errors import ApiError, not_found
 from . import service
 from .schemas import LoginIn, LoginOut, NewTokenOut, TokenIn, TokenOut, UserOut
@@ -14,20 +16,27 @@ from .schemas import LoginIn, LoginOut, NewTokenOut, TokenIn, TokenOut, UserOut
 router = APIRouter(prefix="/api/auth", tags=["auth"])
 
 
+async def login_limiter(conn: HTTPConnection) -> service.LoginLimiter:
+    return conn.app.state.login_limiter
+
+
+Limiter = Annotated[service.LoginLimiter, Depends(login_limiter)]
+
+
 def _client(request: Request) -> str:
     return request.client.host if request.client else "unknown"
 
 
-def _cookie_flags(request: Request) -> dict:
+def _cookie_flags(request: Request, config: ApiConfig) -> dict:
     return {"httponly": True, "samesite": "lax", "path": "/",
-            "secure": request.app.state.config.cookie_secure or request.url.scheme == "https"}
+            "secure": config.cookie_secure or request.url.scheme == "https"}
 
 
 @router.post("/login", response_model=LoginOut, responses={401: {"description": "wrong credentials"},
                                                            429: {"description": "too many failed logins"}})
-def login(body: LoginIn, request: Request, response: Response, db: Db):
+def login(body: LoginIn, request: Request, response: Response, db: Db, config: Config, principals: Principals,
+          limiter: Limiter):
     """Browser login: sets the HttpOnly session cookie and returns the CSRF token."""
-    limiter: service.LoginLimiter = request.app.state.login_limiter
     client = _client(request)
     wait, stamp = limiter.begin(client, body.username)  # counts as a failure until it succeeds
     if wait > 0:
@@ -36,33 +45,27 @@ def login(body: LoginIn, request: Request, response: Response, db: Db):
                             f"try again in {int(wait) + 1} s", "rate_limited",
                        headers={"Retry-After": str(int(wait) + 1)}, limit="login_max_failures",
                        value=limiter.max_failures)
-    user = service.authenticate(db, body.username, body.password)
-    if user is None:
-        db.commit()
-        raise ApiError(401, "wrong username or password", "unauthenticated")
-    # Against session fixation: a session the browser brought along ends here; the
-    # login always issues a new secret.
     previous = request.cookies.get(SESSION_COOKIE)
+    found = service.log_in(db, body.username, body.password, previous)
+    if found is None:
+        raise ApiError(401, "wrong username or password", "unauthenticated")
+    user, sess, secret = found
     if previous:
-        service.end_session_by_cookie(db, previous)
-    sess, secret = service.create_session(db, user)
-    db.commit()
-    if previous:
-        request.app.state.principals.clear()  # the ended session: refused at once in this process
+        principals.clear()  # the ended session: refused at once in this process
     limiter.succeeded(body.username, client, stamp)
     response.set_cookie(SESSION_COOKIE, secret, max_age=int(service.SESSION_LIFETIME.total_seconds()),
-                        **_cookie_flags(request))
+                        **_cookie_flags(request, config))
     return LoginOut(user=UserOut.model_validate(user), csrf_token=sess.csrf_token, auth="session")
 
 
 @router.post("/logout", status_code=204)
-def logout(request: Request, response: Response, user: CurrentUser, db: Db):
+def logout(request: Request, response: Response, user: CurrentUser, db: Db, config: Config,
+           principals: Principals):
     sess = getattr(request.state, "session", None)
     if sess is not None:
-        service.end_session(db, sess)
-        db.commit()
-        request.app.state.principals.clear()
-    response.delete_cookie(SESSION_COOKIE, **_cookie_flags(request))
+        service.log_out(db, sess)
+        principals.clear()
+    response.delete_cookie(SESSION_COOKIE, **_cookie_flags(request, config))
     response.status_code = 204
     return response
 
@@ -76,21 +79,19 @@ def me(request: Request, user: CurrentUser):
 
 @router.get("/tokens", response_model=list[TokenOut])
 def list_tokens(user: CurrentUser, db: Db):
-    return db.scalars(sa.select(ApiToken).where(ApiToken.user_id == user.id).order_by(ApiToken.id)).all()
+    return service.tokens_of(db, user)
 
 
 @router.post("/tokens", response_model=NewTokenOut, status_code=201)
 def new_token(body: TokenIn, user: CurrentUser, db: Db):
     """A new API token for the caller; the secret is in this response only."""
-    row, secret = service.create_token(db, user, body.name)
-    db.commit()
+    row, secret = service.issue_token(db, user, body.name)
     return NewTokenOut(**TokenOut.model_validate(row).model_dump(), token=secret)
 
 
 @router.delete("/tokens/{token_id}", status_code=204)
-def revoke_token(token_id: int, request: Request, user: CurrentUser, db: Db):
-    if not service.revoke_token(db, user, token_id):
+def revoke_token(token_id: int, user: CurrentUser, db: Db, principals: Principals):
+    if not service.revoke_and_commit(db, user, token_id):
         raise not_found(f"token {token_id}")
-    db.commit()
-    request.app.state.principals.clear()  # refused at once here; other processes within its TTL
+    principals.clear()  # refused at once here; other processes within its TTL
     return Response(status_code=204)

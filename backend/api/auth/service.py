@@ -80,6 +80,22 @@ def authenticate(db: Session, username: str, password: str) -> User | None:
     return user
 
 
+def log_in(db: Session, username: str, password: str, previous: str | None
+           ) -> tuple[User, SessionRow, str] | None:
+    """(user, new session, its secret), or None for wrong credentials (committed either
+    way: a rehashed password, the ended session). Against session fixation a session the
+    browser brought along (`previous`, its cookie) ends here; a login always issues a new secret."""
+    user = authenticate(db, username, password)
+    if user is None:
+        db.commit()
+        return None
+    if previous:
+        end_session_by_cookie(db, previous)
+    sess, secret = create_session(db, user)
+    db.commit()
+    return user, sess, secret
+
+
 # --- API tokens -----------------------------------------------------------------------
 
 def create_token(db: Session, user: User, name: str = "token") -> tuple[ApiToken, str]:
@@ -89,6 +105,25 @@ def create_token(db: Session, user: User, name: str = "token") -> tuple[ApiToken
     db.add(row)
     db.flush()
     return row, secret
+
+
+def tokens_of(db: Session, user: User) -> list[ApiToken]:
+    return db.scalars(sa.select(ApiToken).where(ApiToken.user_id == user.id).order_by(ApiToken.id)).all()
+
+
+def issue_token(db: Session, user: User, name: str) -> tuple[ApiToken, str]:
+    """`create_token`, committed."""
+    row, secret = create_token(db, user, name)
+    db.commit()
+    return row, secret
+
+
+def revoke_and_commit(db: Session, user: User, token_id: int) -> bool:
+    """`revoke_token`, committed when the token was the caller's to revoke."""
+    if not revoke_token(db, user, token_id):
+        return False
+    db.commit()
+    return True
 
 
 def revoke_token(db: Session, user: User, token_id: int) -> bool:
@@ -115,11 +150,24 @@ def end_session(db: Session, row: SessionRow) -> None:
     row.revoked_at = utcnow()
 
 
+def log_out(db: Session, row: SessionRow) -> None:
+    end_session(db, row)
+    db.commit()
+
+
 def end_sessions_of(db: Session, user: User) -> None:
     """Log the user out everywhere (a new password must shut out whoever had the old one).
     API tokens stay: they are credentials of their own, listed and revoked one by one."""
     db.execute(sa.update(SessionRow).where(SessionRow.user_id == user.id, SessionRow.revoked_at.is_(None))
                .values(revoked_at=utcnow()))
+
+
+def cookie_user(sessions, secret: str) -> tuple[int, str] | None:
+    """(id, role) of a live browser session's user, in a short session of its own (a
+    websocket handshake holds no request session)."""
+    with sessions() as db:
+        found = session_for_cookie(db, secret)
+        return None if found is None else (found[1].id, found[1].role)
 
 
 def end_session_by_cookie(db: Session, secret: str) -> None:

@@ -1,16 +1,21 @@
 """Datasets as the server knows them: rows mirroring the store's manifests, the
 trajectories made for them, and who may see which (hidden datasets keep their
-reference path and truth from submitters and viewers)."""
+reference path and truth from submitters and viewers); the arrays behind them, read
+from the store for the UI (datasets, trajectories, run artifacts)."""
 
 from __future__ import annotations
 
+import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
+from ...algorithms.ranges import scan_index
 from ...db.models import DatasetRow, TrajectoryRow, User
-from ...jobs.results import register_dataset_parts
+from ...errors import DatasetError
+from ...jobs.results import DATASET_PARTS, register_dataset_parts
+from ..artifacts import artifact_or_404, dataset_part_or_404
 from ..deps import sees_hidden
-from ..errors import forbidden, not_found
+from ..errors import bad_request, forbidden, not_found
 
 # Trajectory kinds that give the answer away on a hidden dataset.
 SECRET_KINDS = {"reference", "truth"}
@@ -39,6 +44,19 @@ def sync_datasets(db: Session, store) -> dict[str, list[str]]:
     present = {n for n, _ in store.list_entries()}
     db.commit()
     return {"added": added, "updated": updated, "missing": sorted(set(rows) - present)}
+
+
+def list_datasets(db: Session, user: User) -> list:
+    """Every dataset by name, each as the caller may see it."""
+    return [dataset_out(user, ds) for ds in db.scalars(sa.select(DatasetRow).order_by(DatasetRow.name))]
+
+
+def patch_dataset(db: Session, name: str, hidden: bool | None) -> DatasetRow:
+    ds = get_dataset(db, name)
+    if hidden is not None:
+        ds.hidden = hidden
+    db.commit()
+    return ds
 
 
 def get_dataset(db: Session, name: str) -> DatasetRow:
@@ -96,3 +114,147 @@ def get_trajectory(db: Session, user: User, traj_id: int) -> tuple[TrajectoryRow
     if not may_see_trajectory(user, ds, t):
         raise not_found(f"trajectory {traj_id}")  # 404, not 403: do not confirm it exists
     return t, ds
+
+
+# --- the arrays of a dataset ------------------------------------------------------------
+
+def _part(store, name: str, part: str):
+    return dataset_part_or_404(store, name, part, f"dataset {name!r} in the store", f"{part} of dataset {name!r}")
+
+
+def map_segments(db: Session, store, name: str) -> np.ndarray:
+    """Reference map segments (S, 4): x1 y1 x2 y2."""
+    get_dataset(db, name)
+    return _part(store, name, "map").segments
+
+
+STREAMS = ("odometry", "odometry_gyro", "truth")
+
+
+def stream_poses(db: Session, store, user: User, name: str, stream: str) -> np.ndarray:
+    """(K, 7) t x y z roll pitch yaw of one of STREAMS."""
+    if stream not in STREAMS:
+        raise not_found(f"array {stream!r}")
+    ds = get_dataset(db, name)
+    check_secret_part(user, ds, stream)
+    t = _part(store, name, stream)
+    return np.column_stack([t.timestamps, t.poses])
+
+
+def scan_points(db: Session, store, name: str, number: int) -> np.ndarray:
+    """Points (N, 3) of scan `number` (1-based), robot frame."""
+    ds = get_dataset(db, name)
+    if not 1 <= number <= ds.n_scans:
+        raise bad_request(f"scan number {number} outside 1..{ds.n_scans}", "number")
+    scans = _part(store, name, "scans")
+    i = scan_index(number)
+    return scans.points[scans.offsets[i]:scans.offsets[i + 1]]
+
+
+# --- the arrays behind a trajectory row -------------------------------------------------------
+
+def trajectory_arrays(store, t: TrajectoryRow, ds: DatasetRow, traj_id: int) -> dict[str, np.ndarray]:
+    """The arrays behind a trajectory row: its run's artifact (`<kind>/<run_id>`), or for a
+    stream of the dataset itself (`dataset:truth`, listed beside the runs) that stream's
+    poses, timestamps and indices."""
+    path = t.artifact_path or ""
+    if path.startswith("dataset:"):
+        part = path.split(":", 1)[1]
+        if part not in DATASET_PARTS:
+            raise not_found(f"trajectory {traj_id}: {path!r} names no stream of a dataset "
+                            f"(known: {', '.join(DATASET_PARTS)})")
+        tr = dataset_part_or_404(store, ds.name, part, f"{part} of dataset {ds.name!r} for trajectory {traj_id}",
+                                 f"trajectory {traj_id}: dataset {ds.name!r} in the store has no {part}")
+        out = {"poses": tr.poses, "timestamps": tr.timestamps}
+        if tr.indices is not None:
+            out["indices"] = tr.indices
+        return out
+    kind, sep, run_id = path.partition("/")
+    if not sep:
+        raise not_found(f"trajectory {traj_id} has no stored arrays (its row names no artifact: {path!r})")
+    return artifact_or_404(store, ds.name, kind, run_id, f"arrays of trajectory {traj_id}")[0]
+
+
+def visible_trajectory_arrays(db: Session, store, user: User, traj_id: int) -> dict[str, np.ndarray]:
+    t, ds = get_trajectory(db, user, traj_id)
+    return trajectory_arrays(store, t, ds, traj_id)
+
+
+def trajectory_poses(db: Session, store, user: User, traj_id: int) -> np.ndarray:
+    """(N, 7) t x y z roll pitch yaw (t = NaN where the run has no timestamps)."""
+    arrays = visible_trajectory_arrays(db, store, user, traj_id)
+    if "poses" not in arrays:
+        raise not_found(f"poses of trajectory {traj_id} (its run has {', '.join(sorted(arrays))})")
+    poses = np.asarray(arrays["poses"], dtype=np.float64)
+    ts = np.asarray(arrays["timestamps"], dtype=np.float64) if "timestamps" in arrays else np.full(len(poses), np.nan)
+    return np.column_stack([ts, poses])
+
+
+# Names the UI asks for -> names in the MCL artifact (signals are stored as signal_<name>).
+ARRAY_ALIASES = {"virtual_points": "virtual_scans", "virtual_offsets": "virtual_scan_offsets"}
+
+
+def trajectory_array(db: Session, store, user: User, traj_id: int, array: str) -> np.ndarray:
+    """One array of the run behind a trajectory, by its name, alias or signal name."""
+    arrays = visible_trajectory_arrays(db, store, user, traj_id)
+    key = next((k for k in (array, ARRAY_ALIASES.get(array, ""), f"signal_{array}") if k in arrays), None)
+    if key is None:
+        raise not_found(f"array {array!r} of trajectory {traj_id} (has {', '.join(sorted(arrays))})")
+    return np.asarray(arrays[key])
+
+
+# --- run artifacts (MCL particles, virtual scans, signals, SLAM histories, ...) ------------
+
+# On a hidden dataset these kinds reveal the reference; only admins and supervisors see them.
+SECRET_ARTIFACT_KINDS = {"mcl", "map-icp", "reference", "supervision", "scores", "truth"}
+
+
+def artifact_allowed(user: User, ds: DatasetRow, kind: str, meta: dict | None) -> bool:
+    if sees_hidden(user):
+        return True
+    if kind == "submission":
+        return (meta or {}).get("user_id") == user.id
+    if kind == "scores":
+        return False  # anyone's per-scan errors: /api/scores/{id}/errors.bin checks whose they are
+    return not (ds.hidden and kind in SECRET_ARTIFACT_KINDS)
+
+
+def visible_artifacts(db: Session, store, user: User, name: str, kind: str | None) -> list[dict]:
+    """[{kind, run_id, arrays}] of the dataset's stored runs the caller may see."""
+    ds = get_dataset(db, name)
+    try:
+        arts = store.list_artifacts(name, kind)
+    except (DatasetError, FileNotFoundError):
+        arts = []  # no runs stored yet
+    return [{"kind": a["kind"], "run_id": a["run_id"], "arrays": sorted(a["arrays"])}
+            for a in arts if artifact_allowed(user, ds, a["kind"], a.get("meta"))]
+
+
+def _scan_offsets(arrays: dict, array: str):
+    """The `<name>_offsets` / `<singular>_offsets` partner of a concatenated array, or None."""
+    return next((arrays[k] for k in (f"{array}_offsets", f"{array.rstrip('s')}_offsets",
+                                     f"{array.removesuffix('s')}_offsets") if k in arrays), None)
+
+
+def artifact_array(db: Session, store, user: User, name: str, kind: str, run_id: str, array: str,
+                   scan: int | None = None) -> np.ndarray:
+    """One array of a run; with `scan` (1-based) only that scan's rows (see the route)."""
+    ds = get_dataset(db, name)
+    arrays, meta = artifact_or_404(store, name, kind, run_id, f"artifact {kind}/{run_id}")
+    if not artifact_allowed(user, ds, kind, meta):
+        raise not_found(f"artifact {kind}/{run_id}")
+    if array not in arrays:
+        raise not_found(f"array {array!r} of {kind}/{run_id} (has {', '.join(sorted(arrays))})")
+    a = np.asarray(arrays[array])
+    if scan is None:
+        return a
+    offsets = _scan_offsets(arrays, array)
+    if offsets is None:
+        if not 1 <= scan <= len(a):
+            raise bad_request(f"scan {scan} outside 1..{len(a)}", "scan")
+        return a[scan_index(scan)]
+    offsets = np.asarray(offsets)
+    if not 1 <= scan <= len(offsets) - 1:
+        raise bad_request(f"scan {scan} outside 1..{len(offsets) - 1}", "scan")
+    i = scan_index(scan)
+    return a[int(offsets[i]):int(offsets[i + 1])]

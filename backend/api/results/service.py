@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.orm import Session
 
 from ...db.models import DatasetRow, Job, MaskRelease, Score, Submission, TrajectoryRow, User
 from ...jobs import service as jobs
 from ...jobs.kinds import METRIC_VERSION
+from ..artifacts import artifact_or_404, missing_as_404
+from ..datasets.service import get_dataset, may_see_trajectory
+from ..deps import sees_hidden
+from ..errors import forbidden, not_found
 
 RANK_KEY = "rms_pos"  # the paper's sigma of the position error
 
@@ -16,6 +21,37 @@ def score_out(s: Score) -> dict:
     return {"id": s.id, "submission_id": s.submission_id, "trajectory_id": s.trajectory_id,
             "mask_release_id": s.mask_release_id, "metric_version": s.metric_version, "scores": s.scores,
             "created_at": s.created_at, "errors_url": f"/api/scores/{s.id}/errors.bin" if s.artifact_path else None}
+
+
+def visible_score(db: Session, user: User, score_id: int) -> tuple[Score, DatasetRow]:
+    """The score and its dataset, if the caller may see it (404 otherwise: a score of
+    someone else's submission or of a run they may not see is not confirmed to exist)."""
+    s = db.get(Score, score_id)
+    if s is None:
+        raise not_found(f"score {score_id}")
+    if s.submission_id is not None:
+        sub = db.get(Submission, s.submission_id)
+        if user.role not in ("admin", "supervisor") and sub.user_id != user.id:
+            raise not_found(f"score {score_id}")
+        ds = db.get(DatasetRow, sub.dataset_id)
+    else:
+        t = db.get(TrajectoryRow, s.trajectory_id)
+        ds = db.get(DatasetRow, t.dataset_id)
+        if not may_see_trajectory(user, ds, t):
+            raise not_found(f"score {score_id}")
+    return s, ds
+
+
+def score_errors(db: Session, store, user: User, score_id: int) -> np.ndarray:
+    """Per-scan errors (K, 4): scan number (1-based), e_pos, e_yaw, valid (0/1); not for a
+    hidden dataset unless the caller may see its reference."""
+    s, ds = visible_score(db, user, score_id)
+    if ds.hidden and not sees_hidden(user):
+        raise forbidden(f"dataset {ds.name!r} is hidden: only summary scores are shown")
+    kind, _, run_id = s.artifact_path.partition("/")
+    arrays, _ = artifact_or_404(store, ds.name, kind, run_id, f"per-scan errors of score {score_id}")
+    return np.column_stack([np.asarray(arrays["ref_index"]) + 1, arrays["e_pos"], arrays["e_yaw"],
+                            np.asarray(arrays["valid"], dtype=float)])
 
 
 def current_mask(db: Session, ds: DatasetRow) -> MaskRelease | None:
@@ -64,6 +100,31 @@ def leaderboard(db: Session, ds: DatasetRow, include_runs: bool = False) -> dict
     rows = _rank_with_ties(_best_per_author_and_method(rows))
     return {"dataset": ds.name, "mask_version": mask.version if mask else None, "metric_version": METRIC_VERSION,
             "rank_by": RANK_KEY, "rows": rows}
+
+
+def sees_errors(user: User, ds: DatasetRow, row: dict) -> bool:
+    """As score_errors decides: a submission's per-scan errors are its author's (and the
+    supervisors'); a hidden dataset's are nobody's but those who see its reference."""
+    if ds.hidden and not sees_hidden(user):
+        return False
+    return row["submission_id"] is None or user.role in ("admin", "supervisor") or row["user"] == user.username
+
+
+def leaderboard_for(db: Session, user: User, name: str, include_runs: bool = False) -> dict:
+    """The dataset's leaderboard with `errors_url` where the caller may read the row's per-scan errors."""
+    ds = get_dataset(db, name)
+    board = leaderboard(db, ds, include_runs)
+    for r in board["rows"]:
+        r["errors_url"] = f"/api/scores/{r['score_id']}/errors.bin" if sees_errors(user, ds, r) else None
+    return board
+
+
+def set_dataset_start_pose(db: Session, store, user: User, name: str, pose, executor=None) -> dict:
+    """`set_start_pose` on the dataset named `name`, by `user`, answered as the API shows it."""
+    ds = get_dataset(db, name)
+    with missing_as_404(f"dataset {name!r} in the store"):
+        sp, ids = set_start_pose(db, store, ds, pose, f"set by {user.username}", executor, user.id)
+    return {"dataset": name, "start_pose": list(sp.pose), "source": sp.source, "rescore_job_ids": ids}
 
 
 def set_start_pose(db: Session, store, ds: DatasetRow, pose, source: str, executor=None, user_id=None):

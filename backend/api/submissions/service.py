@@ -11,7 +11,7 @@ from ...db.models import DatasetRow, Job, Score, Submission, TrajectoryRow, User
 from ...jobs import service as jobs
 from ...jobs.registry import check_parameters
 from ...jobs.results import save_trajectory
-from ..errors import bad_request
+from ..errors import bad_request, not_found
 from . import quota
 from .upload import read_upload
 
@@ -105,6 +105,26 @@ def submit_out(db: Session, store, executor, user: User, dataset: str, method: s
     sub = submit(db, store, executor, user, get_dataset(db, dataset), method, file_name, data, fmt, default_quota,
                  db_url=db_url, data_dir=data_dir)
     return to_out(db, sub)
+
+
+def visible_submission(db: Session, user: User, submission_id: int) -> Submission:
+    """The submission, if it is the caller's (admins and supervisors: anyone's); else 404."""
+    sub = db.get(Submission, submission_id)
+    if sub is None or (user.role not in ("admin", "supervisor") and sub.user_id != user.id):
+        raise not_found(f"submission {submission_id}")
+    return sub
+
+
+def list_out(db: Session, user: User, dataset: str | None = None) -> list[dict]:
+    """The caller's submissions, newest first (admins and supervisors: everyone's), maybe of one dataset."""
+    from ..datasets.service import get_dataset
+
+    q = sa.select(Submission).order_by(Submission.id.desc())
+    if user.role not in ("admin", "supervisor"):
+        q = q.where(Submission.user_id == user.id)
+    if dataset:
+        q = q.where(Submission.dataset_id == get_dataset(db, dataset).id)
+    return [to_out(db, s) for s in db.scalars(q)]
 
 
 def latest_score(db: Session, sub: Submission) -> Score | None:

@@ -5,12 +5,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-import sqlalchemy as sa
 from fastapi import APIRouter, Depends, Query, Request
 
-from ...db.models import Annotation, MaskRelease, User
+from ...db.models import User
 from ..datasets.service import get_dataset
-from ..deps import CurrentUser, Db, FastSupervisor, Supervisor, in_db_thread, require
+from ..deps import Config, CurrentUser, Db, Executor, FastSupervisor, Supervisor, in_db_thread, require
 from ..errors import bad_request, not_found
 from . import service
 from .schemas import (
@@ -33,13 +32,7 @@ CONFLICT = {409: {"description": "version conflict or wrong state; the body's `c
 @router.get("/datasets/{name}/annotations", response_model=list[AnnotationOut])
 def list_annotations(name: str, user: Reader, db: Db, trajectory_id: int | None = None,
                      state: str | None = None):
-    ds = get_dataset(db, name)
-    q = sa.select(Annotation).where(Annotation.dataset_id == ds.id).order_by(Annotation.id)
-    if trajectory_id is not None:
-        q = q.where(Annotation.trajectory_id == trajectory_id)
-    if state is not None:
-        q = q.where(Annotation.state == state)
-    return [service.to_out(db, a) for a in db.scalars(q)]
+    return [service.to_out(db, a) for a in service.annotations_of(db, get_dataset(db, name), trajectory_id, state)]
 
 
 @router.post("/datasets/{name}/annotations", response_model=AnnotationOut, status_code=201, responses=CONFLICT)
@@ -64,7 +57,8 @@ hot_router = APIRouter(prefix="/api", tags=["supervision"])
 async def update_annotation(annotation_id: int, body: AnnotationUpdate, request: Request, user: FastSupervisor):
     """Replace the ranges; `version` must be the current one (else 409 with the current state)."""
     # The caller from the principal cache on the event loop, then one thread-pool hop for
-    # the whole database transaction.
+    # the whole database transaction. The session factory straight from app.state, not as a
+    # dependency (`Sessions`): each level of FastAPI's dependency tree costs CPU per request.
     return await in_db_thread(request.app, service.update_ranges, request.app.state.sessions, user, annotation_id,
                               body.version, [r.model_dump() for r in body.ranges])
 
@@ -109,12 +103,12 @@ def history(annotation_id: int, user: Reader, db: Db):
 
 
 @router.get("/datasets/{name}/consensus", response_model=ConsensusOut)
-def consensus(name: str, request: Request, user: Reader, db: Db, trajectory_id: int,
+def consensus(name: str, user: Reader, db: Db, config: Config, trajectory_id: int,
               quorum: int | None = Query(None, ge=1), include_submitted: bool = False, per_scan: bool = False):
     """The consensus mask of a run's approved (optionally also submitted) annotations."""
     ds = get_dataset(db, name)
     states = {"approved", "submitted"} if include_submitted else {"approved"}
-    c = service.consensus_of(db, ds, trajectory_id, quorum or request.app.state.config.quorum, states)
+    c = service.consensus_of(db, ds, trajectory_id, quorum or config.quorum, states)
     c.pop("_annotations")
     if not per_scan:
         c.pop("votes_valid"), c.pop("votes_invalid")
@@ -123,26 +117,19 @@ def consensus(name: str, request: Request, user: Reader, db: Db, trajectory_id: 
 
 @router.post("/datasets/{name}/masks", response_model=MaskReleaseOut, status_code=201,
              responses={409: {"description": "fewer approved annotations than the quorum"}})
-def release_mask(name: str, body: ReleaseIn, request: Request, user: Supervisor, db: Db):
+def release_mask(name: str, body: ReleaseIn, user: Supervisor, db: Db, config: Config, executor: Executor):
     """Freeze the consensus of the approved annotations as the dataset's next mask version
     (and queue the rescoring of results made with an older one)."""
     ds = get_dataset(db, name)
     if body.ranges is not None and any(len(r) != 2 for r in body.ranges):
         raise bad_request("ranges: pairs [first, last]", "ranges")
-    m = service.release(db, user, ds, body.trajectory_id, body.quorum or request.app.state.config.quorum,
-                        body.note, body.ranges)
-    # Every score cites a mask version: results made with an older one are recomputed.
-    from ..results.service import rescore_stale
-
-    rescore_stale(db, ds, request.app.state.executor, user.id)
-    return m
+    return service.release_and_rescore(db, user, ds, body.trajectory_id, body.quorum or config.quorum, body.note,
+                                       body.ranges, executor)
 
 
 @router.get("/datasets/{name}/masks", response_model=list[MaskReleaseOut])
 def list_masks(name: str, user: CurrentUser, db: Db):
-    ds = get_dataset(db, name)
-    return db.scalars(sa.select(MaskRelease).where(MaskRelease.dataset_id == ds.id)
-                      .order_by(MaskRelease.version)).all()
+    return service.releases(db, get_dataset(db, name))
 
 
 @router.get("/datasets/{name}/masks/current", response_model=MaskReleaseOut)

@@ -346,6 +346,17 @@ def undo_redo(db: Session, user: User, a: Annotation, version: int, action: str)
 
 # --- consensus and releases ---------------------------------------------------------------
 
+def annotations_of(db: Session, ds: DatasetRow, trajectory_id: int | None = None,
+                   state: str | None = None) -> list[Annotation]:
+    """The dataset's annotations by id, maybe of one run and in one state only."""
+    q = sa.select(Annotation).where(Annotation.dataset_id == ds.id).order_by(Annotation.id)
+    if trajectory_id is not None:
+        q = q.where(Annotation.trajectory_id == trajectory_id)
+    if state is not None:
+        q = q.where(Annotation.state == state)
+    return list(db.scalars(q))
+
+
 def annotations_of_run(db: Session, ds: DatasetRow, trajectory_id: int, states: set[str]) -> list[Annotation]:
     return list(db.scalars(sa.select(Annotation).where(Annotation.dataset_id == ds.id,
                                                        Annotation.trajectory_id == trajectory_id,
@@ -397,6 +408,23 @@ def release(db: Session, user: User, ds: DatasetRow, trajectory_id: int, quorum:
         except sa.exc.IntegrityError:
             db.rollback()
     raise conflict("another release was made at the same time; try again")
+
+
+def release_and_rescore(db: Session, user: User, ds: DatasetRow, trajectory_id: int, quorum: int, note: str,
+                        ranges: list[list[int]] | None, executor) -> MaskRelease:
+    """`release`, then the rescoring of results made with an older mask: every score cites
+    a mask version, so they are recomputed."""
+    m = release(db, user, ds, trajectory_id, quorum, note, ranges)
+    from ..results.service import rescore_stale
+
+    rescore_stale(db, ds, executor, user.id)
+    return m
+
+
+def releases(db: Session, ds: DatasetRow) -> list[MaskRelease]:
+    """The dataset's released masks, oldest version first."""
+    return db.scalars(sa.select(MaskRelease).where(MaskRelease.dataset_id == ds.id)
+                      .order_by(MaskRelease.version)).all()
 
 
 def current_release(db: Session, ds: DatasetRow) -> MaskRelease | None:

@@ -11,8 +11,13 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from sqlalchemy.orm import Session
 
-from ...viewer3d import LOOPBACK, SceneData, show
+from ...db.models import DatasetRow, TrajectoryRow, User
+from ...viewer3d import LOOPBACK, SceneData, scene_data, show
+from ..artifacts import missing_as_404
+from ..datasets import service as datasets
+from ..errors import bad_request
 
 log = logging.getLogger(__name__)
 
@@ -153,3 +158,56 @@ def per_scan_poses(poses: np.ndarray, indices: np.ndarray | None, n_scans: int) 
 def points_per_scan(registry: ViewerRegistry, first: int, last: int, default: int = 8000) -> int:
     """Subsample long ranges so one viewer stays under the registry's point budget."""
     return max(500, min(default, registry.max_points // (last - first + 1)))
+
+
+def registry(app) -> ViewerRegistry:
+    """The app's running viewers (`app.state.viewers`, made on first use; app.py stops them)."""
+    reg = getattr(app.state, "viewers", None)
+    if reg is None:
+        reg = app.state.viewers = ViewerRegistry()
+    return reg
+
+
+MAX_SCANS = 400  # one viewer's range; longer ranges make the browser crawl
+
+
+def _poses(store, ds: DatasetRow, traj: TrajectoryRow) -> np.ndarray:
+    from ...jobs.results import load_trajectory
+
+    with missing_as_404(f"poses of trajectory {traj.id}", ValueError, KeyError):
+        t = load_trajectory(store, ds.name, traj)
+    idx = t.indices if t.indices is not None and len(t.indices) == len(t.poses) else None
+    return per_scan_poses(t.poses, idx, ds.n_scans)
+
+
+def open_viewer(db: Session, store, reg: ViewerRegistry, user: User, trajectory_id: int, first: int, last: int,
+                extra_trajectory_ids: list[int]) -> tuple[Viewer, bool]:
+    """(the viewer of scans first..last at the trajectory's poses, whether it was running
+    already): the same user asking for the same view gets the running one back."""
+    traj, ds = datasets.get_trajectory(db, user, trajectory_id)
+    if not first <= last <= ds.n_scans:
+        raise bad_request(f"first, last: scan range [{first}, {last}] outside 1..{ds.n_scans}", "last")
+    if last - first + 1 > MAX_SCANS:
+        raise bad_request(f"first, last: at most {MAX_SCANS} scans per 3D view (asked for {last - first + 1})", "last")
+    key = ViewerKey(user.id, traj.id, first, last, tuple(sorted(set(extra_trajectory_ids))))
+    running = reg.find(key)
+    if running is not None:
+        running.touch()
+        return running, True
+    poses = _poses(store, ds, traj)
+    paths = {f"{traj.method or traj.kind} #{traj.id}": poses}
+    for tid in key.extra:
+        if tid == traj.id:
+            continue
+        other, other_ds = datasets.get_trajectory(db, user, tid)
+        if other_ds.id != ds.id:
+            raise bad_request(f"extra_trajectory_ids: trajectory {tid} belongs to another dataset", "extra_trajectory_ids")
+        paths[f"{other.method or other.kind} #{other.id}"] = _poses(store, ds, other)
+    try:
+        with missing_as_404(f"scans of dataset {ds.name!r}"):
+            scans = store.read_dataset(ds.name, parts=["scans"])
+            data = scene_data(scans, poses, first, last, paths,
+                              max_points_per_scan=points_per_scan(reg, first, last))
+    except ValueError as e:
+        raise bad_request(f"first: {e}", "first") from None
+    return reg.start(key, ds.name, data), False
