@@ -1,8 +1,8 @@
 """Is the reference's predicted error calibrated? Coverage of the predicted 1 / 2 sigma regions.
 
     nice -n 19 .venv/bin/python -m bench.bench_reference_error [--world campus-mini] [--seeds 0,1,2]
-        [--map-noise 0,0.02,0.04,0.1] [--rough-seeds 0,1] [--profile realistic|ideal]
-        [--plot docs/reference-error-calibration.png]
+        [--map-noise 0,0.02,0.04,0.1] [--rough-seeds 0,1] [--profile realistic,ideal] [--without timing]
+        [--no-sweep-compensation] [--plot docs/reference-error-calibration.png]
 
 Variants: every seed (the sensors' noise) x every map-noise level (the bound of the map's corner
 error, the survey accuracy the model is told: the manifest's map_accuracy_m), plus the rough ride
@@ -18,7 +18,9 @@ it reports, for the MCL path and for the refined path: the share of scans inside
 1 sigma / 2 sigma region per component (x, y, yaw: |e| <= k sigma) and for the 2D position
 (Mahalanobis, chi2 with 2 dof at 68.27 % / 95.45 %), the RMS predicted sigma beside the RMS
 error. The model has no constant fitted to these runs; `--in-sample` names the variant set the
-free constants were looked at on (the others are out of sample). Prints one JSON object.
+free constants were looked at on (the others are out of sample). The scanner's line sweep is
+taken out of the points as `refpath run mcl` does by default (`--no-sweep-compensation`: the
+points as assembled, the run before that compensation). Prints one JSON object.
 """
 
 from __future__ import annotations
@@ -35,14 +37,16 @@ TARGET_1 = (0.55, 0.80)
 TARGET_2 = (0.90, 0.98)
 
 
-def _recording(store, world: str, seed: int, vibration: float, n_scans: int | None, profile: str = "realistic"):
+def _recording(store, world: str, seed: int, vibration: float, n_scans: int | None, profile: str = "realistic",
+               without: tuple[str, ...] = ()):
     from backend.hardware import simulate as sim
     from backend.hardware.realism import profile as realism_profile
 
-    name = (f"{world}-{profile}-s{seed}" + (f"-vib{vibration:g}" if vibration else "")
-            + (f"-n{n_scans}" if n_scans else ""))
+    name = (f"{world}-{profile}" + "".join(f"-no{w}" for w in without) + f"-s{seed}"
+            + (f"-vib{vibration:g}" if vibration else "") + (f"-n{n_scans}" if n_scans else ""))
     if not store.exists(name):
-        cfg = sim.SimulationConfig(vibration=sim.VibrationConfig(rms_deg=vibration), realism=realism_profile(profile))
+        cfg = sim.SimulationConfig(vibration=sim.VibrationConfig(rms_deg=vibration),
+                                   realism=realism_profile(profile, without))
         t = time.process_time()
         ds = sim.simulate(world, seed=seed, n_scans=n_scans, name=name, config=cfg)
         store.write_dataset(ds)
@@ -58,15 +62,19 @@ def _map(level: float, seed: int):
     return noisy_map(world.buildings, np.random.default_rng([1000 + int(seed), 24]), level)
 
 
-def _path_figures(est, cov, truth, valid) -> dict:
+def _path_figures(est, cov, truth, valid, sensor=None) -> dict:
     from backend.algorithms import reference_error as re_
 
     e = re_.errors(est, truth)
     s = re_.sigmas(cov)
     cv = re_.coverage(e, cov, valid)
     pos_err = np.hypot(e[:, 0], e[:, 1])
+    sensor_yaw = np.sqrt(np.maximum(sensor[:, 2, 2], 0.0)) if sensor is not None else np.zeros(len(e))
     return {
         "coverage": cv,
+        # the scanner's yaw term (line sweep, calibration) and the error's mean: a bias shows as mean ~ RMS
+        "sensor_sigma_yaw_deg": float(np.rad2deg(np.sqrt(np.mean(sensor_yaw[valid] ** 2)))),
+        "mean_yaw_error_deg": float(np.rad2deg(np.mean(e[valid, 2]))),
         "predicted_sigma_m": float(np.sqrt(np.mean(s[valid, 3] ** 2))),
         "actual_rms_m": float(np.sqrt(np.mean(pos_err[valid] ** 2))),
         "predicted_sigma_yaw_deg": float(np.rad2deg(np.sqrt(np.mean(s[valid, 2] ** 2)))),
@@ -85,6 +93,7 @@ def _plot(rows, path: Path):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     from backend.algorithms.reference_error import calibration_bins
 
@@ -101,9 +110,10 @@ def _plot(rows, path: Path):
                 p = np.array([b["predicted_rms"] for b in bins])
                 a = np.array([b["actual_rms"] for b in bins])
                 c = cmap(levels.index(r["map_noise_m"]) / max(1, len(levels) - 1))
-                ax.plot(p, a, "o-" if not r["vibration_deg"] else "s--", color=c, ms=4, lw=0.8, alpha=0.8,
-                        label=f"map {r['map_noise_m'] * 100:g} cm" + (", rough" if r["vibration_deg"] else "")
-                        if r["seed"] == rows[0]["seed"] or r["vibration_deg"] else None)
+                style = ("o" if r["profile"] == "realistic" else "^") + ("--" if r["vibration_deg"] else "-")
+                ax.plot(p, a, style, color=c, ms=4, lw=0.8, alpha=0.8,
+                        label=f"{r['profile']}{r['without']}, map {r['map_noise_m'] * 100:g} cm"
+                        + (", rough" if r["vibration_deg"] else ""))
                 lo, hi = min(lo, p.min(), a.min()), max(hi, p.max(), a.max())
             lo, hi = max(lo * 0.8, 1e-5), hi * 1.25
             ax.plot([lo, hi], [lo, hi], "k-", lw=0.8, label="calibrated")
@@ -111,6 +121,9 @@ def _plot(rows, path: Path):
             ax.set_yscale("log")
             ax.set_xlim(lo, hi)
             ax.set_ylim(lo, hi)
+            if hi / lo > 20:  # over more than a decade or so the minor labels overlap: decades only
+                for axis in (ax.xaxis, ax.yaxis):
+                    axis.set_minor_formatter(NullFormatter())
             what = "2D position" if comp == "pos" else "yaw"
             ax.set_xlabel(f"predicted sigma ({what}), bin RMS [{unit}]")
             ax.set_ylabel(f"actual error ({what}), bin RMS [{unit}]")
@@ -131,8 +144,9 @@ def _plot(rows, path: Path):
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--world", default="campus-mini")
-    ap.add_argument("--profile", default="realistic", choices=["realistic", "ideal"],
-                    help="the simulator's profile (docs/simulator.md)")
+    ap.add_argument("--profile", default="realistic",
+                    help="the simulator's profiles, comma-separated: realistic, ideal (docs/simulator.md)")
+    ap.add_argument("--without", default="", help="sources the realistic profile goes without (e.g. timing)")
     ap.add_argument("--scans", type=int, default=None, help="only the first N scans (default: the world's run)")
     ap.add_argument("--data", default="/tmp/refpath-bench-reference-error")
     ap.add_argument("--seeds", default="0,1,2")
@@ -141,6 +155,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--vibration", type=float, default=1.0)
     ap.add_argument("--in-sample", default="seed 0, smooth, 4 cm",
                     help="the variant set the model's free constants were chosen on (reported as is)")
+    ap.add_argument("--no-sweep-compensation", action="store_true",
+                    help="keep the line sweep in the points (refpath run mcl --no-sweep-compensation)")
     ap.add_argument("--plot", default=None, help="PNG of the calibration (predicted vs actual, binned)")
     a = ap.parse_args(argv)
 
@@ -158,43 +174,58 @@ def main(argv=None) -> dict:
     seeds = [int(v) for v in a.seeds.split(",") if v.strip()]
     levels = [float(v) for v in a.map_noise.split(",") if v.strip()]
     rough = [int(v) for v in a.rough_seeds.split(",") if v.strip()]
-    variants = [(s, 0.0, lv) for s in seeds for lv in levels] + [(s, a.vibration, 0.04) for s in rough]
-    out = {"world": a.world, "in_sample": a.in_sample, "loadavg_start": os.getloadavg(),
+    profiles = [v.strip() for v in a.profile.split(",") if v.strip()]
+    from backend.hardware.realism import PROFILES, parse_sources
+
+    bad = [p for p in profiles if p not in PROFILES]
+    if bad or not profiles:
+        ap.error(f"--profile: unknown {bad or profiles!r} (choose from {', '.join(PROFILES)})")
+    without = parse_sources(a.without)
+    variants = [(pr, s, 0.0, lv) for pr in profiles for s in seeds for lv in levels] + [
+        (pr, s, a.vibration, 0.04) for pr in profiles for s in rough]
+    out = {"world": a.world, "in_sample": a.in_sample, "sweep_compensation": not a.no_sweep_compensation,
+           "loadavg_start": os.getloadavg(),
            "utc_start": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "targets": {"1sigma": TARGET_1,
                                                                                          "2sigma": TARGET_2}}
     rows = []
     cache = {}
-    for seed, vib, level in variants:
+    for profile, seed, vib, level in variants:
         t0 = time.process_time()
-        ds = _recording(store, a.world, seed, vib, a.scans, a.profile)
+        off = without if profile == "realistic" else ()
+        ds = _recording(store, a.world, seed, vib, a.scans, profile, off)
         ds.map = _map(level, seed)
         ds.manifest.extra[MAP_ACCURACY_KEY] = level
         init, _ = start_pose(ds, None, False)
         mcfg = mcl.MclConfig(init_pose=init, seed=0, keep_particles=False)
-        vcfg = virtual_scan.VirtualScanConfig(seed=0)
+        vcfg = virtual_scan.VirtualScanConfig(seed=0, compensate_sweep=not a.no_sweep_compensation)
         res = run_mcl_on_dataset(ds, mcfg, vcfg, supervision.SupervisionConfig(), keep_wall_points=True,
-                                 virtual_scans=cache.get((seed, vib)))
-        cache[(seed, vib)] = res["virtual_scans"]
+                                 virtual_scans=cache.get((profile, seed, vib)))
+        cache[(profile, seed, vib)] = res["virtual_scans"]
         ref = refine_reference(ds, res)
         n = res["n"]
         valid = ~mask_from_ranges(res["suggested"], n)
         truth = ds.truth.poses[:n][:, [0, 1, 5]]
-        row = {"seed": seed, "vibration_deg": vib, "map_noise_m": level, "n_valid": int(valid.sum()),
-               "mcl": _path_figures(res["result"].estimates, res["error"]["covariances"], truth, valid),
-               "refined": _path_figures(ref["smoothed"].poses, ref["error"]["covariances"], truth, valid),
+        row = {"profile": profile, "without": "".join(f" without {w}" for w in off), "seed": seed,
+               "vibration_deg": vib, "map_noise_m": level, "n_valid": int(valid.sum()),
+               "sweep_compensated": res["virtual_scans"].line_sweep is not None,
+               "mcl": _path_figures(res["result"].estimates, res["error"]["covariances"], truth, valid,
+                                    res["error"].get("sensor_covariances")),
+               "refined": _path_figures(ref["smoothed"].poses, ref["error"]["covariances"], truth, valid,
+                                        ref["error"].get("sensor_covariances")),
                "mcl_check_inflated": int(np.sum(res["error"]["check_factor"][valid] > 1)),
                "cpu_s": round(time.process_time() - t0, 1)}
         rows.append(row)
         print(json.dumps({k: v for k, v in _public(row).items()}), flush=True)
     out["variants"] = [_public(r) for r in rows]
     summary = {}
-    for path_key in ("mcl", "refined"):
-        for comp in ("position", "x", "y", "yaw"):
-            cs = [r[path_key]["coverage"][comp] for r in rows]
-            summary[f"{path_key}_{comp}"] = {
-                "1sigma_range": [min(c["1sigma"] for c in cs), max(c["1sigma"] for c in cs)],
-                "2sigma_range": [min(c["2sigma"] for c in cs), max(c["2sigma"] for c in cs)],
-                "variants_on_target": sum(_ok(c) for c in cs), "variants": len(cs)}
+    for profile in profiles:
+        for path_key in ("mcl", "refined"):
+            for comp in ("position", "x", "y", "yaw"):
+                cs = [r[path_key]["coverage"][comp] for r in rows if r["profile"] == profile]
+                summary[f"{profile}_{path_key}_{comp}"] = {
+                    "1sigma_range": [min(c["1sigma"] for c in cs), max(c["1sigma"] for c in cs)],
+                    "2sigma_range": [min(c["2sigma"] for c in cs), max(c["2sigma"] for c in cs)],
+                    "variants_on_target": sum(_ok(c) for c in cs), "variants": len(cs)}
     out["summary"] = summary
     if a.plot:
         _plot(rows, Path(a.plot))

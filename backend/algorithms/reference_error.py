@@ -20,6 +20,17 @@ Terms, all 3 x 3 covariances, added (independent sources):
 - refinement: the pose-graph smoother's marginal covariance (point noise and odometry);
   the smoother treats neighbouring registrations as independent, which the map's error is
   not, so the map term at the refined pose is added on top of it;
+- sensor: the scanner's yaw against the robot, shared by every scan of a recording, so added
+  after the smoother like the map term (sensor_covariances). A line's beams are measured
+  one after the other over `line_sweep` seconds while the rotating unit and the robot turn
+  on; points assembled at the line's instant lie turned by (drive rate + the robot's yaw
+  rate) x the beam's delay, at the horizon half the sweep (sweep_yaw). That is a bias of
+  known sign. Where the points had it taken out (virtual_scan.unsweep_points) what is left
+  is the compensation's own uncertainty, `sweep_residual` x the sweep; where they did not
+  (sweep_residual 1) a covariance cannot hold a mean, so the sweep enters as its square, the
+  error a user who does not compensate it has. Beside it the unit's calibration (encoder
+  zero, the scanners' turn about the axis) with `mount_yaw_sigma`, the stated tolerance's
+  sigma;
 - check: an independent estimate of the same pose (the map registration for the MCL path,
   a map-ICP run) whose difference d is larger than both covariances allow at the
   `check_quantile` (chi-square, 3 degrees of freedom) inflates the covariance by the excess
@@ -60,6 +71,15 @@ class ErrorModelConfig:
     tilt_prior: float = np.deg2rad(1.0)  # rad, the levelling error's prior (3D points only, as the registration)
     point_sigma: float = 0.02  # m, the points' noise that prior is weighed against
     check_quantile: float = 7.815  # chi2, 3 dof, 95 %: a check differing more inflates the covariance
+    # the scanner's yaw (sensor_covariances); the defaults: a scanner without either error
+    line_sweep: float = 0.0  # s, a line's first to last beam, not accounted for when its points were assembled
+    first_beam: float = -0.5 * np.pi  # rad, elevation of a line's first beam (measured at the line's instant)
+    line_field: float = np.pi  # rad, elevation from a line's first beam to its last
+    drive_rate: float = 0.0  # rad/s, the rotating unit's turn about the vertical, counter-clockwise (0: none)
+    # share of the sweep left in the points: 1 as assembled, the compensation's uncertainty where it was taken out
+    sweep_residual: float = 1.0
+    mount_yaw_sigma: float = 0.0  # rad, 1 sigma of the unit's yaw calibration, the same for a whole recording
+    mount_xy: tuple[float, float] = (0.0, 0.0)  # m, the scanner's centre in the robot frame: its yaw's lever arm
 
     @property
     def corner_sigma(self) -> float:
@@ -184,6 +204,44 @@ def geometry_terms(point_sets, poses, segments, cfg: ErrorModelConfig | None = N
         out["map"][i], out["residual"][i] = g.map_covariance, g.residual_covariance
         out["degenerate"][i], out["n_points"][i] = g.degenerate, g.n_points
     return out
+
+
+def scan_elevations(point_sets, mount_height: float) -> np.ndarray:
+    """(n,) mean elevation (rad) of each scan's 3D points (levelled robot frame, (K, 3)) seen
+    from the scanner's centre at mount_height; NaN for a scan without points or heights."""
+    out = np.full(len(point_sets), np.nan)
+    for i, p in enumerate(point_sets):
+        p = np.asarray(p, np.float64)
+        if p.ndim == 2 and p.shape[1] == 3 and len(p):
+            out[i] = float(np.mean(np.arctan2(p[:, 2] - mount_height, np.hypot(p[:, 0], p[:, 1]))))
+    return out
+
+
+def sweep_yaw(turn_rates, elevations, cfg: ErrorModelConfig | None = None) -> np.ndarray:
+    """(n,) rad by which a scan's points lie turned because a line's beams are not instants:
+    a beam at elevation e is measured line_sweep x (e - first_beam) / line_field after its
+    line's instant while the unit (drive_rate) and the robot (turn_rates, rad/s, per scan)
+    turn on. An unknown elevation (NaN) is the horizon. Positive: counter-clockwise, the
+    scan's estimated yaw is that much too large."""
+    cfg = cfg or ErrorModelConfig()
+    r = np.asarray(turn_rates, np.float64).reshape(-1)
+    el = np.nan_to_num(np.broadcast_to(np.asarray(elevations, np.float64), r.shape), nan=0.0)
+    frac = np.clip((el - cfg.first_beam) / cfg.line_field, 0.0, 1.0)
+    return (cfg.drive_rate + r) * cfg.line_sweep * frac
+
+
+def sensor_covariances(yaws, turn_rates, elevations, cfg: ErrorModelConfig | None = None) -> np.ndarray:
+    """(n, 3, 3) the scanner's yaw error per scan at the estimated yaws: the line sweep's
+    (sweep_yaw x sweep_residual: as assembled the bias, as its square; compensated what the
+    compensation leaves) and the unit's calibration (mount_yaw_sigma). A yaw d of the scanner
+    about its centre m (robot frame) moves the estimated pose by d (R(yaw) (m_y, -m_x), 1)."""
+    cfg = cfg or ErrorModelConfig()
+    yaw = np.asarray(yaws, np.float64).reshape(-1)
+    var = (cfg.sweep_residual * sweep_yaw(turn_rates, elevations, cfg)) ** 2 + cfg.mount_yaw_sigma ** 2
+    mx, my = cfg.mount_xy
+    c, s = np.cos(yaw), np.sin(yaw)
+    J = np.column_stack([c * my + s * mx, s * my - c * mx, np.ones_like(yaw)])
+    return var[:, None, None] * J[:, :, None] * J[:, None, :]
 
 
 def filter_covariances(particle_covariances, ess) -> np.ndarray:

@@ -63,6 +63,10 @@ def register(app: typer.Typer) -> None:
             str(D.max_predicted_sigma), "--max-predicted-sigma",
             help="Suggest scans invalid whose predicted position sigma exceeds this (m), beside the filter's "
                  "signals; 'off': not a criterion."),
+        no_sweep_compensation: bool = typer.Option(
+            not D.compensate_sweep, "--no-sweep-compensation",
+            help="Keep the rotating unit's line sweep in the points (by default each point is turned back by its "
+                 "beam's delay after its line's instant, where the dataset's line_sweep_s is known and > 0)."),
         run_id: str = typer.Option(None, "--run-id", help="Artifact name (default: mcl, seed and UTC time)."),
         no_store: bool = typer.Option(False, "--no-store", help="Do not store the run as an artifact."),
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -77,7 +81,8 @@ def register(app: typer.Typer) -> None:
             opts = MclOptions(particles=particles, sigma=sigma, seed=seed, points=points, start=start,
                               global_start=global_start, global_particles=global_particles, kld=kld,
                               true_classes=true_classes, n_scans=scans, keep_particles=not no_particles,
-                              refine=refine, max_predicted_sigma=_threshold(max_predicted_sigma))
+                              refine=refine, max_predicted_sigma=_threshold(max_predicted_sigma),
+                              compensate_sweep=not no_sweep_compensation)
             opts.check()  # before the dataset is read
             store, name = resolve_dataset(dataset)
             ds = store.read_dataset(name, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])

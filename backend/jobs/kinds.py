@@ -175,6 +175,8 @@ class MclParams(BaseModel):
                                               "reference run of its own (<run_id>-refined) to annotate and release")
     max_predicted_sigma: float | None = Field(D.max_predicted_sigma, gt=0, description="suggest scans invalid whose "
                                               "predicted position error exceeds this, m (null: off)")
+    compensate_sweep: bool = Field(D.compensate_sweep, description="turn each point back by its beam's delay after "
+                                   "its line's instant (the rotating unit's line sweep, where the dataset knows it)")
     run_id: str | None = None
 
     @field_validator("start")

@@ -59,6 +59,9 @@ class MclOptions:
     # m: scans whose predicted position sigma exceeds it are suggested invalid; None: not a
     # criterion. The default and why: supervision.SupervisionConfig.max_predicted_sigma.
     max_predicted_sigma: float | None = 0.1
+    # take the rotating unit's line sweep out of the points before the virtual scans (where the
+    # dataset's sweep is known and > 0: line_sweep); False: the points as they were assembled
+    compensate_sweep: bool = True
 
     def check(self) -> None:
         """ValueError naming the option (as the CLI spells it) on a value the run cannot take."""
@@ -96,7 +99,8 @@ def run_mcl(ds, opts: MclOptions = MCL_DEFAULTS, progress=None) -> dict:
     init, init_src = start_pose(ds, opts.start, opts.global_start)
     mcfg = mcl.MclConfig(n_particles=opts.particles, sigma=opts.sigma, seed=opts.seed, init_pose=init, kld=opts.kld,
                          global_particles=opts.global_particles, keep_particles=opts.keep_particles)
-    vcfg = virtual_scan.VirtualScanConfig(n_points=opts.points, seed=opts.seed, use_true_classes=opts.true_classes)
+    vcfg = virtual_scan.VirtualScanConfig(n_points=opts.points, seed=opts.seed, use_true_classes=opts.true_classes,
+                                          compensate_sweep=opts.compensate_sweep)
     scfg = supervision.SupervisionConfig(max_predicted_sigma=opts.max_predicted_sigma)
     out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=progress, n_scans=opts.scans(ds),
                              keep_wall_points=opts.refine)
@@ -129,7 +133,9 @@ def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int
 
     keep_wall_points: keep each scan's 3D wall sample too (for refine_reference).
     virtual_scans: the VirtualScans of an earlier run on the same scans, not extracted again
-    (they do not depend on the map: the same recording against another map)."""
+    (they do not depend on the map: the same recording against another map).
+    The scans' line sweep (line_sweep) is taken out of their points first unless
+    vs_cfg.compensate_sweep is off; the VirtualScans' line_sweep says whether it was."""
     from ..algorithms import mcl, refmap, supervision, virtual_scan
 
     if ds.scans is None or ds.map is None:
@@ -161,9 +167,12 @@ def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int
             raise ValueError(f"virtual scans given: {len(vs)} scans for {n}"
                              f"{'' if vs.wall_points is not None else ', without wall points'}")
     else:
+        sweep = line_sweep(ds) if vs_cfg.compensate_sweep else None
         vs = virtual_scan.extract_virtual_scans(_Sub(ds.scans), poses[:, 3:5], vs_cfg,
                                                 progress=(lambda k=1: progress(k)) if progress else None,
-                                                wall_points=WALL_SAMPLE if keep_wall_points else None)
+                                                wall_points=WALL_SAMPLE if keep_wall_points else None, sweep=sweep,
+                                                line_poses=None if sweep is None else line_motion(stream, ts, sweep),
+                                                turn_rates=None if sweep is None else scan_turn_rates(ds, n))
     t_vs = time.perf_counter() - t0
     t0 = time.perf_counter()
     field = refmap.distance_field(ds.map.segments, building_ids=ds.map.building_ids)
@@ -197,15 +206,186 @@ def map_accuracy(ds) -> float:
     return v
 
 
-def mcl_error(ds, out: dict) -> dict:
-    """The MCL path's predicted error per scan (`out` of run_mcl_on_dataset): filter + map terms."""
+LINE_SWEEP_KEY = "line_sweep_s"  # manifest extra: s a line's beams take that the assembled points do not account for
+ANGLE_TOLERANCE_KEY = "scanner_angle_tolerance_deg"  # manifest extra: bound of the rotating unit's angles, deg
+LMS291_LINE_SWEEP_S = 0.5 / 75.0  # the mirror's half turn (the 180 deg field) at 75 Hz: LMS 291 datasheet
+SCANNER_ANGLE_TOLERANCE_DEG = 0.3  # an uncalibrated rotating unit's angles (hardware/scanner_calibration.py's sources)
+
+
+def _setting(ds, key: str, lo: float, unit: str) -> float | None:
+    ex = ds.manifest.extra
+    if key not in ex:
+        return None
+    try:
+        v = float(ex[key])
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (np.isfinite(v) and v >= lo):
+        raise ValueError(f"dataset {ds.manifest.name!r}: manifest extra.{key} = {ex[key]!r}: expected {unit} >= {lo:g}")
+    return v
+
+
+def scanner_yaw(ds) -> dict:
+    """The error model's scanner fields (ErrorModelConfig: line_sweep, first_beam, line_field,
+    drive_rate, mount_yaw_sigma, mount_xy) from what the dataset says of its scanner, and
+    "sources": where each came from. Never the simulator's drawn calibration.
+
+    - The rotating unit: the manifest's `scanner` (the ScanDriveDuo's description: its two
+      scanners share the circle, so the drive turns half a turn per scan_period). None: no
+      rotating unit is known, drive rate 0.
+    - line_sweep: `extra.line_sweep_s` (0: the assembly gave each beam its own time); else a
+      simulation's timing source (the mirror's half turn, 0 without it or before the realistic
+      profile); else, for a rotating unit, the LMS 291's 6.7 ms (datasheet), else 0.
+    - mount_yaw_sigma: from `extra.scanner_angle_tolerance_deg`, the bound A of the encoder's
+      zero and of each scanner's turn about the axis, each uniform in +-A (variance A^2/3). The
+      encoder's turns every line, each scanner's half of them, so the scan turns by the
+      encoder's plus the mean of the two scanners': var = A^2/3 + A^2/6. Else a simulation's
+      calibration tolerances (0 without that source); else, for a rotating unit, 0.3 deg (an
+      uncalibrated unit); else 0."""
+    ex, sim = ds.manifest.extra, bool(ds.manifest.simulated)
+    scanner = ex.get("scanner") if isinstance(ex.get("scanner"), dict) else None
+    realism = ex.get("realism") if isinstance(ex.get("realism"), dict) else None
+    out, src = {}, {}
+    if scanner is not None:
+        try:
+            period = float(scanner["scan_period"])
+            res_deg, n_beams = float(scanner.get("beam_resolution_deg", 1.0)), int(scanner.get("n_beams", 181))
+            first = float(scanner.get("first_beam_deg", -90.0))
+            mount = [float(v) for v in scanner.get("mount_xyz", (0.0, 0.0, 0.0))][:2]
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"dataset {ds.manifest.name!r}: manifest extra.scanner: {e!r}") from None
+        if not (np.isfinite(period) and period > 0):
+            raise ValueError(f"dataset {ds.manifest.name!r}: manifest extra.scanner.scan_period = {period}: expected s > 0")
+        out.update(drive_rate=float(np.pi / period), first_beam=float(np.deg2rad(first)),
+                   line_field=float(np.deg2rad(max(res_deg * (n_beams - 1), 1e-9))), mount_xy=tuple(mount))
+        src["drive_rate"] = "extra.scanner (half a turn per scan_period)"
+    sweep = _setting(ds, LINE_SWEEP_KEY, 0.0, "s")
+    if sweep is not None:
+        src["line_sweep"] = f"extra.{LINE_SWEEP_KEY}"
+    elif sim:
+        timing = (realism or {}).get("timing")
+        sweep = (0.5 / float(timing["mirror_rate_hz"])) if timing and timing.get("beam_sweep") else 0.0
+        src["line_sweep"] = "the simulation's timing source" if timing else "simulated without line timing"
+    elif scanner is not None:
+        sweep, src["line_sweep"] = LMS291_LINE_SWEEP_S, "LMS 291 datasheet (75 Hz mirror)"
+    out["line_sweep"] = sweep or 0.0
+    tol = _setting(ds, ANGLE_TOLERANCE_KEY, 0.0, "deg")
+    if tol is not None:
+        enc = axis = tol
+        src["mount_yaw_sigma"] = f"extra.{ANGLE_TOLERANCE_KEY}"
+    elif sim:
+        cal = (realism or {}).get("calibration")
+        enc, axis = (float(cal["encoder_offset_bound_deg"]), float(cal["tilt_bound_deg"][2])) if cal else (0.0, 0.0)
+        src["mount_yaw_sigma"] = "the simulation's calibration tolerances" if cal else "simulated without miscalibration"
+    elif scanner is not None:
+        enc = axis = SCANNER_ANGLE_TOLERANCE_DEG
+        src["mount_yaw_sigma"] = "an uncalibrated rotating unit (0.3 deg)"
+    else:
+        enc = axis = 0.0
+    # uniform in +-bound: var = bound^2 / 3; the two scanners' turns average over their halves of the scan
+    out["mount_yaw_sigma"] = float(np.deg2rad(np.sqrt(enc ** 2 / 3.0 + axis ** 2 / 6.0)))
+    out["sources"] = src
+    return out
+
+
+def scan_turn_rates(ds, n: int) -> np.ndarray:
+    """(n,) rad/s the robot turns during each scan (OdometryGyro, else odometry): its yaw over
+    one scan period from the scan's stamp (the last scans: the period before the stream's end);
+    zeros without a stream."""
+    from ..algorithms.geometry import wrap_angle
+
+    stream = ds.odometry_gyro if ds.odometry_gyro is not None else ds.odometry
+    ts = np.asarray(ds.scan_timestamps[:n], np.float64)
+    if stream is None or len(ts) == 0:
+        return np.zeros(len(ts))
+    scanner = ds.manifest.extra.get("scanner")
+    period = float(scanner.get("scan_period", 0) or 0) if isinstance(scanner, dict) else 0.0
+    if not period > 0:
+        period = float(np.median(np.diff(ts))) if len(ts) > 1 else 0.0
+    if not period > 0:
+        return np.zeros(len(ts))
+    t1 = np.minimum(ts + period, float(stream.timestamps[-1]))
+    t0 = t1 - period
+    return wrap_angle(stream.at_times(t1)[:, 5] - stream.at_times(t0)[:, 5]) / period
+
+
+def line_sweep(ds):
+    """The rotating unit's line sweep to take out of the scans' points (virtual_scan.LineSweep),
+    or None where there is none to take: no rotating unit described (the manifest's `scanner`),
+    or a line sweep of 0 (scanner_yaw: `extra.line_sweep_s`, a simulation's timing source, the
+    LMS 291's 6.7 ms). The ScanDriveDuo's two scanners measure at the same instants: n_lines / 2
+    of them per scan."""
+    from ..algorithms.virtual_scan import LineSweep
+
+    sy = scanner_yaw(ds)
+    if not (sy["line_sweep"] > 0 and sy.get("drive_rate", 0.0) != 0):
+        return None
+    scanner = ds.manifest.extra["scanner"]
+    try:
+        mount = [float(v) for v in scanner.get("mount_xyz", (0.0, 0.0, 0.0))] + \
+            [float(v) for v in scanner.get("mount_rpy", (0.0, 0.0, 0.0))]
+        lines = int(scanner.get("n_lines", 180)) // 2
+        return LineSweep(sweep=sy["line_sweep"], drive_rate=sy["drive_rate"], period=float(scanner["scan_period"]),
+                         lines=lines, first_beam=sy["first_beam"], line_field=sy["line_field"], mount=tuple(mount))
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"dataset {ds.manifest.name!r}: manifest extra.scanner: {e}") from None
+
+
+def line_motion(stream, timestamps, sweep) -> np.ndarray:
+    """(n, lines, 4, 4) each scan's robot frame at its line instants (sweep.line_times after the
+    scan's stamp) in its frame at the stamp: the motion the assembly compensated with."""
+    from ..algorithms.geometry import invert, pose_to_matrix
+
+    ts = np.asarray(timestamps, np.float64)
+    t = ts[:, None] + sweep.line_times()[None, :]
+    T = pose_to_matrix(stream.at_times(t.reshape(-1))).reshape(len(ts), sweep.lines, 4, 4)
+    return invert(pose_to_matrix(stream.at_times(ts)))[:, None] @ T
+
+
+# What is left of the line sweep in points it was taken out of (unsweep_points), as a share of
+# the sweep: the compensation rests on two nominal rates, the LMS mirror's (75 Hz, datasheet)
+# and the drive's (half a turn per scan_period), each taken within +-5 % on a unit nobody
+# measured, so their product within +-10 %, uniform: sigma = 0.1 / sqrt(3).
+LINE_SWEEP_RESIDUAL = 0.1 / np.sqrt(3.0)
+
+
+def error_config(ds, virtual_scans=None):
+    """The error model's configuration of a dataset: its map's survey accuracy and its scanner.
+    virtual_scans: the run's VirtualScans; where their points had the line sweep taken out,
+    the sweep's term is what the compensation leaves (LINE_SWEEP_RESIDUAL), else all of it."""
+    from ..algorithms.reference_error import ErrorModelConfig
+
+    sy = scanner_yaw(ds)
+    done = virtual_scans is not None and getattr(virtual_scans, "line_sweep", None) is not None
+    return ErrorModelConfig(map_accuracy=map_accuracy(ds), sweep_residual=LINE_SWEEP_RESIDUAL if done else 1.0,
+                            **{k: v for k, v in sy.items() if k != "sources"})
+
+
+def _sensor_term(ds, cfg, estimates, point_sets=None) -> np.ndarray:
+    """The scanner's yaw term per scan (reference_error.sensor_covariances): the robot's turn
+    rates from the odometry, the walls' elevations from 3D wall points where the run kept them
+    (else the horizon)."""
     from ..algorithms import reference_error as re_
 
-    cfg = re_.ErrorModelConfig(map_accuracy=map_accuracy(ds))
-    res = out["result"]
-    g = re_.geometry_terms(out["virtual_scans"].scans, res.estimates, ds.map.segments, cfg)
-    C = re_.filter_covariances(res.covariances, res.ess) + g["map"]
-    return {"covariances": C, "map_covariances": g["map"], "degenerate": g["degenerate"],
+    n = len(estimates)
+    scanner = ds.manifest.extra.get("scanner")
+    z = float(scanner.get("mount_xyz", (0, 0, 0))[2]) if isinstance(scanner, dict) else 0.0
+    el = re_.scan_elevations(point_sets, z) if point_sets is not None else np.full(n, np.nan)
+    return re_.sensor_covariances(np.asarray(estimates)[:, 2], scan_turn_rates(ds, n), el, cfg)
+
+
+def mcl_error(ds, out: dict) -> dict:
+    """The MCL path's predicted error per scan (`out` of run_mcl_on_dataset): filter + map terms,
+    plus the scanner's yaw (shared with every estimate made from these scans, so kept apart:
+    `sensor_covariances`, outside the check's inflation)."""
+    from ..algorithms import reference_error as re_
+
+    res, vs = out["result"], out["virtual_scans"]
+    cfg = error_config(ds, vs)
+    g = re_.geometry_terms(vs.scans, res.estimates, ds.map.segments, cfg)
+    S = _sensor_term(ds, cfg, res.estimates, vs.wall_points)
+    C = re_.filter_covariances(res.covariances, res.ess) + g["map"] + S
+    return {"covariances": C, "map_covariances": g["map"], "sensor_covariances": S, "degenerate": g["degenerate"],
             "check_factor": np.ones(len(C)), "config": cfg.to_json()}
 
 
@@ -236,7 +416,7 @@ def refine_reference(ds, out: dict, reg_cfg=None, noise=None, progress=None) -> 
     # joins the registration's covariance (errors shared by a wall's points, which the
     # registration's independent-point covariance misses), the map term the predicted error
     t0 = time.perf_counter()
-    ecfg = reference_error.ErrorModelConfig(map_accuracy=map_accuracy(ds))
+    ecfg = error_config(ds, vs)
     geo = reference_error.geometry_terms(vs.wall_points, reg.poses, ds.map.segments, ecfg, tilts=reg.tilts)
     t_geo = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -293,10 +473,14 @@ def refined_error(ds, out: dict, reg, sm, g: dict, cfg) -> dict:
     from ..algorithms import reference_error as re_
 
     mcl_err = out.get("error") or mcl_error(ds, out)
-    C_mcl, factor = re_.inflate_by_check(mcl_err["covariances"], out["result"].estimates, reg.poses,
+    # the scanner's yaw is the same in MCL and in the registration (the same scans): their
+    # difference does not hold it, so the check inflates the rest and the term is added after
+    S_mcl = mcl_err.get("sensor_covariances", np.zeros_like(mcl_err["covariances"]))
+    C_mcl, factor = re_.inflate_by_check(mcl_err["covariances"] - S_mcl, out["result"].estimates, reg.poses,
                                          reg.covariances, ok=reg.ok, quantile=cfg.check_quantile)
-    out["error"] = {**mcl_err, "covariances": C_mcl, "check_factor": factor}
-    return {"covariances": sm.covariances + g["map"], "map_covariances": g["map"],
+    out["error"] = {**mcl_err, "covariances": C_mcl + S_mcl, "check_factor": factor}
+    S = _sensor_term(ds, cfg, sm.poses, out["virtual_scans"].wall_points)
+    return {"covariances": sm.covariances + g["map"] + S, "map_covariances": g["map"], "sensor_covariances": S,
             "residual_covariances": g["residual"], "degenerate": g["degenerate"], "config": cfg.to_json()}
 
 
@@ -308,6 +492,8 @@ def error_arrays(err: dict, prefix: str = "") -> dict:
     arrays = {f"{prefix}predicted_covariances": err["covariances"], f"{prefix}predicted_sigma": sigmas(err["covariances"]),
               f"{prefix}predicted_map_covariances": err["map_covariances"],
               f"{prefix}predicted_degenerate": err["degenerate"]}
+    if "sensor_covariances" in err:
+        arrays[f"{prefix}predicted_sensor_covariances"] = err["sensor_covariances"]
     if "check_factor" in err:
         arrays[f"{prefix}predicted_check_factor"] = err["check_factor"]
     return arrays

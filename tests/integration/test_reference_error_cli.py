@@ -99,3 +99,32 @@ def test_report_json_puts_the_reference_error_beside_each_score(store_with_datas
     assert coarse["reference_sigma_m"] == pytest.approx(s_ref, rel=0.05) and coarse["n"] == int(valid.sum())
     res = CliRunner().invoke(app, ["report", "synth3d", "--out", str(tmp_path / "rep2"), "--json", "--factor", "0"])
     assert res.exit_code != 0 and "factor" in res.output
+
+
+def test_run_mcl_takes_the_line_sweep_out_unless_switched_off(store_dir):
+    """A dataset that describes its rotating unit and its line sweep: by default every point is
+    turned back by its beam's delay before the virtual scans, and the scanner term of the
+    predicted error is what that leaves; --no-sweep-compensation keeps the points as assembled
+    and the whole sweep in the term."""
+    from backend.cli import app
+    from backend.pipelines.reference import LINE_SWEEP_KEY
+    from backend.store import Store
+
+    st = Store(store_dir / "datasets")
+    ds = _synthetic_dataset("swept")
+    ds.manifest.extra.update({"scanner": {"n_lines": 180, "n_beams": 181, "beam_resolution_deg": 1.0,
+                                          "first_beam_deg": -90.0, "scan_period": 1.2, "mount_xyz": [0.0, 0.0, 0.8]},
+                              LINE_SWEEP_KEY: 0.5 / 75.0})
+    st.write_dataset(ds)
+    for run_id, flags in (("on", []), ("off", ["--no-sweep-compensation"])):
+        res = CliRunner().invoke(app, ["run", "mcl", "swept", "--json", "--quiet", "--run-id", run_id, *flags])
+        assert res.exit_code == 0, res.output
+    on, meta_on = st.read_artifact("swept", "mcl", "on")
+    off, meta_off = st.read_artifact("swept", "mcl", "off")
+    assert meta_on["virtual_scan_config"]["compensate_sweep"] is True
+    assert meta_off["virtual_scan_config"]["compensate_sweep"] is False
+    assert not np.array_equal(on["virtual_scans"], off["virtual_scans"])
+    yaw_on = np.sqrt(on["predicted_sensor_covariances"][:, 2, 2])
+    yaw_off = np.sqrt(off["predicted_sensor_covariances"][:, 2, 2])
+    # as assembled the whole sweep (0.5 deg at the horizon); taken out, its residual (no calibration stated)
+    assert np.allclose(yaw_on, yaw_off * 0.1 / np.sqrt(3)) and np.all(np.rad2deg(yaw_off) > 0.4)
