@@ -26,7 +26,7 @@ the campus on a quiet machine) and reused by later runs.
 
 Usage: .venv/bin/python -m bench.bench_ui [--dataset DIR] [--store DIR] [--reps 5] [--deep-scan 600]
        [--start 1] [--steps N] [--dist LABEL=DIR ...] [--only-dist] [--out FILE] [--json FILE]
-The dataset folder is made with `refpath simulate campus --out DIR --profile ideal` (about 40 s
+The dataset folder is made with `refpath simulate campus --out DIR [--profile ideal]` (about 40 s
 on a quiet machine). The full pass takes 2-6 minutes per build and mode on a loaded 2-core
 machine. The run's Markdown section goes to --out (default /tmp/bench-ui.md) and stdout; it is
 pasted into docs/benchmarks-ui.md by hand (that page keeps the earlier runs).
@@ -383,12 +383,15 @@ def main() -> None:
 
     builds: list[tuple[str, Path | None]] = [] if a.only_dist else [("this build", None)]
     builds += [(d.split("=", 1)[0], Path(d.split("=", 1)[1])) for d in a.dist]
-    n = json.loads((src / "manifest.json").read_text())["n_scans"]
+    manifest = json.loads((src / "manifest.json").read_text())
+    n = manifest["n_scans"]
+    profile = (manifest.get("extra") or {}).get("realism", {}).get("profile", "ideal")
     steps = a.steps or n - a.start
     linked = mcl_store(src, Path(a.store))
     bounds = map_bounds(linked)
     meta = {"machine": machine(), "started": f"{datetime.now(UTC):%Y-%m-%d %H:%M}", "load0": load_average(),
-            "n": n, "start": a.start, "steps": steps, "dataset": str(src), "deep_scan": a.deep_scan}
+            "n": n, "start": a.start, "steps": steps, "dataset": str(src), "deep_scan": a.deep_scan,
+            "profile": profile}
     data = Path(tempfile.mkdtemp(prefix="refpath-bench-ui-"))
     srv = start_server(data, linked, {"ann": "supervisor"}, link=True, log=data / "serve.log", reference_run=MCL_RUN)
     deep: dict[str, list] = {}
@@ -423,7 +426,7 @@ def report(meta: dict, deep: dict, passes: dict, out: str) -> None:
     lines = [
         f"## A supervisor's pass through {n} scans, follow mode on and off (issue 26; {started} UTC)",
         "",
-        f"Dataset `{src.name}` ({src}, `refpath simulate campus --profile ideal`) with a real MCL reference run",
+        f"Dataset `{src.name}` ({src}, `refpath simulate campus --profile {meta.get('profile', 'ideal')}`), a real MCL run",
         f"(`refpath run mcl`, artifact mcl/{MCL_RUN}: virtual 2D scans, particles, signals). The workspace's own player",
         f"at {PLAY_RATE} scans/s from scan {start} to {start + steps} in a {VIEW['width']}×{VIEW['height']} window,",
         "after the whole run's arrays have loaded; the same server and browser for every pass.",
