@@ -1,6 +1,5 @@
 """The ScanDriveDuo's true calibration: draws inside their bounds, and the rays it bends."""
 
-import time
 
 import numpy as np
 import pytest
@@ -237,21 +236,3 @@ def test_rays_are_unit_and_scanners_split_at_90():
 def _in_frame0(cal):
     """Scanner 1's optical centre minus scanner 0's, in the drive frame at drive angle 0."""
     return np.diag([-1.0, -1.0, 1.0]) @ cal.offset_m[1] - cal.offset_m[0]
-
-
-def test_sensor_rays_are_cheap():
-    """< 5 ms per scan: the best of a few, measured beside line_rays (the ideal path) so a
-    machine busy with other work, where even line_rays takes longer, doesn't fail it."""
-    cal = ScannerCalibration.draw(CalibrationConfig(), np.random.default_rng(5))
-    dt = ScanTiming(TimingConfig(), np.random.default_rng(0)).beam_time_offsets(CFG)
-    poses = _poses()
-    best, best_ideal = np.inf, np.inf
-    for _ in range(30):
-        t0 = time.perf_counter()
-        rays = cal.sensor_rays(CFG, poses, dt)  # kept while the next is made, as a simulation loop does
-        t1 = time.perf_counter()
-        ideal = line_rays(CFG, poses)
-        t2 = time.perf_counter()
-        best, best_ideal = min(best, t1 - t0), min(best_ideal, t2 - t1)
-    assert rays.shape == ideal.shape
-    assert best < max(0.005, 1.2 * best_ideal), f"{best * 1e3:.1f} ms per scan (line_rays {best_ideal * 1e3:.1f} ms)"

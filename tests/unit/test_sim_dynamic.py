@@ -1,6 +1,5 @@
 """The dynamic world (issue 23.6): walkers, cyclists, cars, parked cars, foliage in the wind."""
 
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -215,13 +214,12 @@ def campus_dyn():
     world, layout = campus.campus_world()
     streets = [layout.streets, campus.mini_path()]
     duration = campus.CAMPUS_SCANS * campus.SCAN_PERIOD
-    t = time.perf_counter()
     dyn = DynamicWorld(DynamicsConfig(), world, streets, layout.path, duration, np.random.default_rng([0, 23]))
-    return world, layout, dyn, time.perf_counter() - t
+    return world, layout, dyn
 
 
 def test_never_near_the_robot_on_the_campus(campus_dyn, flat):
-    _, layout, dyn, _ = campus_dyn
+    _, layout, dyn = campus_dyn
     route = layout.path
     duration = campus.CAMPUS_SCANS * campus.SCAN_PERIOD
     times = np.r_[np.arange(0.05, duration, 0.4), np.random.default_rng(8).uniform(0, duration, 1000)]
@@ -244,7 +242,7 @@ def test_never_near_the_robot_on_the_campus(campus_dyn, flat):
 
 
 def test_campus_loops_see_other_parked_cars(campus_dyn):
-    _, layout, dyn, _ = campus_dyn
+    _, layout, dyn = campus_dyn
     route = layout.path
     t = np.arange(0.0, campus.CAMPUS_SCANS * campus.SCAN_PERIOD, 1.0)
     xy = route.planar_at(t)[:, :2]
@@ -257,17 +255,14 @@ def test_campus_loops_see_other_parked_cars(campus_dyn):
     assert seen >= 20 and changed >= 2
 
 
-def test_casting_a_campus_scan_is_exact_and_fast(campus_dyn):
-    world, layout, dyn, build_s = campus_dyn
+def test_casting_a_campus_scan_is_exact(campus_dyn):  # (its speed: bench/bench_simulator.py)
+    world, layout, dyn = campus_dyn
     offs = SCAN.line_time_offsets()
-    cpu = []
     for i in (0, 150, 300, 460, 600, 800):
         lt = i * SCAN.scan_period + offs
         rays = line_rays(SCAN, layout.path.poses_at(lt, world.terrain)).reshape(-1, 6)
         times = np.repeat(lt, SCAN.n_beams)
-        c = time.process_time()
         hits = dyn.cast(rays, times)
-        cpu.append(time.process_time() - c)
         if i in (0, 300, 460):
             # Brute force: every box of every agent present (within 100 m) against every ray.
             alive = np.flatnonzero((dyn.t0 <= times.max()) & (dyn.t1 >= times.min()))
@@ -284,8 +279,6 @@ def test_casting_a_campus_scan_is_exact_and_fast(campus_dyn):
             assert within.sum() > 50
             np.testing.assert_allclose(hits.t[within], best[within], rtol=0, atol=1e-9)
             assert np.all(~np.isfinite(hits.t[~within]) | (hits.t[~within] > 80.0))
-    assert np.median(cpu) < 0.020, cpu
-    assert build_s < 15.0
 
 
 def test_foliage_sways_smoothly_and_beams_enter_the_crown(flat):

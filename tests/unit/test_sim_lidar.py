@@ -1,6 +1,5 @@
 """The LMS 291 range model (backend/hardware/lidar.py): its statistics against its parameters."""
 
-import time
 from dataclasses import replace
 
 import numpy as np
@@ -318,7 +317,7 @@ def hall_hits():
     return world.cast_hits(line_rays(ScanDriveConfig(), np.tile(pose, (180, 1))).reshape(-1, 6))
 
 
-def test_a_hall_scan_is_close_to_the_truth_and_fast(hall_hits):
+def test_a_hall_scan_is_close_to_the_truth(hall_hits):
     model = LidarRangeModel(CFG, np.random.default_rng(0))
     ranges, classes = model.measure(hall_hits, SHAPE, np.random.default_rng(1))
     t = hall_hits.t.reshape(SHAPE)
@@ -330,10 +329,4 @@ def test_a_hall_scan_is_close_to_the_truth_and_fast(hall_hits):
     assert set(np.unique(classes[seen])) == {CLASS_GROUND, CLASS_WALL}
     # Far asphalt at grazing incidence is what drops out (0.12 * 0.8/r / r**2 below the threshold).
     lost = ideal & ~seen
-    assert np.all(t[lost] > 5.0)
-    times = []
-    for seed in range(10):
-        t0 = time.perf_counter()
-        model.measure(hall_hits, SHAPE, np.random.default_rng(seed))
-        times.append(time.perf_counter() - t0)
-    assert min(times) < 0.015  # one scan (32,580 beams) in < 15 ms (the best of 10: the machine is shared)
+    assert np.all(t[lost] > 5.0)  # (its speed is measured in bench/bench_simulator.py, not here)
