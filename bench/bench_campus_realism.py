@@ -1,7 +1,10 @@
 """The realistic campus against the paper's Table I, with the paper's own ICP.
 
     .venv/bin/python -m bench.bench_campus_realism [--profiles realistic ideal without:timing ...] [--seed 0]
-        [--scans N] [--data /work/sim-data] [--strategies ...] [--set key=value ...] [--reuse]
+        [--scans N] [--data /work/sim-data] [--strategies ...] [--set key=value ...] [--reuse] [--save DIR]
+
+Profiles: realistic, ideal, without:a,b (the realistic profile less sources a and b), only:a,b
+(the ideal profile plus a and b).
 
 Per profile: simulate `campus` (seed, all scans) into DATA/campus-<profile>, then score the
 baselines and the paper's point-to-point ICP (pairwise and metascan: `--set method='point'`,
@@ -30,11 +33,18 @@ WINDOW = ("pairwise-icp", "metascan-icp")  # calibrated: sigma and yaw within x2
 
 
 def realism_of(variant: str):
-    """'realistic', 'ideal', or 'without:timing,calibration' (the realistic profile less those)."""
+    """'realistic', 'ideal', 'without:timing,calibration' (the realistic profile less those) or
+    'only:timing,range' (the ideal profile plus those)."""
+    from dataclasses import replace
+
+    from backend.hardware.realism import SOURCES, parse_sources
     from backend.hardware.realism import profile as realism_profile
 
     if variant.startswith("without:"):
         return realism_profile("realistic", variant.split(":", 1)[1])
+    if variant.startswith("only:"):
+        keep = parse_sources(variant.split(":", 1)[1], "only:")
+        return replace(realism_profile("realistic"), **{s: None for s in SOURCES if s not in keep})
     return realism_profile(variant)
 
 
@@ -42,7 +52,7 @@ def simulate_profile(profile: str, seed: int, n: int | None, data: Path, reuse: 
     from backend.hardware.simulate import SimulationConfig, simulate
     from backend.store import Store
 
-    tag = profile.replace("without:", "without-").replace(",", "-")
+    tag = profile.replace("without:", "without-").replace("only:", "only-").replace(",", "-")
     name = f"campus-{tag}" if seed == 0 else f"campus-{tag}-s{seed}"
     store = Store(data)
     if reuse and store.exists(name):
@@ -82,6 +92,8 @@ def main(argv=None) -> int:
                     default=["odometry", "odometry-gyro", "gps", "pairwise-icp", "metascan-icp"])
     ap.add_argument("--set", nargs="*", default=["method='point'"], help="SlamConfig overrides (default: the paper's ICP)")
     ap.add_argument("--reuse", action="store_true")
+    ap.add_argument("--save", default=None, help="folder: per profile a sub-folder of per-strategy poses and "
+                                                 "per-scan errors (bench_slam_campus --save)")
     a = ap.parse_args(argv)
     data = Path(a.data)
     data.mkdir(parents=True, exist_ok=True)
@@ -90,7 +102,9 @@ def main(argv=None) -> int:
         path, secs = simulate_profile(prof, a.seed, a.scans, data, a.reuse)
         print(f"simulated {path} in {secs:.1f} s", flush=True)
         runs = bench_slam_campus.main(["--dataset", path, "--strategies", *a.strategies, "--set", *a.set]
-                                      + ([] if a.scans is None else ["--scans", str(a.scans)]), return_runs=True)
+                                      + ([] if a.scans is None else ["--scans", str(a.scans)])
+                                      + ([] if a.save is None else ["--save", str(Path(a.save) / Path(path).name)]),
+                                      return_runs=True)
         truth_z = _truth_z(path, a.scans)
         for s in a.strategies:
             sc = runs[s]["scores"]

@@ -100,20 +100,25 @@ def format_calibration(res: dict) -> str:
 
 
 def speed(repeat: int = 3, with_campus: bool = True) -> dict:
+    import open3d as o3d  # imported before any timing (a fresh process pays it once)
+
     from backend.hardware import campus
-    from backend.hardware.simulate import simulate
+    from backend.hardware.scandrive import ScanDriveConfig, line_rays
+    from backend.hardware.simulate import SimulationConfig, simulate
 
     res = {}
+    # The world of each profile alone: layout, meshes and Embree's BVH (built by the first cast).
+    for prof, surfaces in (("realistic", SimulationConfig().realism.surfaces), ("ideal", None)):
+        campus.campus_world.cache_clear()
+        c0, t0 = time.process_time(), time.perf_counter()
+        w, _ = campus.campus_world(surfaces=surfaces)
+        w.cast(np.array([[0.0, 0.0, 50.0, 0.0, 0.0, -1.0]]))
+        res[f"world_build_{prof}"] = (time.perf_counter() - t0, time.process_time() - c0,
+                                      sum(len(getattr(w, m).arrays()[1]) for m in ("ground", "walls", "other")))
     campus.campus_world.cache_clear()
-    t0 = time.perf_counter()
     world, _ = campus.campus_world()
     world.scene()
-    res["world_build_s"] = time.perf_counter() - t0
     # Ray throughput: one campus scan's worth of rays, many times, all threads vs one thread.
-    import open3d as o3d
-
-    from backend.hardware.scandrive import ScanDriveConfig, line_rays
-
     cfg = ScanDriveConfig()
     poses = campus.campus_path().poses_at(np.arange(cfg.n_lines) * 0.0067 + 30.0, world.terrain)
     rays = o3d.core.Tensor(line_rays(cfg, poses).reshape(-1, 6).astype(np.float32))
@@ -125,8 +130,6 @@ def speed(repeat: int = 3, with_campus: bool = True) -> dict:
                 world.scene().cast_rays(rays, nthreads=nthreads)
             ts.append((time.perf_counter() - t) / 10)
         res[f"rays_per_s_{label}"] = len(rays) / statistics.median(ts)
-    from backend.hardware.simulate import SimulationConfig
-
     # Both profiles in the same run, one after the other: the realistic one against the ideal.
     runs = [(name, prof, n_runs) for name, n_runs in (("campus-mini", repeat), ("campus", 1 if with_campus else 0))
             for prof in ("realistic", "ideal")]
@@ -157,8 +160,12 @@ def format_speed(res: dict) -> str:
                          f"{r['wall_s_median']:.1f} s (runs: {', '.join(f'{w:.1f}' for w in r['wall_s'])}) | "
                          f"{r['cpu_s_median']:.1f} s | {target} |")
     a, o = res["rays_per_s_all_threads"], res["rays_per_s_one_thread"]
-    lines += ["", ("Each run includes building the world (procedural layout, meshes, Embree BVH); "
-                   f"that alone took {res['world_build_s']:.1f} s (wall)."),
+    builds = []
+    for prof in ("realistic", "ideal"):
+        w, c, n = res[f"world_build_{prof}"]
+        builds.append(f"{prof} {w:.1f} s wall / {c:.1f} s CPU for {n / 1e6:.2f} M triangles")
+    builds = "; ".join(builds)
+    lines += ["", f"Each run includes building the world (procedural layout, meshes, Embree BVH); that alone took {builds}.",
               (f"Open3D RaycastingScene on the campus world, one scan's 32,580 rays: {a / 1e6:.2f} M rays/s with all threads, "
                f"{o / 1e6:.2f} M rays/s with one thread (ratio {a / o:.2f}).")]
     lines += ["", ("Wall-clock times depend on the load of this shared machine (see the load average above); the process "

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import itertools
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -117,24 +119,28 @@ def campus_layout(seed: int = 0) -> CampusLayout:
 
 def _rect_with_risalits(cx, cy, w, d, yaw, rng) -> np.ndarray:
     """A rectangle whose sides carry 0-2 projections or recesses (the jagged outlines of a cadastre)."""
-    corners = np.array([[-w / 2, -d / 2], [w / 2, -d / 2], [w / 2, d / 2], [-w / 2, d / 2]])
+    # Plain floats for the per-side arithmetic (the same IEEE operations as on arrays, without
+    # their per-call overhead: this runs for every candidate building).
+    corners = [(-w / 2, -d / 2), (w / 2, -d / 2), (w / 2, d / 2), (-w / 2, d / 2)]
     pts = []
     for i in range(4):
-        A, B = corners[i], corners[(i + 1) % 4]
-        L = np.linalg.norm(B - A)
-        u = (B - A) / L
-        n = np.array([u[1], -u[0]])
-        pts.append(A)
+        (ax, ay), (bx, by) = corners[i], corners[(i + 1) % 4]
+        L = math.sqrt((bx - ax) ** 2 + (by - ay) ** 2)  # the sides are axis-parallel: exact
+        ux, uy = (bx - ax) / L, (by - ay) / L
+        nx, ny = uy, -ux
+        pts.append((ax, ay))
         k = int(rng.integers(1, 4)) if L > 20 else int(rng.choice([0, 1, 1, 2])) if L > 10 else int(rng.integers(0, 2))
         if k == 0 or L < 6:
             continue
-        cuts = np.sort(rng.uniform(1.5, L - 1.5, 2 * k))
-        if np.min(np.diff(np.r_[0, cuts, L])) < 1.0:
+        cuts = np.sort(rng.uniform(1.5, L - 1.5, 2 * k)).tolist()
+        edges = [0.0, *cuts, L]
+        if min(b_ - a_ for a_, b_ in itertools.pairwise(edges)) < 1.0:
             continue
         for j in range(k):
             dep = rng.choice([-1, 1]) * rng.uniform(0.6, 2.0)
             a_, b_ = cuts[2 * j], cuts[2 * j + 1]
-            pts += [A + u * a_, A + u * a_ + n * dep, A + u * b_ + n * dep, A + u * b_]
+            pa, pb = (ax + ux * a_, ay + uy * a_), (ax + ux * b_, ay + uy * b_)
+            pts += [pa, (pa[0] + nx * dep, pa[1] + ny * dep), (pb[0] + nx * dep, pb[1] + ny * dep), pb]
     P = np.array(pts)
     c, s = np.cos(yaw), np.sin(yaw)
     P = P @ np.array([[c, s], [-s, c]]) + np.array([cx, cy])
@@ -152,7 +158,7 @@ def _place_buildings(path: SmoothPath, corridor, rng, n_target: int = 28, also=(
     cands = [(k, s_, side) for k, p in enumerate(paths) for s_ in np.arange(10.0, p.length - 10.0, 6.0)
              for side in (-1, 1)]
     order = rng.permutation(len(cands))
-    buildings, outlines = [], []
+    buildings, outlines = [], _Outlines()
     for ci in order:
         if len(buildings) >= n_target:
             break
@@ -173,14 +179,14 @@ def _place_buildings(path: SmoothPath, corridor, rng, n_target: int = 28, also=(
                 break
             P = _rect_with_risalits(c[0], c[1], w, d, yaw + rng.normal(0, 0.02), rng)
             dense = _densify(P, 1.0)
-            if corr_tree.query(dense)[0].min() < CORRIDOR_CLEAR or path_tree.query(dense)[0].min() < 7.0:
+            if _nearer(corr_tree, dense, CORRIDOR_CLEAR) or _nearer(path_tree, dense, 7.0):
                 continue
             if MplPath(P).contains_points(all_xy[::40]).any():
                 continue
-            if any(_poly_distance(dense, o) < 5.0 for o in outlines):
+            if outlines.near(dense, 5.0):
                 continue
             buildings.append(Building(P, float(rng.uniform(8.0, 22.0))))
-            outlines.append(dense)
+            outlines.add(dense)
             break
     # Fill up with buildings in the second row (12-40 m from any street).
     (xmin, ymin), (xmax, ymax) = all_xy.min(0) - 40, all_xy.max(0) + 40
@@ -195,22 +201,28 @@ def _place_buildings(path: SmoothPath, corridor, rng, n_target: int = 28, also=(
             continue
         P = _rect_with_risalits(c[0], c[1], w, d, rng.choice([0.0, np.pi / 2]) + rng.normal(0, 0.03), rng)
         dense = _densify(P, 1.0)
-        if corr_tree.query(dense)[0].min() < CORRIDOR_CLEAR or path_tree.query(dense)[0].min() < 12.0:
+        if _nearer(corr_tree, dense, CORRIDOR_CLEAR) or _nearer(path_tree, dense, 12.0):
             continue
-        if any(_poly_distance(dense, o) < 5.0 for o in outlines):
+        if outlines.near(dense, 5.0):
             continue
         buildings.append(Building(P, float(rng.uniform(8.0, 22.0))))
-        outlines.append(dense)
+        outlines.add(dense)
     return buildings
 
 
+def _nearer(tree: cKDTree, pts, dist: float) -> bool:
+    """Is a point of the tree nearer than dist to one of pts? (a bounded search: much faster)"""
+    return bool(tree.query(pts, distance_upper_bound=dist)[0].min() < dist)
+
+
 def _densify(P, step):
-    Q = np.roll(P, -1, axis=0)
-    out = []
-    for p, q in zip(P, Q):
-        n = max(1, int(np.linalg.norm(q - p) / step))
-        out.append(p + (q - p) * np.linspace(0, 1, n, endpoint=False)[:, None])
-    return np.concatenate(out)
+    """Points along the closed outline P every ~step (each side from its start, its end excluded)."""
+    D = np.roll(P, -1, axis=0) - P
+    n = np.maximum(1, (np.sqrt(D[:, 0] * D[:, 0] + D[:, 1] * D[:, 1]) / step).astype(np.int64))
+    side = np.repeat(np.arange(len(P)), n)
+    k = np.arange(len(side)) - np.repeat(np.cumsum(n) - n, n)
+    f = k * (1.0 / n[side])  # np.linspace(0, 1, n, endpoint=False), value for value
+    return P[side] + D[side] * f[:, None]
 
 
 def _dense_walls(W, step):
@@ -222,12 +234,20 @@ def _dense_walls(W, step):
     return np.concatenate(out) if out else np.zeros((0, 2))
 
 
-def _poly_distance(a, b):
-    # Boxes further apart than any threshold used here: skip the exact (costly) distance.
-    gap = np.maximum(a.min(0) - b.max(0), b.min(0) - a.max(0)).max()
-    if gap > 10.0:
-        return float(gap)
-    return cKDTree(b).query(a)[0].min()
+class _Outlines:
+    """The outlines placed so far (dense points), for "is a new one nearer than d to any?"."""
+
+    def __init__(self):
+        self.trees, self.lo, self.hi = [], np.zeros((0, 2)), np.zeros((0, 2))
+
+    def add(self, dense):
+        self.trees.append(cKDTree(dense))
+        self.lo, self.hi = np.r_[self.lo, dense.min(0)[None]], np.r_[self.hi, dense.max(0)[None]]
+
+    def near(self, dense, d: float) -> bool:
+        # Boxes further apart than d cannot be nearer: only the others need the exact distance.
+        gap = np.maximum(dense.min(0) - self.hi, self.lo - dense.max(0)).max(1)
+        return any(self.trees[j].query(dense)[0].min() < d for j in np.flatnonzero(gap <= d))
 
 
 # ---------------------------------------------------------------- street clutter

@@ -148,7 +148,24 @@ class FacadeBuilder:
 
     def begin_building(self, walls_xy: np.ndarray) -> FacadeStyle:
         self.openings.append([])
+        self._feet = self._wall_feet(walls_xy)
         return self.style(walls_xy)
+
+    def _wall_feet(self, walls_xy: np.ndarray) -> list:
+        """Per wall (p, q, lowest ground along it), the ground looked up for all walls at once."""
+        walls = [(np.asarray(w[:2], float), np.asarray(w[2:], float)) for w in np.asarray(walls_xy, float).reshape(-1, 4)]
+        pts, n = [], []
+        for p, q in walls:
+            L = float(np.hypot(*(q - p)))
+            xy = _foot_points(p, q, L) if L >= 1e-9 else np.zeros((0, 2))
+            pts.append(xy)
+            n.append(len(xy))
+        if not walls:
+            return []
+        xy = np.concatenate(pts)
+        z = np.asarray(self.ground_z(xy[:, 0], xy[:, 1]), float).reshape(-1)
+        starts = np.cumsum(n) - n
+        return [(p, q, float(np.min(z[a: a + k])) if k else None) for (p, q), a, k in zip(walls, starts, n)]
 
     def wall(self, walls: MeshBuilder, other: MeshBuilder, style: FacadeStyle, p, q, n, z0: float, z1: float):
         """One wall from p to q (outward normal n), from z0 to z1, with its openings and fittings."""
@@ -170,7 +187,8 @@ class FacadeBuilder:
                 fr.quads(walls, [(o.u0, o.zb, o.depth, o.u1, o.zt) for o in sel], mat,
                          behind=np.array([o.behind if mat == MAT_GLASS else 0.0 for o in sel], np.float32))
             self._fittings(other, fr, openings, style)
-        self._plinth(other, fr, L, style, [o for o in openings if o.kind == "door"])
+        self._plinth(other, fr, L, style, [o for o in openings if o.kind == "door"],
+                     self._foot(len(self.openings[-1]) - 1, p, q, L))
         if L >= c.downpipe_min_facade:
             self._downpipes(other, fr, L, style, openings, z1)
 
@@ -233,12 +251,18 @@ class FacadeBuilder:
         fr.boxes(other, frames, MAT_METAL)
         fr.boxes(other, sills, st.sill_material)
 
-    def _plinth(self, other: MeshBuilder, fr, L: float, st: FacadeStyle, doors: list[Opening]):
+    def _foot(self, index: int, p, q, L: float) -> float:
+        """The lowest ground along wall `index` (from p to q): begin_building's look-up, else made now."""
+        feet = getattr(self, "_feet", [])
+        if index < len(feet) and np.array_equal(feet[index][0], p) and np.array_equal(feet[index][1], q):
+            return feet[index][2]
+        xy = _foot_points(p, q, L)
+        return float(np.min(self.ground_z(xy[:, 0], xy[:, 1])))
+
+    def _plinth(self, other: MeshBuilder, fr, L: float, st: FacadeStyle, doors: list[Opening], foot: float):
         """A band at the wall's foot, interrupted by doors; it runs past the wall's ends to close corners."""
         pr = st.plinth_projection
-        xs = np.linspace(0.0, L, max(2, int(L) + 2))
-        xy = fr.xy(xs)
-        z_lo = float(np.min(self.ground_z(xy[:, 0], xy[:, 1]))) - 0.3
+        z_lo = foot - 0.3
         spans, u = [], -pr
         for d in sorted(doors, key=lambda o: o.u0):
             if d.u0 > u:
@@ -359,8 +383,16 @@ def _free_position(target: float, L: float, spans, half: float):
     cands = [min(max(target, lo), hi)]
     for a, b in spans:
         cands += [a - half, b + half]
-    ok = [u for u in cands if lo <= u <= hi and all(u <= a - half + 1e-9 or u >= b + half - 1e-9 for a, b in spans)]
-    return min(ok, key=lambda u: abs(u - target)) if ok else None
+    u = np.asarray(cands, float)
+    S = np.asarray(spans, float).reshape(-1, 2)
+    clear = (u[:, None] <= S[None, :, 0] - half + 1e-9) | (u[:, None] >= S[None, :, 1] + half - 1e-9)
+    ok = np.flatnonzero((lo <= u) & (u <= hi) & clear.all(1))
+    return float(u[ok[np.argmin(np.abs(u[ok] - target))]]) if ok.size else None  # the first nearest, as min()
+
+
+def _foot_points(p: np.ndarray, q: np.ndarray, L: float) -> np.ndarray:
+    """Where a wall's plinth looks up the ground: about every metre from p to q."""
+    return p + np.linspace(0.0, L, max(2, int(L) + 2))[..., None] * ((q - p) / L)
 
 
 def _along(walls_xy: np.ndarray, step: float) -> np.ndarray:

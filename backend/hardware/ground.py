@@ -1,12 +1,12 @@
 """Ground that is not an ideal surface: streets with gutters and kerbs, paved sidewalks, lawns
 with height noise, footpaths flush with the lawn, and (optionally) slopes that vary.
 
-The ground is one height field over a regular grid (`grid_step`), cut exactly along the
-street profile's lines (gutter edge, kerb, sidewalk edge: contours of the distance to the
-street centre lines) and the routes' (clearance, end of the kerbs' ramp, footpath edge), so
-the kerb is a vertical face, not a ramp smeared over a grid cell, the ground under the robot
-is flat between grid vertices too, and the mesh stays watertight (every cut vertex is
-shared by the triangles on both sides).
+The ground is one height field over a grid (`grid_step`; coarser far from the routes, "The
+grid" below), cut exactly along the street profile's lines (gutter edge, kerb, sidewalk edge:
+contours of the distance to the street centre lines) and the routes' (clearance, end of the
+kerbs' ramp, footpath edge), so the kerb is a vertical face, not a ramp smeared over a grid
+cell, the ground under the robot is flat between grid vertices too, and the mesh stays
+watertight (every cut vertex is shared by the triangles on both sides).
 
 Cross-section of a street, by distance d from its centre line (defaults, sources):
 - carriageway, asphalt, at the terrain height, up to `carriageway_half_width` = 3.0 m:
@@ -35,6 +35,19 @@ two sum to 0.8 m, less than the 1 m between a lane 2 m off the centre line and t
 the kerbs along the streets keep their full height. Route parts off the streets are
 footpaths: paving within `footpath_half_width` = 1.0 m (EFA 2002: footpaths >= 1.5-2.5 m),
 flush with the lawn.
+
+The grid. Cells are `grid_step` = 0.5 m where the scanner's beams can resolve them and
+coarser where they cannot: one scan's neighbouring beams meet the ground no closer than
+d * 2 deg at a horizontal distance d from the scanner (the ScanDrive's lines are 2 deg apart,
+`beam_spacing_deg`; its beams 1 deg apart along a line meet ground sloping less than 30 deg
+farther apart than that), and the scanner is always on a route. So a block of 2 x 2 m takes
+the largest cell 0.5 m * 2**k not above d * 2 deg at its nearest point to a route: 0.5 m up
+to 28.6 m, 1 m up to 57.3 m, `max_grid_step` = 2 m beyond (a linear 2 m cell misses the
+shortest undulation, 15 m long and 1.4 cm high, by at most 1.2 mm). Every vertex the coarse
+cells keep has the texture it has on the uniform grid (one draw per vertex of the full
+lattice), so near the routes the mesh is the uniform grid's, vertex for vertex; a coarse
+cell beside finer ones is a fan round its centre through their vertices on its edges, so the
+mesh stays watertight. On the campus this halves the ground (1.45 M -> 0.70 M triangles).
 
 Slopes that vary (`undulation_waves` > 0): a few extra terrain waves of 15-60 m wavelength,
 each with a maximum gradient of 0.2-0.6 %; they enter `Terrain.height`, so the robot follows
@@ -73,6 +86,9 @@ class GroundConfig:
     paving_roughness: float = 0.003  # m sigma, ZTV Pflaster-StB: <= 10 mm under a 4 m straightedge
     grass_height_noise: float = 0.02  # m sigma, DIN 18917: lawns mown to 3-5 cm (1-3 cm spread of the tops)
     grid_step: float = 0.5  # m, the ground mesh's grid (the texture's scale; the profile's lines are exact)
+    # Coarser cells where one scan's beams are farther apart than that (module docstring, "The grid"):
+    beam_spacing_deg: float = 2.0  # the ScanDrive's finest beam spacing on the ground: 360 deg / 180 lines; 0: uniform
+    max_grid_step: float = 2.0  # m, coarsest cells (terrain interpolation error <= 1.2 mm for 15 m waves)
     undulation_waves: int = 6  # extra terrain waves (0: none, the terrain as given)
     undulation_wavelength: tuple[float, float] = (15.0, 60.0)  # m
     undulation_gradient: tuple[float, float] = (0.002, 0.006)  # max slope of each wave (RASt 06: streets <= 8 %)
@@ -117,7 +133,10 @@ def undulating_terrain(terrain: Terrain, cfg: GroundConfig, rng: np.random.Gener
     return Terrain(slope=tuple(terrain.slope), waves=[*terrain.waves, *waves], hills=list(terrain.hills))
 
 
-def _samples(paths, step: float = 0.2) -> np.ndarray | None:
+ROUTE_SAMPLE = 0.2  # m between the samples of a path the distances are measured to
+
+
+def _samples(paths, step: float = ROUTE_SAMPLE) -> np.ndarray | None:
     """Points along the paths every ~step metres (SmoothPath samples are 5 cm apart)."""
     pts = []
     for p in paths or ():
@@ -158,6 +177,14 @@ class GroundSurface:
             else:
                 out.append(np.minimum(tree.query(xy, distance_upper_bound=cap)[0], cap))
         return out[0], out[1]
+
+    @property
+    def has_routes(self) -> bool:
+        return self._routes is not None
+
+    def route_distance(self, xy: np.ndarray) -> np.ndarray:
+        """Uncapped distance to the nearest route (its samples are ROUTE_SAMPLE apart: at most half that more)."""
+        return self._routes.query(np.asarray(xy, float).reshape(-1, 2))[0] - ROUTE_SAMPLE / 2
 
     def route_factor(self, d_route):
         """1 where kerbs have their full height, 0 within route_clearance of a route."""
@@ -205,16 +232,15 @@ def build_ground(mb: MeshBuilder, surface: GroundSurface, bounds, rng: np.random
     step = float(c.grid_step)
     xs = np.arange(xmin, xmax + step, step)
     ys = np.arange(ymin, ymax + step, step)
-    X, Y = np.meshgrid(xs, ys)
-    x, y = X.ravel(), Y.ravel()
+    nx = len(xs)
+    # The texture: one draw per vertex of the full grid, so every vertex the mesh keeps has
+    # the height it has on the uniform grid.
+    noise = rng.standard_normal(nx * len(ys))
+    keys, T = _grid(xs, ys, c, surface.route_distance if surface.has_routes else None)
+    x, y = xs[keys % nx], ys[keys // nx]
     ds, dr = surface.distances(np.c_[x, y])
     V = {"x": x, "y": y, "ds": ds, "dr": dr, "zt": surface.terrain.height(x, y),
-         "noise": rng.standard_normal(len(x)), "high": (ds >= surface.tau_kerb).astype(float)}
-    nx = len(xs)
-    i, j = np.meshgrid(np.arange(len(ys) - 1), np.arange(nx - 1), indexing="ij")
-    a = (i * nx + j).ravel()
-    b, cc, d = a + 1, a + nx + 1, a + nx
-    T = np.concatenate([np.stack([a, b, cc], 1), np.stack([a, cc, d], 1)])
+         "noise": noise[keys], "high": (ds >= surface.tau_kerb).astype(float)}
     # Cut along the routes' lines first: the clearance (inside it every vertex is at the
     # terrain height, so the ground under the robot is, not only at grid vertices), the end of
     # the kerbs' ramp and the footpaths' edge. Then along the kerb (its vertices doubled: foot
@@ -245,6 +271,102 @@ def build_ground(mb: MeshBuilder, surface: GroundSurface, bounds, rng: np.random
         _add_indexed(mb, verts, kerb, MAT_PAVING)
     counts["kerb"] = len(kerb)
     return counts
+
+
+def grid_cell_size(d_route, cfg: GroundConfig):
+    """The ground's cell size at a distance from the nearest route: grid_step while one scan's
+    neighbouring beams meet the ground closer than that, else the largest grid_step * 2**k not
+    above their spacing d * beam_spacing (rad), at most max_grid_step."""
+    d = np.asarray(d_route, float)
+    if cfg.beam_spacing_deg <= 0 or cfg.max_grid_step <= cfg.grid_step:
+        return np.full(d.shape, cfg.grid_step)
+    spacing = np.maximum(d, 0.0) * np.deg2rad(cfg.beam_spacing_deg)
+    k = np.floor(np.log2(np.maximum(spacing, cfg.grid_step) / cfg.grid_step))
+    return cfg.grid_step * 2.0 ** np.minimum(k, _max_level(cfg))
+
+
+def _max_level(cfg: GroundConfig) -> int:
+    return int(np.floor(np.log2(max(cfg.max_grid_step, cfg.grid_step) / cfg.grid_step) + 1e-9))
+
+
+def _grid(xs, ys, cfg: GroundConfig, route_distance):
+    """The ground's cells on the lattice xs x ys: (lattice keys of the vertices used, triangles).
+
+    Keys are iy * len(xs) + ix. A coarse cell with finer neighbours has their vertices on its
+    edges and is a fan round its centre, so every edge is shared by exactly two triangles
+    (watertight, no T-junctions); other cells are two triangles.
+    """
+    nx, ny = len(xs), len(ys)
+    cells = _cells(_block_levels(xs, ys, cfg, route_distance), nx, ny, 2 ** _max_level(cfg))
+    present = np.zeros(nx * ny, bool)  # the cells' corners
+    for iy, ix, k in cells:
+        m = 2 ** k
+        for dy, dx in ((0, 0), (0, m), (m, m), (m, 0)):
+            present[(iy + dy) * nx + ix + dx] = True
+    tris = []
+    for iy, ix, k in cells:
+        m = 2 ** k
+        a = iy * nx + ix
+        plain = np.ones(len(a), bool)
+        if k > 0 and len(a):
+            # The cell's boundary ring, counter-clockwise from its lower-left corner.
+            r = np.arange(m)
+            ring_dy = np.r_[np.zeros(m), r, np.full(m, m), m - r].astype(np.int64)
+            ring_dx = np.r_[r, np.full(m, m), m - r, np.zeros(m)].astype(np.int64)
+            ring = a[:, None] + ring_dy[None] * nx + ring_dx[None]
+            on = present[ring]
+            plain = on.sum(1) == 4
+            fan = np.flatnonzero(~plain)
+            if fan.size:
+                tris.append(_fans(ring[fan], on[fan], a[fan] + (m // 2) * (nx + 1)))
+        a = a[plain]
+        b, cc, d = a + m, a + m * (nx + 1), a + m * nx
+        tris += [np.stack([a, b, cc], 1), np.stack([a, cc, d], 1)]
+    T = np.concatenate(tris) if tris else np.zeros((0, 3), np.int64)
+    used = np.zeros(nx * ny, bool)
+    used[T.ravel()] = True
+    return np.flatnonzero(used), (np.cumsum(used) - 1)[T]
+
+
+def _block_levels(xs, ys, cfg: GroundConfig, route_distance) -> np.ndarray:
+    """(blocks in y, blocks in x) level k (cells of grid_step * 2**k) of each full block of
+    2**K x 2**K lattice cells, from its nearest point's distance to a route (grid_cell_size)."""
+    B = 2 ** _max_level(cfg)
+    nbx, nby = (len(xs) - 1) // B, (len(ys) - 1) // B
+    if B == 1 or not nbx or not nby or route_distance is None:
+        return np.zeros((nby, nbx), np.int64)
+    step = float(xs[1] - xs[0])
+    CX, CY = np.meshgrid(xs[0] + (np.arange(nbx) + 0.5) * B * step, ys[0] + (np.arange(nby) + 0.5) * B * step)
+    d = route_distance(np.c_[CX.ravel(), CY.ravel()]) - B * step / np.sqrt(2)  # the block's nearest point
+    return np.round(np.log2(grid_cell_size(d, cfg) / cfg.grid_step)).astype(np.int64).reshape(nby, nbx)
+
+
+def _cells(level: np.ndarray, nx: int, ny: int, B: int) -> list:
+    """Per level k: (iy, ix, k) of the lower-left lattice point of each cell; the lattice's
+    remainder beyond the full blocks (top rows, right columns) has the finest cells."""
+    cells = []
+    for k in range(int(np.log2(B)) + 1):
+        by, bx = np.nonzero(level == k)
+        m = 2 ** k
+        oy, ox = np.meshgrid(np.arange(0, B, m), np.arange(0, B, m), indexing="ij")
+        cells.append(((by[:, None] * B + oy.ravel()[None]).ravel(), (bx[:, None] * B + ox.ravel()[None]).ravel(), k))
+    ry, rx = np.meshgrid(np.arange(ny - 1), np.arange(nx - 1), indexing="ij")
+    rest = (ry >= level.shape[0] * B) | (rx >= level.shape[1] * B)
+    cells.append((ry[rest], rx[rest], 0))
+    return cells
+
+
+def _fans(ring: np.ndarray, on: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    """Triangles (centre, p, next p) over the vertices present on each cell's ring."""
+    w = ring.shape[1]
+    kept = np.flatnonzero(on.ravel())
+    row = kept // w
+    first = kept[np.searchsorted(row, row)]
+    last = np.r_[row[1:] != row[:-1], True]
+    nxt = np.r_[kept[1:], kept[:1]]
+    nxt[last] = first[last]
+    flat = ring.ravel()
+    return np.stack([centre[row], flat[kept], flat[nxt]], 1)
 
 
 def _heights(V: dict, surface: GroundSurface) -> np.ndarray:

@@ -14,6 +14,7 @@ scan's reference time (the time of its first line).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -63,10 +64,27 @@ class ScanDriveConfig:
 
     def beam_directions(self) -> np.ndarray:
         """(n_lines, n_beams, 3) unit directions in the sensor frame."""
-        az = self.drive_angles()[:, None]
-        el = self.beam_elevations()[None, :]
-        ce = np.cos(el)
-        return np.stack(np.broadcast_arrays(ce * np.cos(az), ce * np.sin(az), np.sin(el)), axis=-1)
+        return _beam_directions(self).copy()
+
+
+@functools.lru_cache(maxsize=8)
+def _beam_directions(config: ScanDriveConfig) -> np.ndarray:
+    """ScanDriveConfig.beam_directions, made once per configuration (read-only: every scan uses it)."""
+    az = config.drive_angles()[:, None]
+    el = config.beam_elevations()[None, :]
+    ce = np.cos(el)
+    d = np.stack(np.broadcast_arrays(ce * np.cos(az), ce * np.sin(az), np.sin(el)), axis=-1)
+    d.flags.writeable = False
+    return d
+
+
+def _rotate_lines(R: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """R[l] @ v[l, b] for (n_lines, 3, 3) and (n_lines, n_beams, 3): np.einsum("lij,lbj->lbi", R, v)
+    bit for bit (einsum adds the j terms as (0 + 2) + 1), in a third of its time."""
+    out = np.empty(np.broadcast_shapes(v.shape, (R.shape[0], 1, 3)))
+    for i in range(3):
+        out[..., i] = (R[:, None, i, 0] * v[..., 0] + R[:, None, i, 2] * v[..., 2]) + R[:, None, i, 1] * v[..., 1]
+    return out
 
 
 @dataclass
@@ -91,7 +109,7 @@ class RawScan:
 def line_rays(config: ScanDriveConfig, line_poses: np.ndarray) -> np.ndarray:
     """World rays (n_lines, n_beams, 6) = origin + unit direction, from robot poses (n_lines, 6)."""
     T = geometry.pose_to_matrix(line_poses) @ config.mount_matrix()  # sensor pose per line
-    d = np.einsum("lij,lbj->lbi", T[:, :3, :3], config.beam_directions())
+    d = _rotate_lines(T[:, :3, :3], _beam_directions(config))
     o = np.broadcast_to(T[:, None, :3, 3], d.shape)
     return np.concatenate([o, d], axis=-1)
 
@@ -120,7 +138,7 @@ def raw_to_points(raw: RawScan, line_poses: np.ndarray | None = None, ref_pose: 
     the robot stood still (no motion compensation).
     """
     cfg = raw.config
-    d = cfg.beam_directions()
+    d = _beam_directions(cfg)
     M = cfg.mount_matrix()
     if line_poses is None:
         T = np.broadcast_to(M, (cfg.n_lines, 4, 4))
@@ -129,7 +147,7 @@ def raw_to_points(raw: RawScan, line_poses: np.ndarray | None = None, ref_pose: 
         T = geometry.invert(geometry.pose_to_matrix(ref))[None] @ geometry.pose_to_matrix(line_poses) @ M
     r = raw.ranges.astype(np.float64)
     p_sensor = d * r[..., None]
-    p = np.einsum("lij,lbj->lbi", T[:, :3, :3], p_sensor) + T[:, None, :3, 3]
+    p = _rotate_lines(T[:, :3, :3], p_sensor) + T[:, None, :3, 3]
     mask = np.isfinite(r)
     if keep_invalid:
         return p.reshape(-1, 3).astype(np.float32), mask.reshape(-1)

@@ -126,7 +126,7 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
             stamps[i] = raw.line_times[0]
         # Motion compensation with the robot's own estimate (OdometryGyro) at the recorded
         # line stamps, as on the real robot.
-        est = og.at_times(np.r_[raw.line_times[0], raw.line_times])
+        est = _at_times_near(og, np.r_[raw.line_times[0], raw.line_times])
         pts, mask = raw_to_points(raw, est[1:], est[0])
         clouds.append(pts)
         classes.append(raw.classes.reshape(-1)[mask])
@@ -153,6 +153,15 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
                  imu=imu, gps=gps, map=sc.world.reference_map, truth=truth)
     ds.validate()
     return ds
+
+
+def _at_times_near(tr: Trajectory, t: np.ndarray) -> np.ndarray:
+    """tr.at_times(t) from the samples around t only: each pose is interpolated between its two
+    neighbouring samples, so the numbers are the same, without converting the whole trajectory."""
+    ts = tr.timestamps
+    i0 = max(int(np.searchsorted(ts, t.min(), side="right")) - 2, 0)
+    i1 = min(int(np.searchsorted(ts, t.max(), side="left")) + 2, len(ts))
+    return tr.subset(slice(i0, i1)).at_times(t)
 
 
 def _true_poses(sc: Scenario, cfg: SimulationConfig, seed: int):
@@ -194,12 +203,26 @@ def raw_scan(world_name: str, seed: int, index: int, config: SimulationConfig | 
 
     The same numbers the dataset's scan was made from (same seed stream), before motion
     compensation; raw_to_points(raw, line_poses, line_poses_at_start) gives the exact points.
+    Calls for the same run share its recording (world, true motion, scanner, moving objects).
     """
     cfg = config or SimulationConfig()
-    sc = builtin_scenario(world_name, cfg.map_noise, cfg.realism.surfaces)
+    sc, poses_at, scanner = _recording(world_name, seed, cfg)
     t0 = index * cfg.scanner.scan_period
-    poses_at = _true_poses(sc, cfg, seed)
     poses = poses_at(t0 + cfg.scanner.line_time_offsets())
-    if cfg.realism.scanner_sources:
-        return _realistic_scanner(sc, cfg, seed).scan(poses_at, t0, index), poses
+    if scanner is not None:
+        return scanner.scan(poses_at, t0, index), poses
     return simulate_raw_scan(sc.world, poses, t0, _rng(seed, 100 + index), cfg.scanner), poses
+
+
+_RECORDING: dict = {}  # the last run raw_scan re-made: (world, seed, repr(config)) -> its parts
+
+
+def _recording(world_name: str, seed: int, cfg: SimulationConfig):
+    """(scenario, true poses at times, realistic scanner or None) of a built-in run, kept for the next call."""
+    key = (world_name, int(seed), repr(cfg))  # the config's repr spells out every parameter
+    if key not in _RECORDING:
+        _RECORDING.clear()
+        sc = builtin_scenario(world_name, cfg.map_noise, cfg.realism.surfaces)
+        scanner = _realistic_scanner(sc, cfg, seed) if cfg.realism.scanner_sources else None
+        _RECORDING[key] = (sc, _true_poses(sc, cfg, seed), scanner)
+    return _RECORDING[key]

@@ -170,6 +170,8 @@ class World:
     _scene: object = None
     _classes: np.ndarray | None = None
     _materials: dict | None = None  # geometry id -> (per-triangle material, per-triangle behind)
+    _material_base: np.ndarray | None = None  # geometry id -> its first row in _material_table
+    _material_table: tuple | None = None  # (material, behind) of every triangle of every geometry
 
     def scene(self):
         if self._scene is None:
@@ -187,6 +189,16 @@ class World:
             lut = np.zeros(max(classes) + 2, np.uint8)
             for gid, cls in classes.items():
                 lut[gid] = cls
+            # Every geometry's per-triangle materials in one table: geometry g's triangle p is at base[g] + p.
+            base = np.zeros(len(lut), np.int64)
+            mats, behinds, n0 = [np.zeros(1, np.uint8)], [np.zeros(1, np.float32)], 1  # entry 0: no hit
+            for g, (mat, behind) in materials.items():
+                base[g] = n0
+                mats.append(mat)
+                behinds.append(behind)
+                n0 += len(mat)
+            self._material_base = base
+            self._material_table = (np.concatenate(mats), np.concatenate(behinds))
             self._scene, self._classes = scene, lut
         return self._scene
 
@@ -213,17 +225,15 @@ class World:
         gid = ans["geometry_ids"].numpy().astype(np.int64)
         prim = ans["primitive_ids"].numpy().astype(np.int64)
         normal = ans["primitive_normals"].numpy().astype(np.float64)
-        hits = Hits.empty(len(t))
         hit = np.isfinite(t)
-        hits.t = t
-        hits.cls[hit] = self._classes[gid[hit]]
+        gid = np.where(hit, gid, 0)
         d = np.asarray(rays, float)[:, 3:6]
-        hits.cos_incidence[hit] = np.abs(np.einsum("ij,ij->i", d[hit], normal[hit]))
-        for g, (mat, behind) in self._materials.items():
-            sel = hit & (gid == g)
-            hits.material[sel] = mat[prim[sel]]
-            hits.behind[sel] = behind[prim[sel]]
-        return hits
+        # |d . n|, the terms added as np.einsum("ij,ij->i") adds them (bit for bit)
+        cos = np.abs((d[:, 0] * normal[:, 0] + d[:, 2] * normal[:, 2]) + d[:, 1] * normal[:, 1])
+        row = np.where(hit, self._material_base[gid] + prim, 0)
+        mat, behind = self._material_table
+        return Hits(t, np.where(hit, self._classes[gid], 0).astype(np.uint8), np.where(hit, cos, 0.0), mat[row],
+                    behind[row])
 
     def sky_blockage(self, xy: np.ndarray, z: np.ndarray, elevations_deg=(15, 30, 45, 60), n_azimuth=24) -> np.ndarray:
         """Fraction of sky directions (per position) blocked by walls: how badly GPS suffers there."""

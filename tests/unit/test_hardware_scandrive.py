@@ -102,3 +102,18 @@ def test_line_times_follow_the_scan_start(room):
     raw = simulate_raw_scan(room, np.zeros((180, 6)), 12.0, np.random.default_rng(0), CFG)
     assert raw.start_time == 12.0 and raw.line_times[0] == 12.0
     assert 12.0 < raw.line_times.max() < 13.2
+
+
+def test_line_rotation_is_einsums_bit_for_bit_and_directions_are_a_copy():
+    """The per-line rotation the scans are assembled with gives np.einsum's numbers exactly (the
+    ideal profile's datasets stay byte-identical), and beam_directions hands out its own array."""
+    from backend.hardware.scandrive import _rotate_lines
+
+    rng = np.random.default_rng(3)
+    poses = np.c_[rng.uniform(-300, 300, (180, 3)), rng.uniform(-np.pi, np.pi, (180, 3))]
+    R = (geometry.pose_to_matrix(poses) @ CFG.mount_matrix())[:, :3, :3]  # strided, as in raw_to_points
+    for v in (CFG.beam_directions(), CFG.beam_directions() * rng.uniform(0.9, 80.0, (180, 181, 1))):
+        np.testing.assert_array_equal(_rotate_lines(R, v), np.einsum("lij,lbj->lbi", R, v))
+    d = CFG.beam_directions()
+    d[:] = 0.0  # a caller's copy: the next scan's directions are untouched
+    assert np.allclose(np.linalg.norm(CFG.beam_directions(), axis=-1), 1.0)

@@ -169,6 +169,34 @@ def test_raw_scan_reproduces_the_dataset_scan(mini3, mini3_ideal):
     assert np.percentile(np.linalg.norm(exact - mini3.scans[2], axis=1), 99) > 0.01
 
 
+def test_raw_scan_reuses_the_runs_recording():
+    """Scans of one run share its world, motion and moving objects (a DynamicWorld is built once),
+    and a reused recording gives the same scan as a fresh one."""
+    from backend.hardware import simulate as sim
+
+    first, _ = sim.raw_scan("campus-mini", 7, 1)
+    dyn = sim._recording("campus-mini", 7, SimulationConfig())[2].dynamic
+    again, _ = sim.raw_scan("campus-mini", 7, 1, SimulationConfig())  # an equal config: the same recording
+    assert sim._recording("campus-mini", 7, SimulationConfig())[2].dynamic is dyn
+    np.testing.assert_array_equal(first.ranges, again.ranges)
+    sim.raw_scan("campus-mini", 8, 1)  # another run replaces it
+    assert sim._recording("campus-mini", 7, SimulationConfig())[2].dynamic is not dyn
+    fresh, _ = sim.raw_scan("campus-mini", 7, 1)
+    np.testing.assert_array_equal(first.ranges, fresh.ranges)
+
+
+def test_poses_at_times_from_the_nearby_samples_are_the_whole_trajectorys(mini3):
+    """The motion compensation interpolates OdometryGyro from the samples around a scan only:
+    the same numbers as from the whole trajectory, at its ends, on its samples and between them."""
+    from backend.hardware.simulate import _at_times_near
+
+    og = mini3.odometry_gyro
+    ts = og.timestamps
+    for t in (np.linspace(-1.0, 0.5, 7), ts[3:9].copy(), np.r_[ts[10], 0.5 * (ts[10] + ts[11]), ts[11]],
+              np.linspace(ts[-1] - 0.4, ts[-1] + 2.0, 9), 1.2 + SimulationConfig().scanner.line_time_offsets()):
+        np.testing.assert_array_equal(_at_times_near(og, t), og.at_times(t))
+
+
 def test_body_vibration_has_its_rms_and_band():
     from backend.hardware.vibration import BodyVibration, VibrationConfig
 

@@ -5,6 +5,7 @@ Off (surfaces=None) the world is today's, byte for byte; on, the statistics of w
 match the parameters, the robot's ground stays the terrain and the map does not change.
 """
 
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -13,7 +14,7 @@ import pytest
 from backend.dataset import CLASS_GROUND, CLASS_OTHER, CLASS_WALL
 from backend.hardware import campus
 from backend.hardware.facades import FacadeBuilder, FacadeConfig
-from backend.hardware.ground import GroundConfig, GroundSurface, SurfacesConfig, undulating_terrain
+from backend.hardware.ground import GroundConfig, GroundSurface, SurfacesConfig, grid_cell_size, undulating_terrain
 from backend.hardware.mapworld import map_scenario
 from backend.hardware.materials import (
     MAT_ASPHALT,
@@ -182,6 +183,51 @@ def test_grass_height_noise_and_paving_roughness(kerbed):
     prof = surface.offset(ds[walk], dr[walk], np.ones(walk.sum(), bool))
     noise = resid[walk] - prof
     assert walk.sum() > 2000 and abs(noise.std() / g.paving_roughness - 1) < 0.15
+
+
+def _route_distance(xy):
+    _, routes = paths()
+    return GroundSurface(TERRAIN, GroundConfig(), None, routes).route_distance(xy)
+
+
+def test_ground_cells_are_no_coarser_than_one_scans_beam_spacing(kerbed):
+    """The grid step is the finest (0.5 m) while one scan's neighbouring beams meet the ground
+    closer than that (d * 2 deg), then doubles up to 2 m: never coarser than the beams there."""
+    g = kerbed[0].ground
+    assert grid_cell_size([0.0, 14.0, 28.0, 28.7, 57.0, 57.4, 500.0], g).tolist() == [0.5, 0.5, 0.5, 1.0, 1.0, 2.0, 2.0]
+    assert np.all(grid_cell_size([5.0, 100.0], GroundConfig(beam_spacing_deg=0.0)) == 0.5)
+    v, t = kerbed[1].ground.arrays()
+    tri = v[t].astype(float)
+    size = np.max(tri[:, :, :2].max(1) - tri[:, :, :2].min(1), axis=1)  # the cell a triangle is (part of)
+    d = _route_distance(tri[:, :, :2].reshape(-1, 2)).reshape(-1, 3).min(1)  # its corner nearest a route
+    assert np.all(size <= np.maximum(g.grid_step, d * np.deg2rad(g.beam_spacing_deg)) + 1e-4)
+    assert np.sum(size > 1.9) > 1000 and np.all(size <= g.max_grid_step + 1e-4)
+
+
+def test_coarse_ground_is_watertight_and_near_the_route_the_uniform_grid(kerbed):
+    cfg, world = kerbed
+    import open3d as o3d
+
+    v, t = world.ground.arrays()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(t))
+    xmin, ymin, xmax, ymax = world.bounds
+    rng = np.random.default_rng(4)
+    xy = rng.uniform([xmin + 0.01, ymin + 0.01], [xmax - 0.1, ymax - 0.1], (200_000, 2))
+    # Also on the lattice's lines, where cells of different sizes meet.
+    lines = np.arange(xmin, xmax - 0.1, 0.5)
+    xy = np.r_[xy, np.c_[rng.choice(lines, 100_000), rng.uniform(ymin + 0.01, ymax - 0.1, 100_000)]]
+    rays = np.c_[xy, np.full(len(xy), 80.0), np.tile([0.0, 0.0, -1.0], (len(xy), 1))].astype(np.float32)
+    assert np.isfinite(scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()).all()
+    # Near the route (where the beams are denser than 0.5 m) the mesh is the uniform grid's.
+    uniform = street_world(SurfacesConfig(ground=dataclasses.replace(cfg.ground, beam_spacing_deg=0.0)))
+    near = []
+    for w in (world, uniform):
+        v, t = w.ground.arrays()
+        tri = np.sort(v[t].astype(float).round(5).reshape(len(t), -1), axis=1)
+        near.append({tuple(r) for r in tri[_route_distance(v[t][:, :, :2].mean(1)) < 25.0]})
+    assert len(near[0]) > 50_000 and near[0] == near[1]
+    assert len(world.ground.arrays()[1]) < 0.6 * len(uniform.ground.arrays()[1])
 
 
 def test_the_robots_ground_is_the_terrain_and_kerbs_drop_where_the_footpath_crosses(kerbed):
