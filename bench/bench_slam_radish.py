@@ -4,7 +4,9 @@ metric of Kümmerle et al. 2009 against their published table.
     .venv/bin/python -m bench.bench_slam_radish [--logs intel aces] [--strategies ...] [--scans N]
 
 Each FLASER record is one scan (points z = 0, the record's timestamp), started from the
-log's odometry. Prints a markdown table (mean translational / rotational relation error).
+log's odometry. Prints a markdown table (mean translational / rotational relation error, wall
+and CPU seconds per strategy, the data's duration over the wall time = times real time) and the
+process's peak memory (resident set).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import time
 from pathlib import Path
@@ -104,14 +107,26 @@ def run(log: str, strategies, n_scans=None, sel_move=0.0, sel_turn=SEL_TURN, ord
     rows.append(("odometry", metrics.relation_errors(odo, rel), 0.0, None))
     for s in strategies:
         cfg = slam.SlamConfig.for_scan_kind("2d", **overrides)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = slam.run_strategy(scans, init, s, cfg, timestamps=ds.scan_timestamps[seq][sel])
         dt = time.perf_counter() - t0
+        res.cpu_seconds = time.process_time() - c0  # all threads of the process
         for note in res.notes:
             print(f"{log}, {s}: {note}", file=sys.stderr, flush=True)
         tr = Trajectory(t_all, attach_skipped(res.poses, sel, init_all)[back], name=s)
         rows.append((s, metrics.relation_errors(tr, rel), dt, res))
     return ds, rows
+
+
+def data_seconds(ds, n_scans=None) -> float:
+    """The time the log's first n scans span (s): what "real time" means for the speed."""
+    t = np.sort(ds.scan_timestamps)[: n_scans or None]
+    return float(t[-1] - t[0]) if len(t) > 1 else 0.0
+
+
+def peak_mb() -> float:
+    """This process's peak resident memory so far (MB; Linux reports kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def main(argv=None):
@@ -132,20 +147,27 @@ def main(argv=None):
     a = ap.parse_args(argv)
     overrides = {k: eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     out = {}
-    print("| log | method | n relations | trans. mean [m] | trans. std | rot. mean [deg] | seconds | published |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| log | method | n relations | trans. mean [m] | trans. std | rot. mean [deg] | seconds | CPU s | "
+          "× real time | published |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for log in a.logs:
-        _ds, rows = run(log, a.strategies, a.scans, a.min_move, np.radians(a.min_turn_deg), a.order, a.odometry,
+        ds, rows = run(log, a.strategies, a.scans, a.min_move, np.radians(a.min_turn_deg), a.order, a.odometry,
                        **overrides)
+        span = data_seconds(ds, a.scans)
         pub = ", ".join(f"{k} {v:.3f}" for k, v in PUBLISHED[log].items())
         for name, e, dt, res in rows:
-            extra = ""
-            if res is not None and res.relaxations:
-                extra = f" ({len(res.relaxations)} relaxations, {len(res.edges)} edges)"
+            extra, cpu, speed = "", "", ""
+            if res is not None:
+                cpu, speed = f"{res.cpu_seconds:.1f}", f"{span / dt:.1f}" if dt > 0 else ""
+                if res.relaxations:
+                    local = sum(r.get("free_nodes", r["nodes"]) < r["nodes"] for r in res.relaxations)
+                    extra = f" ({len(res.relaxations)} relaxations, {local} local, {len(res.edges)} edges)"
             print(f"| {log} | {name}{extra} | {e['n']} | {e['trans_mean']:.4f} | {e['trans_std']:.4f} | "
-                  f"{e['rot_mean_deg']:.3f} | {dt:.1f} | {pub} |", flush=True)
+                  f"{e['rot_mean_deg']:.3f} | {dt:.1f} | {cpu} | {speed} | {pub} |", flush=True)
             out.setdefault(log, {})[name] = {"n": e["n"], "trans_mean": e["trans_mean"], "trans_std": e["trans_std"],
-                                             "rot_mean_deg": e["rot_mean_deg"], "seconds": dt}
+                                             "rot_mean_deg": e["rot_mean_deg"], "seconds": dt, "data_seconds": span,
+                                             "cpu_seconds": getattr(res, "cpu_seconds", 0.0)}
+    print(f"peak memory (resident): {peak_mb():.0f} MB", flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=2))
     return 0

@@ -35,7 +35,8 @@ def test_solve_graph_chain_reproduces_edge_differences():
     np.testing.assert_allclose(delta[0] - delta[1], D01, atol=1e-12)
     np.testing.assert_allclose(delta[1] - delta[2], D12, atol=1e-12)
     np.testing.assert_allclose(delta[2] - delta[3], D23, atol=1e-12)
-    assert G.shape == (18, 18) and G.nnz < 18 * 18  # sparse, one pose removed
+    # decoupled information: the planar (x, y, yaw) system alone, 3 unknowns per free pose
+    assert G.shape == (9, 9) and G.nnz < 9 * 9  # sparse, one pose removed
 
 
 @pytest.fixture(scope="module")

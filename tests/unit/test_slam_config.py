@@ -30,7 +30,7 @@ def test_flat_dotted_and_sectioned_keys_are_the_same_setting():
 
 def test_every_key_lives_in_exactly_one_section():
     keys = [k for model in SECTIONS.values() for k in model.model_fields]
-    assert len(keys) == len(set(keys)) == len(SECTION_OF) == 64
+    assert len(keys) == len(set(keys)) == len(SECTION_OF) == 66
     assert not set(keys) & set(SECTIONS)  # no key is also a section's name
     cfg = C()
     assert all(getattr(cfg, k) == getattr(getattr(cfg, SECTION_OF[k]), k) for k in keys)
@@ -97,8 +97,8 @@ def test_the_scan_kinds_keep_their_defaults():
         voxel=0.05, model_voxel=0.0, stages=[[0.3, 50], [0.1, 50]], map_voxel=0.05, max_per_voxel=5, tile=5.0,
         margin=1.0, loop_dist=3.0, lum_max_dist=0.2, lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30,
         loop_2d=True, lum_max_dist_start=1.0, min_move=0.5, min_turn=np.radians(25.0), relax_every=20,
-        lum_min_overlap=0.5, lum_settled=True, model_densify=0.02, icp_robust=0.05, recover_yaw=30.0,
-        hyp_min_turn=2.0, hyp_max_overlap=0.5, deskew_sweep=0.0067, deskew_fixed_period=True)
+        lum_min_overlap=0.5, lum_settled=True, lum_local=True, lum_local_hops=0, model_densify=0.02, icp_robust=0.05,
+        recover_yaw=30.0, hyp_min_turn=2.0, hyp_max_overlap=0.5, deskew_sweep=0.0067, deskew_fixed_period=True)
     assert C.for_scan_kind("2d", **{"loops.loop_dist": 2.0}).loop_dist == 2.0  # overrides over the kind's
 
 

@@ -187,6 +187,11 @@ class LumSection(_Section):
     lum_min_overlap: Float = 0.0  # a loop edge needs this fraction of its scan's LUM points paired, else dropped (0 = off)
     lum_robust: Float = 0.0  # Cauchy scale (m) re-weighting loop edges by their misalignment with the solution (0 = off)
     lum_settled: bool = False  # pair already aligned edges (those the last relaxation used at its end) at lum_max_dist from the start
+    # lum_local: a relaxation while a loop stays closed (loops.relax_every) moves only the nodes
+    # added since the last relaxation and those within lum_local_hops edges of them; the rest of
+    # the graph is held (False: every relaxation moves the whole graph, the paper)
+    lum_local: bool = False
+    lum_local_hops: Int = 1
 
 
 SECTIONS: dict[str, type[_Section]] = {model.name: model for model in (
@@ -202,6 +207,7 @@ DEFAULTS_2D = dict(
     margin=1.0, loop_dist=3.0, lum_max_dist=0.2, lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30, loop_2d=True,
     lum_max_dist_start=1.0, min_move=0.5, min_turn=np.radians(25.0), relax_every=20,
     lum_min_overlap=0.5, lum_settled=True,  # drop weak loop edges, skip the wide first pairing of aligned ones
+    lum_local=True, lum_local_hops=0,  # relaxations while a loop stays closed move the new nodes only
     model_densify=0.02, icp_robust=0.05, recover_yaw=30.0, hyp_min_turn=2.0,  # the Radish ICP options
     hyp_max_overlap=0.5, deskew_sweep=0.0067, deskew_fixed_period=True)
 # 3D: point-to-plane with gated normals (point-to-point is biased by the scanner's sampling),

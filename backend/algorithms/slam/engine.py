@@ -14,13 +14,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .. import correlative, geometry
+from .. import correlative, geometry, lum
 from ..icp import build_tree, voxel_reduce
 from ..strategy_names import STRATEGIES
 from ..voxel_map import LocalModel, VoxelMap
 from .config import SlamConfig
 from .deskew import deskewed
-from .loops import detect_loop_edges, relax_graph
+from .loops import detect_loop_edges, local_nodes, relax_graph
 from .matching import correlative_start, hypotheses, motion_sigma, moved, recover, register
 from .nodes import NodeModel, node_model, normals
 from .result import FRAME_ICP, FRAME_LUM, SlamResult
@@ -86,6 +86,7 @@ class SlamEngine:
         self.edges: list[tuple[int, int]] = []  # node numbers
         self.seq_edges: set = set()
         self.settled: set = set()  # loop edges the last relaxation used at its end (lum_settled)
+        self.lum_cache = lum.EdgeCache()  # closest-point searches carried from one relaxation to the next
         self.relaxations: list[dict] = []
         self.last_relax, self.loop_open = -10 ** 9, False  # node number of the last relaxation; a loop closed
         # the metascan map: capped voxel hash map, or every point (exact_metascan)
@@ -127,7 +128,7 @@ class SlamEngine:
             is_loop = self.detect_loops()
             if self.relax_due(is_loop):
                 t1 = time.perf_counter()
-                self.relax(i)
+                self.relax(i, local=self.loop_open)
                 self.last_relax = len(self.nodes) - 1
                 self.timings["lum"][i] = time.perf_counter() - t1
             self.loop_open = is_loop
@@ -224,13 +225,19 @@ class SlamEngine:
         return (lc.relax == "loop" and is_loop
                 and (not self.loop_open or len(self.nodes) - 1 - self.last_relax >= lc.relax_every))
 
-    def relax(self, step: int) -> None:
-        """LUM over all nodes so far (while processing scan `step`); attached scans and the map follow."""
-        ms = self.models
+    def relax(self, step: int, local: bool = False) -> None:
+        """LUM over the nodes so far (while processing scan `step`); attached scans and the map
+        follow. `local` (a relaxation while the loop stays closed, with lum.lum_local): only the
+        nodes since the last relaxation and their neighbours (lum.lum_local_hops) move."""
+        ms, lc = self.models, self.cfg.lum
+        free = local_nodes(len(self.nodes), self.last_relax + 1, self.edges, lc.lum_local_hops) \
+            if local and lc.lum_local else None
         Tn, record = relax_graph(self.T[self.nodes], self.edges, [m.lum_points for m in ms], [m.tree for m in ms],
-                                 [m.lum_normals for m in ms], self.seq_edges, self.settled, self.cfg, step)
+                                 [m.lum_normals for m in ms], self.seq_edges, self.settled, self.cfg, step,
+                                 cache=self.lum_cache, free=free)
         self.relaxations.append(record)
-        self.history.extend((i, step, Tn[k].copy(), FRAME_LUM) for k, i in enumerate(self.nodes))
+        moved = range(len(self.nodes)) if free is None else np.flatnonzero(free)
+        self.history.extend((self.nodes[k], step, Tn[k].copy(), FRAME_LUM) for k in moved)
         self.T[self.nodes] = Tn
         for s_, (k_, rel) in self.attached.items():
             self.T[s_] = Tn[k_] @ rel
