@@ -182,7 +182,8 @@ def _print_scores(world: str, scored: dict, against: str) -> None:
     from rich.table import Table
 
     t = Table(title=f"{world}: the paper's metric {against}")
-    verdicts = any("reference_sigma_m" in res.get("scores", {}) for res in scored.values())
+    # Against the truth a score has no reference, so its verdict fields are null: no columns then.
+    verdicts = any(res.get("scores", {}).get("reference_sigma_m") is not None for res in scored.values())
     cols = ["method", "sigma [m]", "e_max [m]", "sigma_theta [deg]", "e_theta_max [deg]", "n"]
     if verdicts:
         cols += ["ref sigma [m]", "ref sigma_theta [deg]", "verdict (position / yaw)"]
@@ -197,7 +198,14 @@ def _print_scores(world: str, scored: dict, against: str) -> None:
             row += [_num(sc.get("reference_sigma_m"), 3), _num(sc.get("reference_sigma_yaw_deg"), 3),
                     f"{_verdict(sc.get('resolvable'))} / {_verdict(sc.get('resolvable_yaw'))}"]
         t.add_row(*row)
-    err_console.print(t)
+    # Redirected to a log, rich would squeeze the nine columns into 80 and cut every label.
+    width = err_console.width
+    if not err_console.is_terminal:
+        err_console.width = max(width, 170)
+    try:
+        err_console.print(t)
+    finally:
+        err_console.width = width
     if verdicts:
         factor = next((res["scores"]["resolve_factor"] for res in scored.values()
                        if res.get("scores", {}).get("resolve_factor") is not None), None)

@@ -47,3 +47,21 @@ def test_a_score_over_no_valid_scan_shows_na(monkeypatch):
                   "against the released MCL reference (valid scans)")
     line = next(ln for ln in text.splitlines() if "gps" in ln and "│" in ln)
     assert line.count("n/a") >= 4 and " 0 " in line
+
+
+def test_truth_scores_with_null_reference_fields_have_no_verdict(monkeypatch):
+    """A score against the truth carries the verdict fields as null (no reference): no columns, no footnote."""
+    null_ref = {"scores": {**_score(1.2)["scores"], "reference_sigma_m": None, "reference_sigma_yaw_deg": None,
+                           "resolvable": None, "resolvable_yaw": None, "resolve_factor": None}}
+    text = _table(monkeypatch, {"score odometry": null_ref}, "against the simulated truth (all scans)")
+    assert "verdict" not in text and "ref sigma" not in text and "1.200" in text
+
+
+def test_a_log_gets_the_whole_table(monkeypatch):
+    """Written to a file (no terminal: 80 columns), the labels and verdicts are not cut."""
+    console = Console(record=True, width=80, force_terminal=False)
+    monkeypatch.setattr(demo, "err_console", console)
+    demo._print_scores("campus-mini", {"score metascan-lum": _score(0.03, 0.066, False, False)},
+                       "against the released MCL reference (valid scans)")
+    text = console.export_text()
+    assert "metascan-lum" in text and "not resolvable / not resolvable" in text and "sigma_theta [deg]" in text
