@@ -37,3 +37,10 @@ def test_reference_error_over_the_counted_scans():
     assert np.isclose(out["reference_sigma_m"], 0.01 * np.sqrt(2)) and np.isclose(out["reference_sigma_yaw_deg"], 0.1)
     assert out["resolvable"] is True and out["resolvable_yaw"] is False
     assert reference_error(s, None)["resolvable"] is None
+
+
+def test_an_interval_never_reaches_below_zero():
+    """A score smaller than the reference's sigma: the interval starts at 0 (an RMS error is never negative)."""
+    out = _rank_with_ties([_row("a", "x", 0.05, 0.07, 1), _row("b", "y", 0.84, 0.07, 2)])
+    assert np.allclose(out[0]["interval"], [0.0, 0.12]) and np.allclose(out[1]["interval"], [0.77, 0.91])
+    assert [(r["rank"], r["tied"]) for r in out] == [(1, False), (2, False)]

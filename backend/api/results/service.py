@@ -143,7 +143,8 @@ def _rank_with_ties(rows: list[dict]) -> list[dict]:
     rank, top_hi = 0, None
     for i, r in enumerate(rows, 1):
         v, u = r["scores"].get(RANK_KEY), r["scores"].get("reference_sigma_m")
-        r["interval"] = [v - u, v + u] if v is not None and u is not None else None
+        # An RMS error is never negative: the interval of a score below the reference's sigma starts at 0.
+        r["interval"] = [max(v - u, 0.0), v + u] if v is not None and u is not None else None
         if top_hi is not None and r["interval"] is not None and r["interval"][0] <= top_hi:
             r["tied"] = rows[rank - 1]["tied"] = True
         else:
