@@ -214,6 +214,11 @@ function paperTable(t: PaperTable, rows: Leaderboard["rows"], name: string): HTM
 
 type Row = Leaderboard["rows"][number];
 
+/** "metascan-lum (server)", "my-slam (carol)": the server's own runs already carry their parentheses. */
+export function methodLabel(r: { method: string; user: string }): string {
+  return r.user.startsWith("(") ? `${r.method} ${r.user}` : `${r.method} (${r.user})`;
+}
+
 /** One method's per-scan errors (errors.bin: scan, position error, yaw error, valid). */
 interface MethodErrors { row: Row; key: string; label: string; colour: string; scans: Float64Array; epos: Float64Array; eyawDeg: Float64Array; valid: Float64Array }
 
@@ -222,7 +227,7 @@ function methodErrors(r: Row, err: NumArray, index: number): MethodErrors {
   const col = (j: number) => Float64Array.from({ length: k }, (_, i) => Number(err.data[i * 4 + j]));
   // a run or submission has its trajectory's colour (as on the maps); else one by rank
   const colour = rgbHex(trajectoryColour(r.trajectory_id ?? 1000 + index));
-  return { row: r, key: `score-${r.score_id}`, label: `${r.method} (${r.user})`, colour, scans: col(0), epos: col(1),
+  return { row: r, key: `score-${r.score_id}`, label: methodLabel(r), colour, scans: col(0), epos: col(1),
     eyawDeg: Float64Array.from(col(2), (v) => Math.abs(v) * (180 / Math.PI)), valid: col(3) };
 }
 
