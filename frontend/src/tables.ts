@@ -31,6 +31,11 @@ export const PAPER_TABLES: PaperTable[] = [
       { ...col("max_yaw_deg"), head: "eθ,max [deg]", latex: "$e_{\\theta,max}$ [deg]" }] },
 ];
 
+/** A score's verdict: resolvable when its error is at least the factor x the reference's predicted sigma. */
+export function verdictText(v: unknown): string {
+  return v === true ? "resolvable" : v === false ? "not resolvable" : "n/a";
+}
+
 export function fmt(v: unknown, digits: number): string {
   if (typeof v !== "number" || !Number.isFinite(v)) return "–";
   return v.toFixed(digits);

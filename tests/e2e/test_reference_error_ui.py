@@ -166,6 +166,13 @@ def test_results_band_and_ties(server, browser, mcl_ref, tmp_path):
     ref_sigma = a["scores"]["reference_sigma_m"]
     assert ref_sigma and abs(a["scores"]["rms_pos"] - b["scores"]["rms_pos"]) < ref_sigma  # what makes them tied
     assert a["tied"] and b["tied"] and a["rank"] == b["rank"] == 1
+    # the submitter's own list says what the reference can tell, beside each score
+    sam.wait_for_function("[...document.querySelectorAll('[data-testid=submissions] td.verdict')]"
+                          ".filter(td => td.textContent.includes('resolvable')).length >= 2", timeout=30_000)
+    shown = sam.locator("[data-testid=submissions] td.verdict").all_inner_texts()
+    assert shown == ["not resolvable / " + ("resolvable" if r["scores"]["resolvable_yaw"] else "not resolvable")
+                     for r in (b, a)], shown
+    assert sam.locator("[data-testid=submissions] td.reference_sigma_m").all_inner_texts() == [f"{ref_sigma:.3f}"] * 2
 
     sam.goto(f"{server.url}/?page=results&ds={DS}")
     sam.wait_for_selector("[data-testid=table-coverage] td:has-text('slam-b')")

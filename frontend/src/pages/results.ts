@@ -13,7 +13,7 @@ import { h } from "../dom";
 import { failureBox } from "../failures";
 import { posesFrom7, rangesWhere } from "../geom";
 import { rgbHex, trajectoryColour } from "../palette";
-import { PAPER_TABLES, type PaperTable, type ScoreRow, download, fmt, toCsv, toLatex } from "../tables";
+import { PAPER_TABLES, type PaperTable, type ScoreRow, download, fmt, toCsv, toLatex, verdictText } from "../tables";
 import { bandRuns, predictedSigmas } from "../uncertainty";
 
 interface Leaderboard {
@@ -179,9 +179,6 @@ async function mapCanvas(name: string, trajs: TrajectoryInfo[]): Promise<HTMLEle
   return c;
 }
 
-function verdictText(v: unknown): string {
-  return v === true ? "resolvable" : v === false ? "not resolvable" : "n/a";
-}
 
 /** The same user's other runs of the method, one click away. */
 function othersCell(others: { submission_id: number | null; scores: Record<string, unknown> }[]): HTMLElement {

@@ -3,7 +3,7 @@ import { ApiError, type User, get, getOrNull } from "../api";
 import { h } from "../dom";
 import { failureBox } from "../failures";
 import { pageUrl } from "../urlstate";
-import { COLUMNS, fmt } from "../tables";
+import { COLUMNS, fmt, verdictText } from "../tables";
 
 interface Submission {
   id: number;
@@ -84,13 +84,17 @@ export async function submissionsPage(root: HTMLElement, user: User, name: strin
     list.replaceChildren(
       subs.length
         ? h("table", {},
-            h("tr", {}, ...["#", "method", "by", "file", "status", ...COLUMNS.slice(0, 4).map((c) => c.head)].map((t) => h("th", {}, t))),
+            h("tr", {}, ...["#", "method", "by", "file", "status", ...COLUMNS.slice(0, 4).map((c) => c.head),
+              "reference σ (m)", "verdict (position / yaw)"].map((t) => h("th", {}, t))),
             ...subs.map((s, i) => {
               const j = jobs[i];
               return h("tr", { "data-submission": String(s.id) },
                 h("td", {}, String(s.id)), h("td", {}, s.method), h("td", {}, s.user), h("td", {}, `${s.file_name} (${s.file_format})`),
                 h("td", { class: "status" }, s.status, j ? ` · job ${j.status} ${Math.round(100 * j.progress)} %` : "", s.error ? h("div", { class: "error" }, s.error) : ""),
-                ...COLUMNS.slice(0, 4).map((c) => h("td", { class: c.key }, fmt(s.score?.scores[c.key], c.digits))));
+                ...COLUMNS.slice(0, 4).map((c) => h("td", { class: c.key }, fmt(s.score?.scores[c.key], c.digits))),
+                // what the reference can tell: the score beside the reference's own predicted error
+                h("td", { class: "reference_sigma_m" }, fmt(s.score?.scores.reference_sigma_m, 3)),
+                h("td", { class: "verdict" }, s.score ? `${verdictText(s.score.scores.resolvable)} / ${verdictText(s.score.scores.resolvable_yaw)}` : ""));
             }))
         : h("p", { class: "muted" }, "no submissions yet"),
     );
