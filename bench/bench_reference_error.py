@@ -2,7 +2,7 @@
 
     nice -n 19 .venv/bin/python -m bench.bench_reference_error [--world campus-mini] [--seeds 0,1,2]
         [--map-noise 0,0.02,0.04,0.1] [--rough-seeds 0,1] [--profile realistic,ideal] [--without timing]
-        [--no-sweep-compensation] [--plot docs/reference-error-calibration.png]
+        [--no-sweep-compensation] [--no-heading-check] [--plot docs/reference-error-calibration.png]
 
 Variants: every seed (the sensors' noise) x every map-noise level (the bound of the map's corner
 error, the survey accuracy the model is told: the manifest's map_accuracy_m), plus the rough ride
@@ -20,7 +20,9 @@ it reports, for the MCL path and for the refined path: the share of scans inside
 error. The model has no constant fitted to these runs; `--in-sample` names the variant set the
 free constants were looked at on (the others are out of sample). The scanner's line sweep is
 taken out of the points as `refpath run mcl` does by default (`--no-sweep-compensation`: the
-points as assembled, the run before that compensation). Prints one JSON object.
+points as assembled, the run before that compensation), and the scanner's yaw offset measured
+on the refined track is taken out of both paths (`--no-heading-check`: kept, the run before the
+heading check; docs/reference-error.md). Prints one JSON object.
 """
 
 from __future__ import annotations
@@ -157,6 +159,8 @@ def main(argv=None) -> dict:
                     help="the variant set the model's free constants were chosen on (reported as is)")
     ap.add_argument("--no-sweep-compensation", action="store_true",
                     help="keep the line sweep in the points (refpath run mcl --no-sweep-compensation)")
+    ap.add_argument("--no-heading-check", action="store_true",
+                    help="keep the scanner's yaw offset in the reference (the run before the heading check)")
     ap.add_argument("--plot", default=None, help="PNG of the calibration (predicted vs actual, binned)")
     a = ap.parse_args(argv)
 
@@ -184,6 +188,7 @@ def main(argv=None) -> dict:
     variants = [(pr, s, 0.0, lv) for pr in profiles for s in seeds for lv in levels] + [
         (pr, s, a.vibration, 0.04) for pr in profiles for s in rough]
     out = {"world": a.world, "in_sample": a.in_sample, "sweep_compensation": not a.no_sweep_compensation,
+           "heading_check": not a.no_heading_check,
            "loadavg_start": os.getloadavg(),
            "utc_start": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "targets": {"1sigma": TARGET_1,
                                                                                          "2sigma": TARGET_2}}
@@ -199,9 +204,9 @@ def main(argv=None) -> dict:
         mcfg = mcl.MclConfig(init_pose=init, seed=0, keep_particles=False)
         vcfg = virtual_scan.VirtualScanConfig(seed=0, compensate_sweep=not a.no_sweep_compensation)
         res = run_mcl_on_dataset(ds, mcfg, vcfg, supervision.SupervisionConfig(), keep_wall_points=True,
-                                 virtual_scans=cache.get((profile, seed, vib)))
+                                 virtual_scans=cache.get((profile, seed, vib)), heading_check=not a.no_heading_check)
         cache[(profile, seed, vib)] = res["virtual_scans"]
-        ref = refine_reference(ds, res)
+        ref = refine_reference(ds, res, heading_check=not a.no_heading_check)
         n = res["n"]
         valid = ~mask_from_ranges(res["suggested"], n)
         truth = ds.truth.poses[:n][:, [0, 1, 5]]
@@ -213,6 +218,8 @@ def main(argv=None) -> dict:
                "refined": _path_figures(ref["smoothed"].poses, ref["error"]["covariances"], truth, valid,
                                         ref["error"].get("sensor_covariances")),
                "mcl_check_inflated": int(np.sum(res["error"]["check_factor"][valid] > 1)),
+               # the scanner yaw offset taken out (the refined track's, for both paths) and its sigma
+               "heading_check": {k: v for k, v in ref["error"].get("heading_check", {}).items() if k != "windows"},
                "cpu_s": round(time.process_time() - t0, 1)}
         rows.append(row)
         print(json.dumps({k: v for k, v in _public(row).items()}), flush=True)

@@ -31,6 +31,14 @@ Terms, all 3 x 3 covariances, added (independent sources):
   error a user who does not compensate it has. Beside it the unit's calibration (encoder
   zero, the scanners' turn about the axis) with `mount_yaw_sigma`, the stated tolerance's
   sigma;
+  Where the reference took the recording's yaw offset out with the heading check
+  (heading_check.py, pipelines/reference_scanner.py), the term is what the check leaves: its
+  posterior sigma, the same for every scan;
+- offsets: the scanners' constant range offsets and optical-centre offsets (ErrorModelConfig:
+  range_offset_sigma, centre_offset_sigma), the same for a whole recording. The two scanners
+  of the rotating unit measure back to back, each one half of the azimuths, so each half of a
+  scan's points moves by its own scanner's offsets; propagated like the map term (H^+ B) and,
+  like it, added after the smoother: neighbouring scans share them (_offsets_meat);
 - check: an independent estimate of the same pose (the map registration for the MCL path,
   a map-ICP run) whose difference d is larger than both covariances allow at the
   `check_quantile` (chi-square, 3 degrees of freedom) inflates the covariance by the excess
@@ -44,7 +52,7 @@ k-sigma ellipse (which holds only 39 % and 86 % in 2D).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -80,6 +88,11 @@ class ErrorModelConfig:
     sweep_residual: float = 1.0
     mount_yaw_sigma: float = 0.0  # rad, 1 sigma of the unit's yaw calibration, the same for a whole recording
     mount_xy: tuple[float, float] = (0.0, 0.0)  # m, the scanner's centre in the robot frame: its yaw's lever arm
+    # the scanners' constant offsets (scan_geometry's `offsets` term), the same for a whole recording
+    range_offset_sigma: float = 0.0  # m, 1 sigma of each scanner's range offset (LMS 291: typ. +-35 mm)
+    centre_offset_sigma: float = 0.0  # m, 1 sigma per horizontal axis of each scanner's optical-centre offset
+    mount_z: float = 0.0  # m, the scanner's centre above the robot's origin (3D points' elevation)
+    unit_yaw: float = 0.0  # rad, the rotating unit's zero drive angle in the robot frame (its mount yaw)
 
     @property
     def corner_sigma(self) -> float:
@@ -99,10 +112,46 @@ class Geometry:
     n_points: int  # landmark points used
     degenerate: bool  # some direction of (x, y, yaw) not fixed by the walls
     weak_direction: np.ndarray  # (2,) unit xy direction of least position information
+    # (3, 3) the scanners' range and optical-centre offsets propagated to the pose (_offsets_meat)
+    offsets_covariance: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
 
 
 def _none_geometry() -> Geometry:
     return Geometry(np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), 0, True, np.array([1.0, 0.0]))
+
+
+def _offsets_meat(p, x, nrm, wJ, use, cfg: ErrorModelConfig) -> np.ndarray | None:
+    """The scanners' constant offsets in the normal equations' meat, or None where there are none.
+
+    The ScanDriveDuo's two scanners measure back to back: line j of one looks along the unit's
+    drive angle j x step in [0, 180 deg), the other's along the opposite half, so a point's
+    azimuth about the unit's axis says which scanner measured it. Each scanner has its own
+    range offset b (the point moves by b along its beam: horizontally b cos(elevation) along
+    the azimuth) and its own optical-centre offset o (the point moves by o turned with the
+    drive to the point's azimuth: radial and tangential parts, isotropic, so which scanner is
+    which does not matter). The residual of a point moved by d (robot frame) changes by
+    n' R(yaw) d; per scanner the sum over its points of w J times that, squared with the
+    offset's variance, independent between the scanners and between b and o."""
+    if not (cfg.range_offset_sigma > 0 or cfg.centre_offset_sigma > 0):
+        return None
+    pu = p[use]
+    dx, dy = pu[:, 0] - cfg.mount_xy[0], pu[:, 1] - cfg.mount_xy[1]
+    horiz = np.hypot(dx, dy)
+    cos_e = horiz / np.maximum(np.hypot(horiz, pu[:, 2] - cfg.mount_z), 1e-12) if pu.shape[1] == 3 else np.ones(len(pu))
+    az = np.arctan2(dy, dx)
+    c, s = np.cos(x[2]), np.sin(x[2])
+    n_r = nrm[use] @ np.array([[c, -s], [s, c]])  # the walls' normals in the robot frame: n' R
+    radial = n_r[:, 0] * np.cos(az) + n_r[:, 1] * np.sin(az)
+    tangential = -n_r[:, 0] * np.sin(az) + n_r[:, 1] * np.cos(az)
+    second = np.mod(az - cfg.unit_yaw, 2.0 * np.pi) >= np.pi
+    meat = np.zeros((wJ.shape[1], wJ.shape[1]))
+    for h in (~second, second):
+        a_b = (wJ[h] * (radial * cos_e)[h][:, None]).sum(0)
+        a_r = (wJ[h] * radial[h][:, None]).sum(0)
+        a_t = (wJ[h] * tangential[h][:, None]).sum(0)
+        meat += cfg.range_offset_sigma ** 2 * np.outer(a_b, a_b)
+        meat += cfg.centre_offset_sigma ** 2 * (np.outer(a_r, a_r) + np.outer(a_t, a_t))
+    return meat
 
 
 def _pinv_observed(H: np.ndarray, cfg: ErrorModelConfig) -> tuple[np.ndarray, bool]:
@@ -183,12 +232,15 @@ def scan_geometry(points, pose, segments, cfg: ErrorModelConfig | None = None, c
         G = Hinv3
     cov = G @ meat @ G.T
     cov_r = G @ meat_r @ G.T
+    meat_o = _offsets_meat(p, x, nrm, wJ, use, cfg)
+    cov_o = np.zeros((3, 3)) if meat_o is None else G @ meat_o @ G.T
     _, V = np.linalg.eigh(H3[:2, :2])
-    return Geometry(H3, 0.5 * (cov + cov.T), 0.5 * (cov_r + cov_r.T), int(use.sum()), degenerate, V[:, 0].copy())
+    return Geometry(H3, 0.5 * (cov + cov.T), 0.5 * (cov_r + cov_r.T), int(use.sum()), degenerate, V[:, 0].copy(),
+                    0.5 * (cov_o + cov_o.T))
 
 
 def geometry_terms(point_sets, poses, segments, cfg: ErrorModelConfig | None = None, tilts=None) -> dict:
-    """scan_geometry of every scan's points at its pose: (n, 3, 3) `map` and `residual` terms,
+    """scan_geometry of every scan's points at its pose: (n, 3, 3) `map`, `residual` and `offsets` terms,
     (n,) `degenerate` flags and `n_points`."""
     cfg = cfg or ErrorModelConfig()
     P = np.asarray(poses, np.float64).reshape(-1, 3)
@@ -197,11 +249,12 @@ def geometry_terms(point_sets, poses, segments, cfg: ErrorModelConfig | None = N
     segs = np.asarray(segments, np.float64).reshape(-1, 4)
     corners = corner_ids(segs) if len(segs) else None
     n = len(P)
-    out = {"map": np.zeros((n, 3, 3)), "residual": np.zeros((n, 3, 3)), "degenerate": np.zeros(n, bool),
-           "n_points": np.zeros(n, np.int64)}
+    out = {"map": np.zeros((n, 3, 3)), "residual": np.zeros((n, 3, 3)), "offsets": np.zeros((n, 3, 3)),
+           "degenerate": np.zeros(n, bool), "n_points": np.zeros(n, np.int64)}
     for i in range(n):
         g = scan_geometry(point_sets[i], P[i], segs, cfg, corners, None if tilts is None else tilts[i])
-        out["map"][i], out["residual"][i] = g.map_covariance, g.residual_covariance
+        out["map"][i], out["residual"][i], out["offsets"][i] = g.map_covariance, g.residual_covariance, \
+            g.offsets_covariance
         out["degenerate"][i], out["n_points"][i] = g.degenerate, g.n_points
     return out
 

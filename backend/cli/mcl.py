@@ -67,6 +67,11 @@ def register(app: typer.Typer) -> None:
             not D.compensate_sweep, "--no-sweep-compensation",
             help="Keep the rotating unit's line sweep in the points (by default each point is turned back by its "
                  "beam's delay after its line's instant, where the dataset's line_sweep_s is known and > 0)."),
+        no_heading_check: bool = typer.Option(
+            not D.heading_check, "--no-heading-check",
+            help="Keep the scanner's yaw offset in the reference (by default it is measured on straight stretches of "
+                 "the track, the reference's yaw against its own direction of travel, and taken out; the error model "
+                 "then carries only the check's uncertainty)."),
         run_id: str = typer.Option(None, "--run-id", help="Artifact name (default: mcl, seed and UTC time)."),
         no_store: bool = typer.Option(False, "--no-store", help="Do not store the run as an artifact."),
         json_out: bool = typer.Option(False, "--json", help="Print a JSON summary on stdout."),
@@ -82,7 +87,7 @@ def register(app: typer.Typer) -> None:
                               global_start=global_start, global_particles=global_particles, kld=kld,
                               true_classes=true_classes, n_scans=scans, keep_particles=not no_particles,
                               refine=refine, max_predicted_sigma=_threshold(max_predicted_sigma),
-                              compensate_sweep=not no_sweep_compensation)
+                              compensate_sweep=not no_sweep_compensation, heading_check=not no_heading_check)
             opts.check()  # before the dataset is read
             store, name = resolve_dataset(dataset)
             ds = store.read_dataset(name, parts=["scans", "odometry", "odometry_gyro", "map", "truth"])
@@ -106,6 +111,8 @@ def register(app: typer.Typer) -> None:
             }
             # the reference's predicted error over the same scans as the truth figures (docs/reference-error.md)
             summary.update(error_summary(ds, out["error"], out["result"].estimates, ~inval))
+            if "heading_check" in out["error"]:  # the scanner's yaw offset taken out, and what is left of it
+                summary["heading_check"] = out["error"]["heading_check"]
             if ds.truth is not None:
                 sc = truth_scores(ds, out["result"].estimates, ~inval)
                 summary.update({k: v for k, v in sc.items() if not k.startswith("_")})

@@ -177,6 +177,8 @@ class MclParams(BaseModel):
                                               "predicted position error exceeds this, m (null: off)")
     compensate_sweep: bool = Field(D.compensate_sweep, description="turn each point back by its beam's delay after "
                                    "its line's instant (the rotating unit's line sweep, where the dataset knows it)")
+    heading_check: bool = Field(D.heading_check, description="measure the scanner's yaw offset on straight stretches "
+                                "of the track and take it out of the reference")
     run_id: str | None = None
 
     @field_validator("start")

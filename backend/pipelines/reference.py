@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .reference_scanner import manifest_setting, scanner_offsets
+
 
 def _scan_poses(stream, timestamps) -> np.ndarray:
     return stream.at_times(timestamps)
@@ -62,6 +64,9 @@ class MclOptions:
     # take the rotating unit's line sweep out of the points before the virtual scans (where the
     # dataset's sweep is known and > 0: line_sweep); False: the points as they were assembled
     compensate_sweep: bool = True
+    # take the recording's scanner yaw offset, measured on the reference's own straight track,
+    # out of the reference (reference_scanner; where the scanner has a stated yaw error)
+    heading_check: bool = True
 
     def check(self) -> None:
         """ValueError naming the option (as the CLI spells it) on a value the run cannot take."""
@@ -103,8 +108,9 @@ def run_mcl(ds, opts: MclOptions = MCL_DEFAULTS, progress=None) -> dict:
                                           compensate_sweep=opts.compensate_sweep)
     scfg = supervision.SupervisionConfig(max_predicted_sigma=opts.max_predicted_sigma)
     out = run_mcl_on_dataset(ds, mcfg, vcfg, scfg, progress=progress, n_scans=opts.scans(ds),
-                             keep_wall_points=opts.refine)
-    out["refined"] = refine_reference(ds, out, progress=progress) if opts.refine else None
+                             keep_wall_points=opts.refine, heading_check=opts.heading_check)
+    out["refined"] = (refine_reference(ds, out, progress=progress, heading_check=opts.heading_check)
+                      if opts.refine else None)
     if out["refined"] is not None:  # the check inflated the MCL path's predicted error: suggest again
         suggest(out, scfg)
     out.update(start=init_src, virtual_scan_config=vcfg, supervision_config=scfg)
@@ -128,9 +134,12 @@ def suggest(out: dict, sup_cfg) -> dict:
 
 
 def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int | None = None,
-                       keep_wall_points: bool = False, virtual_scans=None):
+                       keep_wall_points: bool = False, virtual_scans=None, heading_check: bool = True):
     """Virtual scans, MCL, signals and suggestions of a Dataset; returns a dict of results.
 
+    heading_check: take the scanner's yaw offset, measured on the MCL track outside the
+    suggested ranges, out of the estimates (reference_scanner.check_mcl); out["error"]
+    ["heading_check"] records it where it changed anything.
     keep_wall_points: keep each scan's 3D wall sample too (for refine_reference).
     virtual_scans: the VirtualScans of an earlier run on the same scans, not extracted again
     (they do not depend on the map: the same recording against another map).
@@ -185,7 +194,15 @@ def run_mcl_on_dataset(ds, mcl_cfg, vs_cfg, sup_cfg, progress=None, n_scans: int
     t0 = time.perf_counter()
     out["error"] = mcl_error(ds, out)
     out["timings"]["error_model_s"] = time.perf_counter() - t0
-    return suggest(out, sup_cfg)  # the predicted error is one of the signals the suggestion rests on
+    suggest(out, sup_cfg)  # the predicted error is one of the signals the suggestion rests on
+    if heading_check:  # on the scans outside the suggested ranges; the scanner term changed: suggest again
+        from ..algorithms.ranges import mask_from_ranges
+        from .reference_scanner import check_mcl
+
+        check_mcl(ds, out, ~mask_from_ranges(out["suggested"], n))
+        if "heading_check" in out["error"]:
+            suggest(out, sup_cfg)
+    return out
 
 
 MAP_ACCURACY_KEY = "map_accuracy_m"  # manifest extra: bound of the map's corner error, m (the survey's accuracy)
@@ -212,17 +229,6 @@ LMS291_LINE_SWEEP_S = 0.5 / 75.0  # the mirror's half turn (the 180 deg field) a
 SCANNER_ANGLE_TOLERANCE_DEG = 0.3  # an uncalibrated rotating unit's angles (hardware/scanner_calibration.py's sources)
 
 
-def _setting(ds, key: str, lo: float, unit: str) -> float | None:
-    ex = ds.manifest.extra
-    if key not in ex:
-        return None
-    try:
-        v = float(ex[key])
-    except (TypeError, ValueError):
-        v = float("nan")
-    if not (np.isfinite(v) and v >= lo):
-        raise ValueError(f"dataset {ds.manifest.name!r}: manifest extra.{key} = {ex[key]!r}: expected {unit} >= {lo:g}")
-    return v
 
 
 def scanner_yaw(ds) -> dict:
@@ -259,7 +265,7 @@ def scanner_yaw(ds) -> dict:
         out.update(drive_rate=float(np.pi / period), first_beam=float(np.deg2rad(first)),
                    line_field=float(np.deg2rad(max(res_deg * (n_beams - 1), 1e-9))), mount_xy=tuple(mount))
         src["drive_rate"] = "extra.scanner (half a turn per scan_period)"
-    sweep = _setting(ds, LINE_SWEEP_KEY, 0.0, "s")
+    sweep = manifest_setting(ds, LINE_SWEEP_KEY, 0.0, "s")
     if sweep is not None:
         src["line_sweep"] = f"extra.{LINE_SWEEP_KEY}"
     elif sim:
@@ -269,7 +275,7 @@ def scanner_yaw(ds) -> dict:
     elif scanner is not None:
         sweep, src["line_sweep"] = LMS291_LINE_SWEEP_S, "LMS 291 datasheet (75 Hz mirror)"
     out["line_sweep"] = sweep or 0.0
-    tol = _setting(ds, ANGLE_TOLERANCE_KEY, 0.0, "deg")
+    tol = manifest_setting(ds, ANGLE_TOLERANCE_KEY, 0.0, "deg")
     if tol is not None:
         enc = axis = tol
         src["mount_yaw_sigma"] = f"extra.{ANGLE_TOLERANCE_KEY}"
@@ -355,7 +361,7 @@ def error_config(ds, virtual_scans=None):
     the sweep's term is what the compensation leaves (LINE_SWEEP_RESIDUAL), else all of it."""
     from ..algorithms.reference_error import ErrorModelConfig
 
-    sy = scanner_yaw(ds)
+    sy = {**scanner_yaw(ds), **scanner_offsets(ds)}
     done = virtual_scans is not None and getattr(virtual_scans, "line_sweep", None) is not None
     return ErrorModelConfig(map_accuracy=map_accuracy(ds), sweep_residual=LINE_SWEEP_RESIDUAL if done else 1.0,
                             **{k: v for k, v in sy.items() if k != "sources"})
@@ -384,19 +390,22 @@ def mcl_error(ds, out: dict) -> dict:
     cfg = error_config(ds, vs)
     g = re_.geometry_terms(vs.scans, res.estimates, ds.map.segments, cfg)
     S = _sensor_term(ds, cfg, res.estimates, vs.wall_points)
-    C = re_.filter_covariances(res.covariances, res.ess) + g["map"] + S
-    return {"covariances": C, "map_covariances": g["map"], "sensor_covariances": S, "degenerate": g["degenerate"],
+    C = re_.filter_covariances(res.covariances, res.ess) + g["map"] + g["offsets"] + S
+    return {"covariances": C, "map_covariances": g["map"], "sensor_covariances": S, "offsets_covariances": g["offsets"],
+            "degenerate": g["degenerate"],
             "check_factor": np.ones(len(C)), "config": cfg.to_json()}
 
 
 WALL_SAMPLE = (0.2, 1500)  # m voxel, points at most: the wall points a scan's registration uses
 
 
-def refine_reference(ds, out: dict, reg_cfg=None, noise=None, progress=None) -> dict:
+def refine_reference(ds, out: dict, reg_cfg=None, noise=None, progress=None, heading_check: bool = True) -> dict:
     """The refined reference after MCL (`out` of run_mcl_on_dataset with keep_wall_points):
     every scan's wall points registered against the map from its MCL estimate (levelling
     error estimated too), then smoothed with the OdometryGyro increments (pose graph).
-    Scans whose registration fails keep no absolute measurement: the smoother bridges them."""
+    Scans whose registration fails keep no absolute measurement: the smoother bridges them.
+    heading_check: take the scanner's yaw offset, measured on the refined track, out of the
+    refined poses and the MCL estimates (refined_error)."""
     from ..algorithms import map_registration, mcl, pose_smoother, reference_error
 
     vs = out["virtual_scans"]
@@ -429,12 +438,13 @@ def refine_reference(ds, out: dict, reg_cfg=None, noise=None, progress=None) -> 
                                   noise=noise, full=True, deskew=kappa)
     t_sm = time.perf_counter() - t0
     t0 = time.perf_counter()
-    error = refined_error(ds, out, reg, sm, geo, ecfg)
+    error = refined_error(ds, out, reg, sm, geo, ecfg, heading_check=heading_check)
     return {"registrations": reg, "smoothed": sm, "error": error,
             "timings": {"registration_s": t_reg, "smoother_s": t_sm,
                         "error_model_s": t_geo + time.perf_counter() - t0},
             "config": {"registration": reg.config, "odometry_noise": (noise or pose_smoother.OdometryNoise()).to_json(),
-                       "wall_sample": list(WALL_SAMPLE), "deskew_bias_fraction": kappa}}
+                       "wall_sample": list(WALL_SAMPLE), "deskew_bias_fraction": kappa,
+                       "heading_check": error.get("heading_check", heading_check and "no change")}}
 
 
 DESKEW_KEY = "deskew_bias_fraction"  # manifest extra: the scans' mean line time over the scan period
@@ -463,25 +473,49 @@ def deskew_fraction(ds) -> float:
     return 0.0
 
 
-def refined_error(ds, out: dict, reg, sm, g: dict, cfg) -> dict:
+def refined_error(ds, out: dict, reg, sm, g: dict, cfg, heading_check: bool = False) -> dict:
     """The refined path's predicted error: the smoother's covariance (registrations with the
     residuals' cluster-robust term, odometry) plus the map term of the scan's 3D wall points
     (tilts marginalised), which does not average over neighbouring scans: they see the same
     walls, so the smoother cannot shrink it. And the MCL path's covariance inflated where the
     registration (an independent estimate from many more points) disagrees with MCL beyond
-    both covariances. Updates out["error"]."""
-    from ..algorithms import reference_error as re_
+    both covariances. Updates out["error"].
 
-    mcl_err = out.get("error") or mcl_error(ds, out)
+    heading_check: the scanner's yaw offset measured on the refined track (outside the
+    suggested ranges) is taken out of sm.poses and, being the same scanner's, of the MCL
+    estimates (in place); both paths' scanner terms become what the check leaves."""
+    from ..algorithms import reference_error as re_
+    from . import reference_scanner as rs
+
+    if "error" not in out:
+        out["error"] = mcl_error(ds, out)
+    S = _sensor_term(ds, cfg, sm.poses, out["virtual_scans"].wall_points)
+    check, reg_poses = None, reg.poses
+    if heading_check:
+        from ..algorithms.heading_check import take_out
+        from ..algorithms.ranges import mask_from_ranges
+
+        valid = ~mask_from_ranges(out.get("suggested", []), len(sm.poses))
+        check = rs.measure(ds, sm.poses, sm.covariances + g["map"] + g["offsets"], S, valid)
+        if rs.changes(check):
+            sm.poses = take_out(sm.poses, check.offset, cfg.mount_xy)
+            S = rs.sensor_after(sm.poses, check, cfg.mount_xy)
+            rs.check_mcl(ds, out, valid, check)
+            reg_poses = take_out(reg.poses, check.offset, cfg.mount_xy)  # like with like for the check below
+        else:
+            check = None
+    mcl_err = out["error"]
     # the scanner's yaw is the same in MCL and in the registration (the same scans): their
     # difference does not hold it, so the check inflates the rest and the term is added after
     S_mcl = mcl_err.get("sensor_covariances", np.zeros_like(mcl_err["covariances"]))
-    C_mcl, factor = re_.inflate_by_check(mcl_err["covariances"] - S_mcl, out["result"].estimates, reg.poses,
+    C_mcl, factor = re_.inflate_by_check(mcl_err["covariances"] - S_mcl, out["result"].estimates, reg_poses,
                                          reg.covariances, ok=reg.ok, quantile=cfg.check_quantile)
     out["error"] = {**mcl_err, "covariances": C_mcl + S_mcl, "check_factor": factor}
-    S = _sensor_term(ds, cfg, sm.poses, out["virtual_scans"].wall_points)
-    return {"covariances": sm.covariances + g["map"] + S, "map_covariances": g["map"], "sensor_covariances": S,
-            "residual_covariances": g["residual"], "degenerate": g["degenerate"], "config": cfg.to_json()}
+    err = {"covariances": sm.covariances + g["map"] + g["offsets"] + S, "map_covariances": g["map"],
+           "sensor_covariances": S, "offsets_covariances": g["offsets"], "residual_covariances": g["residual"], "degenerate": g["degenerate"], "config": cfg.to_json()}
+    if check is not None:
+        err["heading_check"] = check.to_json()
+    return err
 
 
 def error_arrays(err: dict, prefix: str = "") -> dict:
@@ -494,8 +528,13 @@ def error_arrays(err: dict, prefix: str = "") -> dict:
               f"{prefix}predicted_degenerate": err["degenerate"]}
     if "sensor_covariances" in err:
         arrays[f"{prefix}predicted_sensor_covariances"] = err["sensor_covariances"]
+    if "offsets_covariances" in err:
+        arrays[f"{prefix}predicted_offsets_covariances"] = err["offsets_covariances"]
     if "check_factor" in err:
         arrays[f"{prefix}predicted_check_factor"] = err["check_factor"]
+    if "heading_check" in err:  # the scanner yaw offset taken out (rad) and what the check leaves of it
+        hc = err["heading_check"]
+        arrays[f"{prefix}heading_check"] = np.deg2rad([hc["offset_deg"], hc["sigma_deg"], hc["prior_sigma_deg"]])
     return arrays
 
 

@@ -116,7 +116,8 @@ def test_run_mcl_takes_the_line_sweep_out_unless_switched_off(store_dir):
                                           "first_beam_deg": -90.0, "scan_period": 1.2, "mount_xyz": [0.0, 0.0, 0.8]},
                               LINE_SWEEP_KEY: 0.5 / 75.0})
     st.write_dataset(ds)
-    for run_id, flags in (("on", []), ("off", ["--no-sweep-compensation"])):
+    # the heading check off in both: it would replace the scanner term by its own posterior
+    for run_id, flags in (("on", ["--no-heading-check"]), ("off", ["--no-sweep-compensation", "--no-heading-check"])):
         res = CliRunner().invoke(app, ["run", "mcl", "swept", "--json", "--quiet", "--run-id", run_id, *flags])
         assert res.exit_code == 0, res.output
     on, meta_on = st.read_artifact("swept", "mcl", "on")
@@ -128,3 +129,31 @@ def test_run_mcl_takes_the_line_sweep_out_unless_switched_off(store_dir):
     yaw_off = np.sqrt(off["predicted_sensor_covariances"][:, 2, 2])
     # as assembled the whole sweep (0.5 deg at the horizon); taken out, its residual (no calibration stated)
     assert np.allclose(yaw_on, yaw_off * 0.1 / np.sqrt(3)) and np.all(np.rad2deg(yaw_off) > 0.4)
+
+
+def test_run_mcl_heading_check_is_on_unless_switched_off(store_dir):
+    """By default the scanner's yaw offset is measured on the track and the artifact and the JSON
+    say what was taken out; --no-heading-check leaves the reference as it was."""
+    import json
+
+    from backend.cli import app
+    from backend.pipelines.reference import LINE_SWEEP_KEY
+    from backend.store import Store
+
+    st = Store(store_dir / "datasets")
+    ds = _synthetic_dataset("headed")
+    ds.manifest.extra.update({"scanner": {"n_lines": 180, "n_beams": 181, "beam_resolution_deg": 1.0,
+                                          "first_beam_deg": -90.0, "scan_period": 1.2, "mount_xyz": [0.0, 0.0, 0.8]},
+                              LINE_SWEEP_KEY: 0.5 / 75.0})
+    st.write_dataset(ds)
+    outs = {}
+    for run_id, flags in (("checked", []), ("unchecked", ["--no-heading-check"])):
+        res = CliRunner().invoke(app, ["run", "mcl", "headed", "--json", "--quiet", "--run-id", run_id, *flags])
+        assert res.exit_code == 0, res.output
+        outs[run_id] = json.loads(res.stdout[res.stdout.index("{"):])
+    checked, _ = st.read_artifact("headed", "mcl", "checked")
+    unchecked, _ = st.read_artifact("headed", "mcl", "unchecked")
+    assert "heading_check" not in unchecked and "heading_check" not in outs["unchecked"]
+    # the synthetic drive has straight stretches: the check measures, and says what it took out
+    assert set(outs["checked"]["heading_check"]) >= {"offset_deg", "sigma_deg"}
+    assert np.isclose(np.rad2deg(checked["heading_check"][0]), outs["checked"]["heading_check"]["offset_deg"])

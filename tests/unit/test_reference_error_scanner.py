@@ -131,3 +131,67 @@ def test_error_config_knows_whether_the_sweep_was_taken_out():
     assert ref.error_config(ds, SimpleNamespace(line_sweep=None)).sweep_residual == 1.0
     assert ref.error_config(ds, SimpleNamespace(line_sweep={"sweep": 1 / 150})).sweep_residual == \
         pytest.approx(0.1 / np.sqrt(3))
+
+
+L_WALLS = np.array([[-8.0, -5.0, 9.0, -5.0], [9.0, -5.0, 9.0, 6.0], [9.0, 6.0, -2.0, 6.0],
+                    [-2.0, 6.0, -8.0, 1.0], [-8.0, 1.0, -8.0, -5.0]])
+
+
+def _offset_points(pts, b, o):
+    """Points as two scanners back to back measure them: the one of azimuths [0, pi) with range
+    offset b[0] and optical-centre offset o[0] (its frame turned with the drive to the point's
+    azimuth), the other with b[1], o[1]."""
+    az = np.arctan2(pts[:, 1], pts[:, 0])
+    h = (np.mod(az, 2 * np.pi) >= np.pi).astype(int)
+    u = np.column_stack([np.cos(az), np.sin(az)])
+    ot = np.asarray(o)[h]
+    shift = np.asarray(b)[h][:, None] * u + np.column_stack([u[:, 0] * ot[:, 0] - u[:, 1] * ot[:, 1],
+                                                             u[:, 1] * ot[:, 0] + u[:, 0] * ot[:, 1]])
+    return pts + shift
+
+
+def test_offsets_term_is_calibrated_against_drawn_scanner_offsets():
+    """Monte Carlo: each scanner's range offset N(0, 12 mm) and optical-centre offset uniform in
+    +-10 mm per axis, drawn as the model assumes; the scan registered with those offsets must
+    have its pose error inside the predicted 1 / 2 sigma regions about 68 % / 95 % of the draws."""
+    rng = np.random.default_rng(5)
+    pose = np.array([1.0, 0.5, 0.2])
+    pts = _points_on(L_WALLS, pose, step=0.2)
+    cfg = re_.ErrorModelConfig(map_accuracy=0.0, range_offset_sigma=0.012, centre_offset_sigma=0.01 / np.sqrt(3))
+    errs, covs = [], []
+    for _ in range(300):
+        moved = _offset_points(pts, rng.normal(0, 0.012, 2), rng.uniform(-0.01, 0.01, (2, 2)))
+        est, _, ok, *_ = register_scan(moved, pose, L_WALLS, RegistrationConfig(map_corner_sigma=0.0))
+        assert ok
+        errs.append(est - pose)
+        covs.append(re_.scan_geometry(moved, est, L_WALLS, cfg).offsets_covariance)
+    cov = re_.coverage(np.array(errs), np.array(covs))
+    for comp in ("x", "y", "yaw", "position"):
+        assert 0.58 <= cov[comp]["1sigma"] <= 0.78, (comp, cov[comp])
+        assert 0.90 <= cov[comp]["2sigma"] <= 0.99, (comp, cov[comp])
+    # without stated offsets the term is none
+    assert not re_.scan_geometry(pts, pose, L_WALLS).offsets_covariance.any()
+
+
+def test_offsets_settings_from_the_dataset():
+    from backend.pipelines import reference_scanner as rs
+
+    cal = {**REALISM["calibration"], "offset_bound_mm": [10.0, 10.0, 10.0]}
+    sim = rs.scanner_offsets(_ds({"scanner": SCANNER, "realism": {**REALISM, "calibration": cal,
+                                                                  "range": {"offset_sigma": 0.012}}}))
+    assert sim["range_offset_sigma"] == pytest.approx(0.012)
+    assert sim["centre_offset_sigma"] == pytest.approx(0.01 / np.sqrt(3)) and sim["mount_z"] == 0.8
+    # the ideal simulation: none; a real rotating unit that says nothing: the datasheet, an uncalibrated unit
+    ideal = rs.scanner_offsets(_ds({"scanner": SCANNER, "realism": {"profile": "ideal"}}))
+    assert ideal["range_offset_sigma"] == 0 and ideal["centre_offset_sigma"] == 0
+    real = rs.scanner_offsets(_ds({"scanner": SCANNER}, simulated=False))
+    assert real["range_offset_sigma"] == pytest.approx(0.035 / 3)
+    assert real["centre_offset_sigma"] == pytest.approx(0.01 / np.sqrt(3))
+    # the settings win
+    s = rs.scanner_offsets(_ds({"scanner": SCANNER, rs.RANGE_OFFSET_KEY: 0.005, rs.CENTRE_OFFSET_KEY: 3.0},
+                               simulated=False))
+    assert s["range_offset_sigma"] == 0.005 and s["centre_offset_sigma"] == pytest.approx(0.003 / np.sqrt(3))
+    with pytest.raises(ValueError, match=rs.RANGE_OFFSET_KEY):
+        rs.scanner_offsets(_ds({rs.RANGE_OFFSET_KEY: -1}))
+    cfg = ref.error_config(_ds({"scanner": SCANNER, "realism": {**REALISM, "range": {"offset_sigma": 0.012}}}))
+    assert cfg.range_offset_sigma == pytest.approx(0.012) and cfg.mount_z == 0.8
