@@ -129,8 +129,10 @@ def load_runs(dataset_arg, progress: Callable[[str], None] | None = None, store=
                 continue
         if pk is None or (pk == "estimates" and a["kind"] not in REFERENCE_KINDS):
             continue
-        if a["kind"] == "baseline" and BASELINE_NAMES.get((a["meta"] or {}).get("strategy")) in methods:
-            continue  # a stored baseline job is the same computation as the row above: one row per method
+        if a["kind"] in ("baseline", "slam") and BASELINE_NAMES.get((a["meta"] or {}).get("strategy")) in methods:
+            # a stored baseline (a job's, or `run slam --strategy gps` of an older version, stored as kind slam
+            # without its frame) is the same computation as the row above: one row per method
+            continue
         keys = [k for k in (pk, "indices", "timestamps", "valid", "suggested_invalid") if k in a["arrays"]]
         arrays, meta = st.read_artifact(name, a["kind"], a["run_id"], keys=keys)
         if pk not in POSE_KEYS:  # the refined reference: read as the run's poses

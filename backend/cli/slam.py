@@ -95,11 +95,14 @@ def register(app: typer.Typer) -> None:
                         err_console.print(f"note: {note}")
             if not no_store:
                 rid = run_id or f"{strategy}-{datetime.now(UTC).strftime('%Y%m%dT%H%M%S')}"
-                meta = {k: v for k, v in summary.items() if k != "out"}
+                # As the slam job stores it: a baseline is kind "baseline" (one row per method in compare and
+                # report) and keeps its frame (GPS is in the map frame: no start-pose alignment by its own fix).
+                meta = {k: v for k, v in summary.items() if k != "out"} | {"frame": tr.meta.get("frame", "odometry")}
                 if res is not None:
                     meta["relaxation_log"] = res.relaxations
-                summary["run_id"] = rid
-                summary["artifact"] = str(store.write_artifact(name, "slam", rid, result_arrays(tr, res), meta))
+                kind = "baseline" if res is None else "slam"
+                summary["run_id"], summary["kind"] = rid, kind
+                summary["artifact"] = str(store.write_artifact(name, kind, rid, result_arrays(tr, res), meta))
         if json_out:
             print_json(summary)
         else:

@@ -76,8 +76,10 @@ def test_run_slam_writes_tum_and_artifact(synth_store, strategy, tmp_path):
     assert summary["n_scans"] == len(P) and summary["run_id"] == f"test-{strategy}"
     rows = np.loadtxt(out)
     np.testing.assert_allclose(rows[:, 0], t)  # the scans' own timestamps
-    arrays, meta = store.read_artifact("synth", "slam", f"test-{strategy}")
-    assert arrays["poses"].shape == (len(P), 6) and meta["strategy"] == strategy
+    kind = "slam" if strategy == "pairwise-lum" else "baseline"  # as the slam job stores them
+    assert summary["kind"] == kind
+    arrays, meta = store.read_artifact("synth", kind, f"test-{strategy}")
+    assert arrays["poses"].shape == (len(P), 6) and meta["strategy"] == strategy and meta["frame"] == "odometry"
     if strategy == "pairwise-lum":
         err = np.linalg.norm(arrays["poses"][:, :2] - P[:, :2], axis=1).max()
         assert err < 0.1
@@ -124,3 +126,19 @@ def test_run_slam_on_imported_intel_runs_the_records_as_taken(tmp_path):
     # the first n records as taken, written in time order
     ds = store.read_dataset("intel", parts=["scan_odometry"])
     np.testing.assert_allclose(np.sort(ds.scan_odometry.timestamps[:n]), rows[:, 0])
+
+
+def test_a_baseline_stored_by_run_slam_is_one_row_in_compare(synth_store):
+    """`run slam --strategy odometry` stores the run as a baseline (as the slam job does), so the
+    runs that compare and report load have one Odometry row, not a second one ranked as a strategy;
+    an older artifact stored as kind slam is recognised by its strategy too."""
+    from backend.runs import BASELINE_NAMES, load_runs
+
+    store, P, _ = synth_store
+    run("run", "slam", store.path("synth"), "--strategy", "odometry", "--json", "--quiet", "--run-id", "odo")
+    arrays, meta = store.read_artifact("synth", "baseline", "odo")
+    store.write_artifact("synth", "slam", "odo-old", arrays, {k: v for k, v in meta.items() if k != "frame"})
+    runs = load_runs("synth", store=store)
+    label = BASELINE_NAMES["odometry"]
+    assert label in runs.methods and runs.kinds[label] == "baseline"
+    assert not [m for m in runs.methods if "odo" in m and m != label], list(runs.methods)
