@@ -173,11 +173,14 @@ def register(app: typer.Typer) -> None:
         factor: Annotated[float, typer.Option("--factor", help="a method is resolvable when its error against "
                                               "the MCL reference is at least this x the reference's predicted "
                                               "error over the same scans (the paper: 10)")] = 10.0,
+        reference: Annotated[str, typer.Option("--reference", help="the MCL reference path: mcl (the MCL "
+                                               "estimates) or refined (of `refpath run mcl --refine`)")] = "mcl",
         as_json: Annotated[bool, typer.Option("--json", help="print the scores as one JSON object")] = False,
     ) -> None:
         """Score every trajectory of a dataset against its reference; write tables and plots."""
         from ..formats.report_files import write_report
-        from ..runs import build_report
+        from ..reports.dataset_report import add_reference_error, assemble
+        from ..runs import load_runs
 
         with user_errors():
             mask = None
@@ -187,10 +190,21 @@ def register(app: typer.Typer) -> None:
 
                 st, name = resolve_dataset(dataset)
                 mask = mask_from_ranges(parse_ranges(valid, "--valid"), st.read_manifest(name).n_scans)
-            rep = build_report(dataset, wrap_yaw=wrap_yaw, valid=mask,
-                               progress=lambda msg: err_console.print(msg, highlight=False))
+            runs = load_runs(dataset, progress=lambda msg: err_console.print(msg, highlight=False), valid=mask,
+                             reference=reference)
+            refined = reference == "refined"
+            rep = assemble(runs.dataset, runs.refs, runs.methods, runs.segments, runs.validation, wrap_yaw,
+                           runs.start, titles={"MCL": "MCL refined"} if refined else None)
+            rep.notes += runs.notes
+            if refined:
+                rep.notes.append("MCL reference: the refined poses of the MCL run (--reference refined)")
+            verdicts = _reference_verdicts(dataset, rep, factor, reference)
+            if verdicts is not None:
+                add_reference_error(rep, verdicts["methods"], factor, run_id=verdicts["run"])
+            elif "MCL" in rep.scores:
+                rep.notes.append("MCL reference: no predicted error stored (run `refpath run mcl` again) - "
+                                 "no resolvable verdicts")
             written = write_report(rep, out)
-            verdicts = _reference_verdicts(dataset, rep, factor)
         if as_json:
             print_json(dict(rep.summary(), files=[str(p) for p in written],
                             **({"reference_error": verdicts} if verdicts is not None else {})))
@@ -203,7 +217,7 @@ def register(app: typer.Typer) -> None:
                               f": {word[v['resolvable']]} (yaw: {word[v['resolvable_yaw']]})", highlight=False)
 
 
-def _reference_verdicts(dataset: str, rep, factor: float) -> dict | None:
+def _reference_verdicts(dataset: str, rep, factor: float, reference: str = "mcl") -> dict | None:
     """The reference's predicted error beside each score against the MCL reference and the
     resolvable verdicts (docs/reference-error.md); None without an MCL run's predicted error."""
     from ..reports.reference_error import score_verdicts
@@ -213,8 +227,8 @@ def _reference_verdicts(dataset: str, rep, factor: float) -> dict | None:
     if "MCL" not in rep.scores:
         return None
     st, name = resolve_dataset(dataset)
-    run_id, covs = reference_covariances(st, name, "mcl")
+    run_id, covs = reference_covariances(st, name, reference)
     if covs is None:
         return None
-    return {"reference": "MCL", "run": run_id, "factor": factor,
+    return {"reference": "MCL refined" if reference == "refined" else "MCL", "run": run_id, "factor": factor,
             "methods": score_verdicts(rep.scores["MCL"], covs, factor)}

@@ -125,13 +125,18 @@ def score_all(reference: Reference, methods: Mapping[str, Trajectory], wrap_yaw:
 
 def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajectory], segments=None,
              validation: Mapping[str, Trajectory] | None = None, wrap_yaw: bool = True,
-             start: metrics.StartPose | None = None) -> Report:
-    """Scores, tables and figures from in-memory trajectories (no store needed)."""
+             start: metrics.StartPose | None = None, titles: Mapping[str, str] | None = None) -> Report:
+    """Scores, tables and figures from in-memory trajectories (no store needed).
+
+    titles: reference name -> how captions and figure titles name it (e.g. "MCL" -> "MCL refined"
+    for `--reference refined`); the scores, table and figure stems keep the name."""
     rep = Report(dataset, {})
+    title = dict(titles or {})
     rep.notes.append("alignment: " + (f"paths in their own frame moved by the known start pose ({start.source})"
                                       if start is not None else
                                       f"no start pose known: paths in their own frame moved by an SE(2) fit on "
                                       f"the first {metrics.N_FIRST_ALIGN} valid reference poses (se2-first)"))
+    col = figures.colours(list(methods))  # one colour per method in every figure
     for ref in refs:
         # A reference is not scored against itself.
         ms = {k: v for k, v in methods.items() if k != ref.name}
@@ -140,9 +145,10 @@ def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajecto
             rep.notes.append(f"{k} vs {ref.name}: {sc.pop(k)['error']}")
         rep.scores[ref.name] = sc
         slug = tables._slug(ref.name)
-        rep.tables[f"table1-position-{slug}"] = tables.position_table(sc, ref.name, extended=True)
-        rep.tables[f"table2-orientation-{slug}"] = tables.orientation_table(sc, ref.name, extended=True)
-        col = figures.colours(list(methods))
+        name = title.get(ref.name, ref.name)
+        scope = _scope(ref, refs)
+        rep.tables[f"table1-position-{slug}"] = tables.position_table(sc, name + scope, extended=True)
+        rep.tables[f"table2-orientation-{slug}"] = tables.orientation_table(sc, name + scope, extended=True)
         idx = ref.trajectory.indices
 
         def num(s, idx=idx):  # 1-based scan numbers of the scored reference poses
@@ -151,19 +157,30 @@ def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajecto
         specs = {
             f"fig-position-errors-{slug}": figures.error_spec(
                 {k: (num(s), s["e_pos"]) for k, s in sc.items()}, ref.invalid_ranges,
-                "position error [m]", f"Position errors (Euclidean distance to {ref.name})", col, ref.name),
+                "position error [m]", f"Position errors (Euclidean distance to {name})", col, name),
             f"fig-orientation-errors-{slug}": figures.error_spec(
                 {k: (num(s), np.degrees(s["e_yaw"])) for k, s in sc.items()}, ref.invalid_ranges,
-                "orientation error [deg]", f"Orientation errors against {ref.name}", col, ref.name),
+                "orientation error [deg]", f"Orientation errors against {name}", col, name),
         }
         for stem, spec in specs.items():
             rep.figure_specs[stem] = spec
             rep.figures[stem] = figures.draw_error_figure(spec)
-        paths = {ref.name: ref.trajectory.xyz[:, :2], **{k: s["aligned_xy"] for k, s in sc.items()}}
+        paths = {name: ref.trajectory.xyz[:, :2], **{k: s["aligned_xy"] for k, s in sc.items()}}
         rep.figures[f"fig-trajectories-{slug}"] = figures.trajectory_figure(
-            segments, paths, reference=ref.name, title=f"Trajectories over the building map ({ref.name})",
+            segments, paths, reference=name, title=f"Trajectories over the building map ({name})",
             colour_of=col)
-    paper_figures(rep, refs, methods)
+        same = _truth_over_valid_scans(ref, refs)
+        if same is not None:  # the truth's tables again, over exactly the scans the MCL tables score
+            sc_v = {k: v for k, v in score_all(same, ms, wrap_yaw, start).items() if "error" not in v}
+            key = f"{ref.name} ({PAPER_REFERENCE} valid scans)"
+            rep.scores[key] = sc_v
+            what = (f"{name}, over the {int(same.valid.sum())} scans valid in {title.get(PAPER_REFERENCE, PAPER_REFERENCE)}"
+                    f" (the scans of the tables against it)")
+            rep.tables[f"table1-position-{slug}-{tables._slug(PAPER_REFERENCE)}-valid"] = tables.position_table(
+                sc_v, what, extended=True)
+            rep.tables[f"table2-orientation-{slug}-{tables._slug(PAPER_REFERENCE)}-valid"] = tables.orientation_table(
+                sc_v, what, extended=True)
+    paper_figures(rep, refs, methods, title)
     # Tables III/IV (journal version): the reference methods (MCL, map ICP variants) scored
     # against each other reference: map ICP against MCL, and everything against exact truth.
     for ref in refs:
@@ -178,7 +195,55 @@ def assemble(dataset: str, refs: list[Reference], methods: Mapping[str, Trajecto
     return rep
 
 
-def paper_figures(rep: Report, refs: list[Reference], methods: Mapping[str, Trajectory]) -> None:
+def _scope(ref: Reference, refs: list[Reference]) -> str:
+    """How many scans a reference's tables score: said beside the truth's all-scan tables when an
+    MCL reference scores fewer, so that the two are not read side by side as like for like."""
+    if _truth_over_valid_scans(ref, refs) is None:
+        return ""
+    return f", all {len(ref.valid)} scans"
+
+
+def _truth_over_valid_scans(ref: Reference, refs: list[Reference]) -> Reference | None:
+    """The truth restricted to the scans valid in the MCL reference (carried by scan index, as
+    reference_accuracy.compare does); None for other references or when MCL masks no scan out."""
+    mcl = next((r for r in refs if r.name == PAPER_REFERENCE), None)
+    if ref.name != "truth" or mcl is None or mcl.valid.all():
+        return None
+    m_idx = mcl.trajectory.indices if mcl.trajectory.indices is not None else np.arange(len(mcl.valid))
+    t_idx = ref.trajectory.indices if ref.trajectory.indices is not None else np.arange(len(ref.valid))
+    keep = np.isin(np.asarray(t_idx), np.asarray(m_idx)[mcl.valid]) & ref.valid
+    return Reference(ref.name, ref.trajectory, keep)
+
+
+def add_reference_error(rep: Report, verdicts: Mapping[str, dict], factor: float, reference: str = PAPER_REFERENCE,
+                        run_id: str | None = None) -> None:
+    """The reference's predicted error and the resolvable verdicts (reference_error.score_verdicts,
+    docs/reference-error.md "Every score carries it") as columns of the tables against it."""
+    slug = tables._slug(reference)
+    word = {True: "yes", False: "NOT resolvable", None: "n/a"}
+    for stem, what, sig, ref_sig, ok in ((f"table1-position-{slug}", "position", "sigma_m", "reference_sigma_m",
+                                          "resolvable"),
+                                         (f"table2-orientation-{slug}", "yaw", "sigma_yaw_deg",
+                                          "reference_sigma_yaw_deg", "resolvable_yaw")):
+        t = rep.tables.get(stem)
+        if t is None:
+            continue
+        cols = tables.reference_error_columns(what, factor)
+        t.columns = t.columns[:2] + cols + t.columns[2:]
+        for row in t.rows:
+            v = verdicts.get(row["method"])
+            if v is None:
+                continue
+            ratio = v[sig] / v[ref_sig] if v[ref_sig] > 0 else float("nan")
+            row.update({cols[0].key: v[ref_sig], cols[1].key: ratio, cols[2].key: word[v[ok]]})
+        t.notes.append(f"ref. predicted: the reference's own predicted error (RMS of its per-scan covariances"
+                       f"{'' if run_id is None else f' of run {run_id}'}) over the scans each method is scored on; "
+                       f"resolvable: the method's error is at least {factor:g}x that, so the score measures the "
+                       "method rather than the reference (docs/reference-error.md).")
+
+
+def paper_figures(rep: Report, refs: list[Reference], methods: Mapping[str, Trajectory],
+                  titles: Mapping[str, str] | None = None) -> None:
     """The paper's Figures 3 and 4 against the paper's reference (MCL, else the first one, the
     truth): every method scored against it on one position-error and one yaw-error plot over
     the scan number, the scans outside its mask shaded; first among the report's figures."""
@@ -186,6 +251,7 @@ def paper_figures(rep: Report, refs: list[Reference], methods: Mapping[str, Traj
     if ref is None or ref.name not in rep.scores:
         return
     sc = rep.scores[ref.name]
+    name = (titles or {}).get(ref.name, ref.name)
     col = figures.colours(list(methods))  # the colours of the report's other figures
     idx = ref.trajectory.indices
 
@@ -199,11 +265,11 @@ def paper_figures(rep: Report, refs: list[Reference], methods: Mapping[str, Traj
         spec = figures.error_spec(
             {k: (num(s), np.degrees(s[key]) if yaw else s[key]) for k, s in sc.items()}, ref.invalid_ranges,
             "yaw error [deg]" if yaw else "position error [m]",
-            f"Fig. {number}: {what} errors of every method against {ref.name}", col, ref.name)
+            f"Fig. {number}: {what} errors of every method against {name}", col, name)
         rep.figure_specs[stem] = spec
         made[stem] = figures.draw_error_figure(spec)
         rep.notes.append(f"Figure {number} ({stem}.png, .svg): the {what} error of {len(spec.series)} method(s) "
-                         f"against {ref.name} over the scan number; scans outside its mask shaded: {shaded}")
+                         f"against {name} over the scan number; scans outside its mask shaded: {shaded}")
     rep.figures = {**made, **rep.figures}
 
 

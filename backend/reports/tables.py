@@ -19,7 +19,7 @@ class Column:
     key: str  # key in a row's scores
     text: str  # header in Markdown / CSV
     latex: str  # header in LaTeX
-    digits: int | None = None  # None: enough decimals for 2 significant digits of the smallest value (>= 1)
+    digits: int | None = None  # fixed decimals; None: SIGNIFICANT digits per value (at least one decimal)
 
 
 @dataclass
@@ -31,23 +31,15 @@ class Table:
     label: str = ""
     notes: list[str] = field(default_factory=list)
 
-    def _decimals(self, c: Column) -> int:
-        """The paper prints one decimal (5.2 m); small errors (a reference's 0.06 m) need more."""
-        if c.digits is not None:
-            return c.digits
-        vals = [abs(r[c.key]) for r in self.rows
-                if isinstance(r.get(c.key), float) and math.isfinite(r[c.key]) and r[c.key] != 0]
-        if not vals:
-            return 1
-        return max(1, min(4, 1 - math.floor(math.log10(min(vals)))))
-
     def _cell(self, row: dict, c: Column) -> str:
         v = row.get(c.key)
         if v is None or (isinstance(v, float) and not math.isfinite(v)):
             return "-"
+        if isinstance(v, str):
+            return v
         if isinstance(v, int):
             return str(v)
-        return f"{v:.{self._decimals(c)}f}"
+        return f"{v:.{c.digits if c.digits is not None else decimals(v)}f}"
 
     def to_markdown(self) -> str:
         head = ["method"] + [c.text for c in self.columns]
@@ -68,7 +60,8 @@ class Table:
             vals = []
             for c in self.columns:
                 v = r.get(c.key)
-                vals.append("" if v is None or (isinstance(v, float) and not math.isfinite(v)) else repr(v))
+                vals.append("" if v is None or (isinstance(v, float) and not math.isfinite(v))
+                            else v if isinstance(v, str) else repr(v))
             w.writerow([r["method"]] + vals)
         return buf.getvalue()
 
@@ -102,6 +95,19 @@ class Table:
             raise ValueError(f"table format {fmt!r}: use md, csv, tex or json") from None
 
 
+SIGNIFICANT = 3  # digits of a score: 1.23 m and 1.38 m stay apart, and a reference's 0.0541 m shows
+
+
+def decimals(v: float, significant: int = SIGNIFICANT) -> int:
+    """Decimals for `significant` digits of v, at least one (the paper's 5.2 m) and at most 6."""
+    if v == 0 or not math.isfinite(v):
+        return 1
+    d = max(1, min(6, significant - 1 - math.floor(math.log10(abs(v)))))
+    if d > 1 and round(abs(v), d) >= 10 ** (math.floor(math.log10(abs(v))) + 1):  # 9.9996 -> 10.0, not 10.00
+        d -= 1
+    return d
+
+
 def _md_escape(s: str) -> str:
     return str(s).replace("|", "\\|")
 
@@ -118,6 +124,17 @@ POSITION_COLUMNS = [Column("rms_pos", "σ [m]", r"$\sigma$"), Column("max_pos", 
 ORIENTATION_COLUMNS = [Column("rms_yaw_deg", "σθ [deg]", r"$\sigma_\theta$"),
                        Column("max_yaw_deg", "eθ,max [deg]", r"$e_{\theta,max}$")]
 EXTRA_COLUMNS = [Column("n", "n", "$n$", 0), Column("coverage", "coverage", "coverage", 3)]
+
+
+def reference_error_columns(what: str, factor: float) -> list[Column]:
+    """The columns beside a score against a reference with a predicted error (docs/reference-error.md):
+    the reference's predicted sigma over the scans the method was scored on, the ratio, the verdict."""
+    pos = what == "position"
+    unit, sfx, sig, tex, tex_ref = (("m", "", "σ", r"\sigma", r"\sigma_{ref}") if pos else
+                                    ("deg", "_yaw", "σθ", r"\sigma_\theta", r"\sigma_{\theta,ref}"))
+    return [Column(f"reference_sigma{sfx}", f"ref. predicted {sig} [{unit}]", f"${tex_ref}$"),
+            Column(f"ratio{sfx}", f"{sig} / ref. {sig}", f"${tex}/{tex_ref}$"),
+            Column(f"resolvable{sfx}", f"resolvable (≥ {factor:g}x)", f"resolvable ($\\geq {factor:g}\\times$)")]
 
 
 def _rows(scores: dict[str, dict], keys) -> list[dict]:

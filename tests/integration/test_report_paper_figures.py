@@ -112,7 +112,7 @@ def test_figures_plot_every_method_once_with_its_errors_and_shade_the_mask(store
         spans = sorted(p.get_x() for p in ax.patches)
         widths = sorted(p.get_width() for p in ax.patches)
         assert spans == [a - 0.5 for a, _ in INVALID] and widths == sorted(b - a + 1.0 for a, b in INVALID)
-        assert ax.get_xlabel() == "scan index"
+        assert rep.figures[stem].axes[-1].get_xlabel() == "scan index"  # below the zoom panel when there is one
     # the errors in the figures are the scored ones: the worse SLAM run lies above the better one
     pos = {s.name: s for s in rep.figure_specs["fig3-position-errors"].series}
     assert np.median(pos["slam-b (b)"].values) > np.median(pos["slam-a (a)"].values) + 0.3

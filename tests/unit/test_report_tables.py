@@ -27,7 +27,7 @@ def test_table_one_layout_in_every_format():
     assert rows[0] == ["method", "rms_pos", "max_pos"]
     assert float(rows[1][1]) == 55.1234 and rows[3][1] == ""  # full precision; empty when missing
     tex = t.to_latex()
-    assert "metascan\\_ICP \\& co & 1.6 & 6.6 \\\\" in tex and "\\begin{tabular}{lrr}" in tex
+    assert "metascan\\_ICP \\& co & 1.60 & 6.60 \\\\" in tex and "\\begin{tabular}{lrr}" in tex
     d = json.loads(t.to_json())
     assert d["rows"][2]["rms_pos"] is None and d["columns"] == ["rms_pos", "max_pos"]
 
@@ -52,6 +52,10 @@ def test_error_figure_shades_invalid_ranges():
     assert len(fig2.axes[0].collections) == 1
 
 
-def test_decimals_follow_the_smallest_value():
-    t3, _ = tables.validation_tables({"MCL": {"rms_pos": 0.0647, "max_pos": 0.30, "rms_yaw_deg": 1.24, "max_yaw_deg": 4.0}})
-    assert "| MCL | 0.065 | 0.30 |" in t3.to_markdown()  # two significant digits, as the journal's 0.30
+def test_every_score_shows_three_significant_digits():
+    t3, _ = tables.validation_tables({"MCL": {"rms_pos": 0.0647, "max_pos": 0.30, "rms_yaw_deg": 1.24, "max_yaw_deg": 4.0},
+                                      "LUM": {"rms_pos": 1.234, "max_pos": 89.06, "rms_yaw_deg": 0.0213, "max_yaw_deg": 179.6}})
+    md = t3.to_markdown()
+    # per value, not per column: a 0.02-1.5 m spread keeps its digits beside a 90 m maximum
+    assert "| MCL | 0.0647 | 0.300 |" in md and "| LUM | 1.23 | 89.1 |" in md
+    assert tables.decimals(179.6) == 1 and tables.decimals(0.0213) == 4 and tables.decimals(0.0) == 1
