@@ -185,11 +185,52 @@ def load_runs(dataset_arg, progress: Callable[[str], None] | None = None, store=
 
 
 def build_report(dataset_arg, wrap_yaw: bool = True, progress: Callable[[str], None] | None = None,
-                 store=None, valid: np.ndarray | None = None) -> Report:
-    """Load a dataset (store name or folder) with its runs and build its report.
+                 store=None, valid: np.ndarray | None = None, reference: str = "mcl",
+                 factor: float = 10.0) -> Report:
+    """Load a dataset (store name or folder) with its runs and build its report: the CLI's
+    `refpath report` and the web report job alike.
 
-    valid: optional (n_scans,) bool mask of the supervised scans for the MCL reference."""
-    runs = load_runs(dataset_arg, progress, store, valid)
-    rep = assemble(runs.dataset, runs.refs, runs.methods, runs.segments, runs.validation, wrap_yaw, runs.start)
+    valid: optional (n_scans,) bool mask of the supervised scans for the MCL reference.
+    reference: "mcl" or "refined" (load_runs). factor: a method is resolvable when its error
+    is at least factor x the reference's predicted error over the same scans; the tables
+    against the MCL reference get those columns where the run stored its predicted error
+    (`rep.reference_error`, None otherwise)."""
+    from .reports.dataset_report import add_reference_error
+    from .reports.reference_error import score_verdicts
+
+    runs = load_runs(dataset_arg, progress, store, valid, reference=reference)
+    refined = reference == "refined"
+    rep = assemble(runs.dataset, runs.refs, runs.methods, runs.segments, runs.validation, wrap_yaw, runs.start,
+                   titles={"MCL": "MCL refined"} if refined else None)
     rep.notes += runs.notes
+    if refined:
+        rep.notes.append("MCL reference: the refined poses of the MCL run (--reference refined)")
+    if "MCL" in rep.scores:
+        st, name = resolve_dataset(dataset_arg, store)
+        run_id, covs = reference_covariances(st, name, reference)
+        if covs is None:
+            rep.notes.append("MCL reference: no predicted error stored (run `refpath run mcl` again) - "
+                             "no resolvable verdicts")
+        else:
+            rep.reference_error = {"reference": "MCL refined" if refined else "MCL", "run": run_id,
+                                   "factor": factor, "methods": score_verdicts(rep.scores["MCL"], covs, factor)}
+            add_reference_error(rep, rep.reference_error["methods"], factor, run_id=run_id)
     return rep
+
+
+def reference_covariances(store, dataset: str, reference: str):
+    """(run_id, predicted covariances or None) of the MCL run a comparison scores against: the
+    last listed MCL artifact with the reference's poses, as load_runs takes it."""
+    from .reports.reference_error import ARRAY
+
+    poses = {"mcl": ("poses", "estimates"), "refined": ("refined_poses",)}[reference]
+    chosen = None
+    for a in store.list_artifacts(dataset, "mcl") if store.exists(dataset) else []:
+        if any(k in a["arrays"] for k in poses):
+            chosen = a
+    if chosen is None:
+        return None, None
+    if ARRAY[reference] not in chosen["arrays"]:
+        return chosen["run_id"], None
+    arrays, _ = store.read_artifact(dataset, "mcl", chosen["run_id"], keys=[ARRAY[reference]])
+    return chosen["run_id"], np.asarray(arrays[ARRAY[reference]], np.float64)

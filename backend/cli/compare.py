@@ -32,7 +32,7 @@ def register(app: typer.Typer) -> None:
         from ..reports.reference_accuracy import compare_runs, markdown, to_json
         from ..runs import load_runs
         from ..store import resolve_dataset
-        from ._reference_error import reference_covariances
+        from ..runs import reference_covariances
 
         with user_errors():
             mask = None

@@ -179,8 +179,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Score every trajectory of a dataset against its reference; write tables and plots."""
         from ..formats.report_files import write_report
-        from ..reports.dataset_report import add_reference_error, assemble
-        from ..runs import load_runs
+        from ..runs import build_report
 
         with user_errors():
             mask = None
@@ -190,20 +189,9 @@ def register(app: typer.Typer) -> None:
 
                 st, name = resolve_dataset(dataset)
                 mask = mask_from_ranges(parse_ranges(valid, "--valid"), st.read_manifest(name).n_scans)
-            runs = load_runs(dataset, progress=lambda msg: err_console.print(msg, highlight=False), valid=mask,
-                             reference=reference)
-            refined = reference == "refined"
-            rep = assemble(runs.dataset, runs.refs, runs.methods, runs.segments, runs.validation, wrap_yaw,
-                           runs.start, titles={"MCL": "MCL refined"} if refined else None)
-            rep.notes += runs.notes
-            if refined:
-                rep.notes.append("MCL reference: the refined poses of the MCL run (--reference refined)")
-            verdicts = _reference_verdicts(dataset, rep, factor, reference)
-            if verdicts is not None:
-                add_reference_error(rep, verdicts["methods"], factor, run_id=verdicts["run"])
-            elif "MCL" in rep.scores:
-                rep.notes.append("MCL reference: no predicted error stored (run `refpath run mcl` again) - "
-                                 "no resolvable verdicts")
+            rep = build_report(dataset, wrap_yaw=wrap_yaw, valid=mask, reference=reference, factor=factor,
+                               progress=lambda msg: err_console.print(msg, highlight=False))
+            verdicts = rep.reference_error
             written = write_report(rep, out)
         if as_json:
             print_json(dict(rep.summary(), files=[str(p) for p in written],
@@ -216,19 +204,3 @@ def register(app: typer.Typer) -> None:
             err_console.print(f"{name}: {v['sigma_m']:.3f} m vs the reference's predicted {v['reference_sigma_m']:.3f} m"
                               f": {word[v['resolvable']]} (yaw: {word[v['resolvable_yaw']]})", highlight=False)
 
-
-def _reference_verdicts(dataset: str, rep, factor: float, reference: str = "mcl") -> dict | None:
-    """The reference's predicted error beside each score against the MCL reference and the
-    resolvable verdicts (docs/reference-error.md); None without an MCL run's predicted error."""
-    from ..reports.reference_error import score_verdicts
-    from ..store import resolve_dataset
-    from ._reference_error import reference_covariances
-
-    if "MCL" not in rep.scores:
-        return None
-    st, name = resolve_dataset(dataset)
-    run_id, covs = reference_covariances(st, name, reference)
-    if covs is None:
-        return None
-    return {"reference": "MCL refined" if reference == "refined" else "MCL", "run": run_id, "factor": factor,
-            "methods": score_verdicts(rep.scores["MCL"], covs, factor)}

@@ -251,6 +251,10 @@ def mcl(ctx, p: MclParams) -> dict:
 class ReportParams(BaseModel):
     dataset: str
     wrap_yaw: bool = True
+    reference: Literal["mcl", "refined"] = Field("mcl", description="the MCL estimates or the refined poses of "
+                                                "`run mcl --refine` as the MCL reference")
+    factor: float = Field(10.0, gt=0, description="resolvable: a method's error >= factor x the reference's "
+                                                 "predicted error over the same scans (the paper: 10)")
 
 
 @job_kind("report", ReportParams)
@@ -261,7 +265,7 @@ def report(ctx, p: ReportParams) -> dict:
     from ..formats.report_files import write_report
     from ..runs import build_report
 
-    rep = build_report(p.dataset, wrap_yaw=p.wrap_yaw, store=ctx.store,
+    rep = build_report(p.dataset, wrap_yaw=p.wrap_yaw, store=ctx.store, reference=p.reference, factor=p.factor,
                        progress=lambda msg: ctx.progress(0.3, str(msg)[:200]))
     out = Path(ctx.settings.artifacts_dir) / "reports" / p.dataset / f"job{ctx.job_id}"
     ctx.progress(0.8, "writing tables and figures", force=True)

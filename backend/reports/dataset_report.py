@@ -69,6 +69,8 @@ class Report:
     notes: list[str] = field(default_factory=list)
     # file stem -> what an error figure plots (figures.ErrorFigureSpec), for checks and the summary
     figure_specs: dict[str, figures.ErrorFigureSpec] = field(default_factory=dict)
+    # the reference's predicted error and each method's verdict (runs.build_report), None without one
+    reference_error: dict | None = None
 
     def summary(self) -> dict:
         """The scores without per-scan arrays: JSON-ready, for the CLI, the API and the UI."""

@@ -136,3 +136,20 @@ def test_report_rejects_an_unknown_reference(stored, tmp_path):
     r = CliRunner().invoke(app, ["report", str(stored.path("sq")), "--out", str(tmp_path / "x"),
                                  "--reference", "nonsense"])
     assert r.exit_code != 0 and "nonsense" in r.output
+
+
+def test_the_web_report_job_builds_the_same_report_as_the_cli(stored, tmp_path):
+    """The job kind and the CLI share runs.build_report: the verdict columns and --reference reach the web report."""
+    from backend.formats.report_files import write_report
+    from backend.jobs.kinds import ReportParams
+    from backend.runs import build_report
+
+    p = ReportParams(dataset="sq", reference="refined", factor=10.0)
+    rep = build_report(p.dataset, store=stored, reference=p.reference, factor=p.factor)
+    assert rep.reference_error["reference"] == "MCL refined"
+    write_report(rep, tmp_path / "job")
+    cli = _report(stored, tmp_path / "cli", "--reference", "refined")
+    assert (tmp_path / "job" / "report.md").read_text() == (tmp_path / "cli" / "report.md").read_text()
+    assert rep.reference_error["methods"] == cli["reference_error"]["methods"]
+    with pytest.raises(ValueError):
+        ReportParams(dataset="sq", factor=0)
