@@ -70,6 +70,43 @@ def pytest_report_header(config):
     return [f"refpath: {STRICT_ENV}={strict}; real data {SHARED_DATA}: {data}"]
 
 
+# Byte digests of simulated data (the ideal profile "as the earlier simulator made it") depend on
+# which SIMD kernels numpy dispatches: its AVX-512 loops round some float operations differently
+# from the AVX2 ones the digests were made with. A test marked `x86_v3_digest` runs, where numpy
+# would take AVX-512 kernels, in a child pytest with those kernels switched off
+# (NPY_DISABLE_CPU_FEATURES), so the digest means the same on every x86-64 machine with AVX2.
+_ABOVE_X86_V3 = ("X86_V4", "AVX512_ICL", "AVX512_SPR")
+_CHILD_ENV = "REFPATH_DIGEST_CHILD"
+
+
+def _dispatched_above_x86_v3() -> tuple[bool, list[str]]:
+    """(numpy dispatches the AVX2 level here, the features above it it would take)."""
+    from numpy._core._multiarray_umath import __cpu_features__ as features
+
+    return bool(features.get("X86_V3")), [f for f in _ABOVE_X86_V3 if features.get(f)]
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_call(item):
+    if item.get_closest_marker("x86_v3_digest") is None or os.environ.get(_CHILD_ENV):
+        return
+    has_v3, above = _dispatched_above_x86_v3()
+    if not has_v3:
+        pytest.skip("the digest was made with numpy's AVX2 (X86_V3) kernels; this CPU has none")
+    if not above:
+        return  # numpy takes the AVX2 kernels here: run in this process
+    import subprocess
+    import sys
+
+    env = {**os.environ, "NPY_DISABLE_CPU_FEATURES": " ".join(above), _CHILD_ENV: "1"}
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:randomly",
+                        item.nodeid], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    if r.returncode != 0:
+        pytest.fail(f"at numpy's AVX2 kernels (NPY_DISABLE_CPU_FEATURES={' '.join(above)}):\n"
+                    f"{r.stdout[-3000:]}{r.stderr[-1000:]}", pytrace=False)
+    item.runtest = lambda: None  # passed in the child
+
+
 @pytest.fixture(scope="session")
 def shared_data() -> Path:
     """The folder of real recordings; tests that need it skip when it is absent."""

@@ -77,11 +77,13 @@ def _odometry_digest(**motion_kw):
 BEFORE_HOOKS = "986bbeb341b70454d7df910fb9ee1a4098e051858ae1d1f410c274eec6464a86"
 
 
+@pytest.mark.x86_v3_digest
 def test_none_leaves_odometry_and_fusion_bit_identical():
     assert _odometry_digest() == BEFORE_HOOKS
     assert _odometry_digest(odo={"motion": None}, fuse={"motion": None}) == BEFORE_HOOKS
 
 
+@pytest.mark.x86_v3_digest
 def test_switched_off_parts_do_not_touch_the_existing_streams():
     off = MotionConfig(grade_slip=0.0, turn_skid=0.0, level_from_specific_force=False)
     rng = np.random.default_rng(99)

@@ -44,6 +44,7 @@ def dataset_digest(ds) -> str:
     return h.hexdigest()
 
 
+@pytest.mark.x86_v3_digest
 def test_ideal_profile_is_byte_identical_to_the_earlier_simulator():
     ds = simulate("campus-mini", seed=0, config=SimulationConfig.ideal())
     assert ds.manifest.extra["realism"] == {"profile": "ideal"}

@@ -68,6 +68,7 @@ def world_digest(world) -> str:
 
 # ---------------------------------------------------------------- off: today's world exactly
 
+@pytest.mark.x86_v3_digest
 def test_without_surfaces_the_worlds_are_todays_byte_for_byte():
     assert world_digest(campus.campus_world(surfaces=None)[0]) == IDEAL_DIGESTS["campus"]
     exact, _ = campus.campus_world(survey_noise=0.0)
