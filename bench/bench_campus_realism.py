@@ -3,8 +3,10 @@
     .venv/bin/python -m bench.bench_campus_realism [--profiles realistic ideal without:timing ...] [--seed 0]
         [--scans N] [--data /work/sim-data] [--strategies ...] [--set key=value ...] [--reuse] [--save DIR]
 
-Profiles: realistic, ideal, without:a,b (the realistic profile less sources a and b), only:a,b
-(the ideal profile plus a and b).
+Profiles: realistic (with the paper's synchronised recorder), realistic-host-stamped (the same
+with a generic host-stamped recorder, hardware/timing.py), ideal, without:a,b (the realistic
+profile less sources a and b), only:a,b (the ideal profile plus a and b). `--seed` changes the
+sensors' draws and the moving world, not the campus or its route.
 
 Per profile: simulate `campus` (seed, all scans) into DATA/campus-<profile>, then score the
 baselines and the paper's point-to-point ICP (pairwise and metascan: `--set method='point'`,

@@ -1,7 +1,9 @@
 """Which of a real robot's error sources a simulation has: the profiles and the switches.
 
 "realistic" (the default) has them all: the LMS 291's range measurement (lidar.py), the
-rotating unit's miscalibration (scanner_calibration.py), line timing (timing.py), wheel
+rotating unit's miscalibration (scanner_calibration.py), line timing with the paper's
+synchronised recorder (timing.py; "realistic-host-stamped": the same with a generic
+host-stamped recorder instead), wheel
 slip, accelerometer tilt and ride jolts (motion.py), surfaces that are not ideal planes
 (facades.py, ground.py) and a world that moves (dynamic.py). "ideal" has none of them and
 reproduces the earlier simulator's data byte for byte. `without` switches single sources off.
@@ -14,7 +16,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 
 SOURCES = ("range", "calibration", "timing", "motion", "surfaces", "dynamics")
-PROFILES = ("realistic", "ideal")
+PROFILES = ("realistic", "realistic-host-stamped", "ideal")
+HOST_STAMPED = "realistic-host-stamped"  # the realistic profile with timing.py's host-stamped recorder
 
 
 @dataclass(frozen=True)
@@ -32,7 +35,9 @@ class Realism:
     @property
     def profile(self) -> str:
         on = self.enabled()
-        return "ideal" if not on else "realistic" if len(on) == len(SOURCES) else "realistic without " + ",".join(
+        base = HOST_STAMPED if self.timing is not None and getattr(self.timing, "recorder", "") == "host-stamped" \
+            else "realistic"
+        return "ideal" if not on else base if len(on) == len(SOURCES) else base + " without " + ",".join(
             s for s in SOURCES if s not in on)
 
     @property
@@ -62,6 +67,13 @@ def realistic() -> Realism:
                    DynamicsConfig())
 
 
+def realistic_host_stamped() -> Realism:
+    """The realistic profile with a generic host's recorder (timing.py) instead of the paper's synchronised one."""
+    from .timing import TimingConfig
+
+    return replace(realistic(), timing=TimingConfig(recorder="host-stamped"))
+
+
 def ideal() -> Realism:
     return Realism()
 
@@ -85,4 +97,5 @@ def profile(name: str = "realistic", without=()) -> Realism:
         if without:
             raise ValueError("--without: the ideal profile has no sources to switch off")
         return ideal()
-    return replace(realistic(), **{s: None for s in without})
+    base = realistic_host_stamped() if name == HOST_STAMPED else realistic()
+    return replace(base, **{s: None for s in without})

@@ -3,9 +3,10 @@
 `scandrive.simulate_raw_scan` is the ideal scanner (nominal calibration, instantaneous
 lines, Gaussian noise on a static world). This one holds what is fixed for a recording
 (the drawn miscalibration, latency, range bias, the moving agents) and makes each scan
-from it. The RawScan it returns carries the recorder's line stamps and the nominal
-geometry, so `raw_to_points` assembles it as a user's pipeline would: with the nominal
-calibration and the stamped times.
+from it. The RawScan it returns carries the recorder's line stamps, the nominal geometry
+and, from a synchronised recorder, each beam's drive turn as the recorder knows it, so
+`raw_to_points` assembles it as the recorder would: with the nominal calibration and the
+stamped times.
 """
 
 from __future__ import annotations
@@ -68,5 +69,6 @@ class RealisticScanner:
             r[bad] = np.nan
             ranges, classes = r.reshape(shape), np.where(bad, 0, hits.cls).astype(np.uint8).reshape(shape)
         stamps = self.timing.stamp_lines(line_t, self._rng(2_000_000 + index)) if self.timing is not None else line_t
+        turn = self.timing.recorder_beam_turn(cfg) if self.timing is not None else None
         return RawScan(float(stamps[0]), np.asarray(stamps, float), cfg.drive_angles(),
-                       np.asarray(ranges, np.float32), np.asarray(classes, np.uint8), cfg)
+                       np.asarray(ranges, np.float32), np.asarray(classes, np.uint8), cfg, beam_turn=turn)

@@ -78,6 +78,17 @@ def _beam_directions(config: ScanDriveConfig) -> np.ndarray:
     return d
 
 
+def _turned_beam_directions(config: ScanDriveConfig, beam_turn: np.ndarray) -> np.ndarray:
+    """(n_lines, n_beams, 3) beam directions with each beam's azimuth turned on by beam_turn (rad)."""
+    turn = np.asarray(beam_turn, float)
+    if turn.shape != (config.n_lines, config.n_beams):
+        raise ValueError(f"beam_turn: shape {turn.shape}, expected {(config.n_lines, config.n_beams)}")
+    az = config.drive_angles()[:, None] + turn
+    el = config.beam_elevations()[None, :]
+    ce = np.cos(el)
+    return np.stack(np.broadcast_arrays(ce * np.cos(az), ce * np.sin(az), np.sin(el)), axis=-1)
+
+
 def _rotate_lines(R: np.ndarray, v: np.ndarray) -> np.ndarray:
     """R[l] @ v[l, b] for (n_lines, 3, 3) and (n_lines, n_beams, 3): np.einsum("lij,lbj->lbi", R, v)
     bit for bit (einsum adds the j terms as (0 + 2) + 1), in a third of its time."""
@@ -89,7 +100,8 @@ def _rotate_lines(R: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 @dataclass
 class RawScan:
-    """What the scanner reports: per line its drive angle and time, per beam a range.
+    """What the scanner reports: per line its drive angle and time, per beam a range (and, from a
+    synchronised recorder, each beam's turn since its line's angle).
 
     ranges are NaN where no echo came back (sky, beyond max range, the robot itself).
     """
@@ -100,6 +112,10 @@ class RawScan:
     ranges: np.ndarray  # (n_lines, n_beams) float32 m
     classes: np.ndarray | None = None  # (n_lines, n_beams) uint8 true class (simulation only)
     config: ScanDriveConfig = field(default_factory=ScanDriveConfig)
+    # (n_lines, n_beams) rad: the drive's turn since its line's angle at each beam, as a
+    # synchronised recorder knows it (timing.ScanTiming.recorder_beam_turn); None: every beam
+    # on its line's drive angle.
+    beam_turn: np.ndarray | None = None
 
     @property
     def valid(self) -> np.ndarray:
@@ -138,7 +154,7 @@ def raw_to_points(raw: RawScan, line_poses: np.ndarray | None = None, ref_pose: 
     the robot stood still (no motion compensation).
     """
     cfg = raw.config
-    d = _beam_directions(cfg)
+    d = _beam_directions(cfg) if raw.beam_turn is None else _turned_beam_directions(cfg, raw.beam_turn)
     M = cfg.mount_matrix()
     if line_poses is None:
         T = np.broadcast_to(M, (cfg.n_lines, 4, 4))

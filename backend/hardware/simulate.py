@@ -147,12 +147,20 @@ def simulate(world_name_or_map, seed: int = 0, n_scans: int | None = None, progr
                "path_length_m": float(sc.path.s_at(t_end)), "scanner": _cfg_dict(s_cfg),
                "map_accuracy_m": float(sc.extra.get("map_accuracy_m", cfg.map_noise)),
                **({"vibration": _cfg_dict(cfg.vibration)} if cfg.vibration.rms_deg > 0 else {}),
+               **_line_sweep_extra(cfg.realism.timing),
                "realism": cfg.realism.to_json()},
     )
     ds = Dataset(manifest, stamps, Scans.from_list(clouds, classes) if with_scans else None, odometry=odo, odometry_gyro=og,
                  imu=imu, gps=gps, map=sc.world.reference_map, truth=truth)
     ds.validate()
     return ds
+
+
+def _line_sweep_extra(timing) -> dict:
+    """The manifest's line_sweep_s (the sweep the points still hold, for the reference pipeline):
+    0 from a recorder that took it out itself (synchronised); else not written, as before."""
+    left = None if timing is None else timing.sweep_left_in_points_s
+    return {} if left is None else {"line_sweep_s": float(left)}
 
 
 def _at_times_near(tr: Trajectory, t: np.ndarray) -> np.ndarray:

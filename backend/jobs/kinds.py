@@ -77,7 +77,9 @@ class SimulateParams(BaseModel):
     n_scans: int | None = Field(None, ge=1)
     name: str | None = Field(None, description="dataset name (default: the world's)")
     overwrite: bool = False
-    profile: Literal["realistic", "ideal"] = Field("realistic", description="the real robot's error sources, or none")
+    profile: Literal["realistic", "realistic-host-stamped", "ideal"] = Field(
+        "realistic", description="the real robot's error sources (with the paper's synchronised recorder, or a "
+        "host-stamped one), or none")
     without: list[Literal["range", "calibration", "timing", "motion", "surfaces", "dynamics"]] = Field(
         default_factory=list, description="sources of the realistic profile to switch off")
 

@@ -34,9 +34,9 @@ def test_dataset_contents(mini3):
     ds.validate()
     m = ds.manifest
     assert m.n_scans == 3 and m.simulated and m.extra["points_per_scan"] == 32580
-    # The recorder's stamps: 1.2 s apart, late by the line latency (15-30 ms) and its jitter.
+    # The synchronised recorder's stamps: 1.2 s apart, off by the residual sync error only (50 us sigma).
     late = ds.scan_timestamps - np.array([0.0, 1.2, 2.4])
-    assert np.all((late > 0.005) & (late < 0.045))
+    assert np.all(np.abs(late) < 0.0003) and np.any(late != 0)
     np.testing.assert_array_equal(ds.truth.timestamps, ds.scan_timestamps)
     ideal = simulate("campus-mini", seed=7, n_scans=3, config=SimulationConfig.ideal())
     np.testing.assert_allclose(ideal.scan_timestamps, [0.0, 1.2, 2.4])
