@@ -2,12 +2,14 @@
 the paper's metric (2D position and yaw error per scan, RMS and max) against the truth.
 
     .venv/bin/python -m bench.bench_slam_campus [--dataset /work/sim-data/campus] [--scans N]
-        [--strategies ...] [--set key=value ...] [--save DIR] [--history]
+        [--strategies ...] [--set key=value ...] [--save DIR] [--history] [--relaxations]
 
 `pairwise-lum-2d` / `metascan-lum-2d` are the LUM strategies with the 2D loop criterion.
 Prints a markdown table with seconds per strategy and, for LUM, the scans at which a
 loop was detected and relaxed. `--history` adds every scan's pose history to the saved
-arrays (bench_slam_paper reads the poses the loop detector saw from it).
+arrays (bench_slam_paper reads the poses the loop detector saw from it). `--relaxations`
+prints, after each LUM strategy's row, where its time went: ICP and LUM seconds, and per
+relaxation its nodes (free ones), edges, iterations, search and solve seconds, reused edges.
 """
 
 from __future__ import annotations
@@ -33,6 +35,21 @@ def score(ds, tr, n):
     return metrics.paper_scores(ds.truth.subset(slice(0, n)), tr, align_method=how, by="index")
 
 
+def relaxation_summary(res) -> str:
+    """Where a LUM run's time went, one line per relaxation (markdown-safe: lines start with #)."""
+    R, tm = res.relaxations, res.timings
+    local = sum(r["free_nodes"] < r["nodes"] for r in R)
+    lines = [(f"# {res.strategy}: ICP and nodes {tm['icp'].sum():.1f} s, LUM {tm['lum'].sum():.1f} s; {len(R)} relaxations "
+             f"({local} local), {sum(r['iterations'] for r in R)} iterations, searches "
+             f"{sum(r['corr_seconds'] for r in R):.1f} s, solves {sum(r['solve_seconds'] for r in R):.1f} s, "
+             f"{sum(r['edges_reused'] for r in R)} edge estimates reused")]
+    lines += [(f"#   scan {r['step'] + 1}: {r['nodes']} nodes ({r['free_nodes']} free), {r['edges']} edges "
+              f"({r['edges_used']} used), {r['iterations']} iterations{' converged' if r['converged'] else ''}, "
+              f"{r['seconds']:.1f} s (searches {r['corr_seconds']:.1f}, solves {r['solve_seconds']:.2f}), "
+              f"{r['edges_reused']} reused, last change {r['changes'][-1] if r['changes'] else 0.0:.1e}") for r in R]
+    return "\n".join(lines)
+
+
 def main(argv=None, return_runs=False):
     """Prints the table; with return_runs, returns {strategy: scores, poses, edges, history} instead of 0."""
     ap = argparse.ArgumentParser()
@@ -44,6 +61,7 @@ def main(argv=None, return_runs=False):
     ap.add_argument("--set", nargs="*", default=[], help="SlamConfig overrides key=value (python literal)")
     ap.add_argument("--save", default=None, help="folder for per-strategy poses/timings (.npz) and a JSON summary")
     ap.add_argument("--history", action="store_true", help="save the pose history of every scan too")
+    ap.add_argument("--relaxations", action="store_true", help="print each LUM relaxation's record too")
     a = ap.parse_args(argv)
     overrides = {k: eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     store, name = resolve_dataset(a.dataset)
@@ -79,6 +97,8 @@ def main(argv=None, return_runs=False):
         loop_txt = ", ".join(map(str, loops[:12])) + (" ..." if len(loops) > 12 else "")
         print(f"| {s} | {sc['rms_pos']:.2f} | {sc['max_pos']:.2f} | {sc['rms_yaw_deg']:.2f} | {sc['max_yaw_deg']:.2f} | "
               f"{dt:.0f} | {med:.3f} | {loop_txt} |", flush=True)
+        if a.relaxations and res is not None and res.relaxations:
+            print(relaxation_summary(res), flush=True)
         out[s] = {k: sc[k] for k in ("rms_pos", "max_pos", "rms_yaw_deg", "max_yaw_deg", "n")}
         out[s].update(seconds=dt, relaxed_at=loops)
         hist = None

@@ -304,8 +304,8 @@ def _pair_moments(m: np.ndarray, Z: np.ndarray, starts: np.ndarray) -> np.ndarra
     return np.add.reduceat(F, starts, axis=0)
 
 
-def _estimates_from_moments(S: np.ndarray, min_sigma: float):
-    """D̄ (e, 6), information (e, 6, 6) and rmse (e,) of point-pair edges from their moments (e, 26)."""
+def _point_systems(S: np.ndarray):
+    """(n, MᵀM, MᵀZ, Σ|Z|²) of point-pair edges from their moments (e, 26): `_point_system` per edge."""
     n = S[:, 0]
     sm, mm, sz, mz, zz = S[:, 1:4], S[:, 4:13].reshape(-1, 3, 3), S[:, 13:16], S[:, 16:25].reshape(-1, 3, 3), S[:, 25]
     Sk = _skew(sm)
@@ -316,6 +316,12 @@ def _estimates_from_moments(S: np.ndarray, min_sigma: float):
     A[:, 3:, 3:] = np.trace(mm, axis1=1, axis2=2)[:, None, None] * np.eye(3) - mm
     g = np.concatenate([sz, np.stack([mz[:, 1, 2] - mz[:, 2, 1], mz[:, 2, 0] - mz[:, 0, 2],
                                       mz[:, 0, 1] - mz[:, 1, 0]], axis=1)], axis=1)
+    return n, A, g, zz
+
+
+def _estimates_from_moments(S: np.ndarray, min_sigma: float):
+    """D̄ (e, 6), information (e, 6, 6) and rmse (e,) of point-pair edges from their moments (e, 26)."""
+    n, A, g, zz = _point_systems(S)
     dbar = np.linalg.solve(A, g[:, :, None])[:, :, 0]
     # |Z - M D̄|² = Σ|Z|² - 2 D̄·MᵀZ + D̄ᵀ MᵀM D̄
     ss = np.maximum(zz - 2.0 * np.einsum("ei,ei->e", dbar, g) + np.einsum("ei,eij,ej->e", dbar, A, dbar), 0.0)
@@ -370,6 +376,77 @@ def _point_searches(T: np.ndarray, edges: Sequence[tuple[int, int]], points: Seq
     good = cnt >= 7
     if good.any():
         dbar[good], info[good], rmse[good] = _estimates_from_moments(S[good], min_sigma)
+    return cnt, dbar, info, rmse
+
+
+def _plane_moments(m: np.ndarray, Z: np.ndarray, nrm: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Per run of pairs the sums `edge_estimate_plane` needs: the point moments (26, as
+    `_pair_moments`), then JᵀJ (36), Jᵀz (6) and Σz² (1) of the plane rows J_i = [n_i, m_i x n_i],
+    z_i = n_i·Z_i: (runs, 69)."""
+    J = np.concatenate([nrm, _cross(m, nrm)], axis=1)
+    z = np.einsum("ij,ij->i", nrm, Z)
+    F = np.concatenate([(J[:, :, None] * J[:, None, :]).reshape(-1, 36), J * z[:, None], (z * z)[:, None]], axis=1)
+    return np.concatenate([_pair_moments(m, Z, starts), np.add.reduceat(F, starts, axis=0)], axis=1)
+
+
+def _plane_estimates_from_moments(S: np.ndarray, min_sigma: float, point_weight: float):
+    """`edge_estimate_plane` of edges from their moments (e, 69): D̄, information, rmse."""
+    n, Ap, gp, zz = _point_systems(S[:, :26])
+    A, g, rr = S[:, 26:62].reshape(-1, 6, 6), S[:, 62:68], S[:, 68]
+    At, gt = A + point_weight * Ap, g + point_weight * gp
+    dbar = np.linalg.solve(At, gt[:, :, None])[:, :, 0]
+
+    def sq(zsum, gv, Av):  # |z - J D̄|² from the moments: Σz² - 2 D̄·Jᵀz + D̄ᵀ JᵀJ D̄
+        return np.maximum(zsum - 2.0 * np.einsum("ei,ei->e", dbar, gv) + np.einsum("ei,eij,ej->e", dbar, Av, dbar), 0.0)
+
+    ss = sq(rr, g, A) + point_weight * sq(zz, gp, Ap)
+    s2 = np.maximum(ss / np.maximum(n - 6, 1), min_sigma ** 2)
+    return dbar, At / s2[:, None, None], np.sqrt(zz / n)
+
+
+def _plane_searches(T: np.ndarray, jk: np.ndarray, points: Sequence[np.ndarray], trees: Sequence[cKDTree],
+                    normals: Sequence[np.ndarray], max_dist: float, centre: np.ndarray, min_sigma: float,
+                    point_weight: float, pool: ThreadPoolExecutor | None = None):
+    """`correspondences` (with normals) + `edge_estimate_plane` for many edges jk (m, 2) at once,
+    grouped by tree scan j as `_point_searches`: one query per j over all its partners' points
+    and the per-edge sums by one segmented sum in the worker. Same numbers as edge by edge (up to
+    rounding: sums instead of products of the stacked rows). Returns (pairs, D̄, information,
+    rmse), rmse inf (D̄, information 0) where an edge has fewer than 7 pairs on a plane."""
+    E = len(jk)
+    J = jk[:, 0] if E else np.zeros(0, np.int64)
+    order = np.argsort(J, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(J[order])) + 1) if E else []
+    S = np.zeros((E, 69))
+
+    def one(grp):
+        j = int(J[grp[0]])
+        ks = jk[grp, 1]
+        Tjk = _rigid_inv(T[j]) @ T[ks]  # (g, 4, 4): k's frame -> j's frame
+        q = np.concatenate([points[k] @ Tjk[i, :3, :3].T + Tjk[i, :3, 3] for i, k in enumerate(ks)])
+        seg = np.repeat(np.arange(len(grp)), [len(points[k]) for k in ks])
+        d, idx = trees[j].query(q, k=1, distance_upper_bound=max_dist, workers=1)
+        ok = np.flatnonzero(np.isfinite(d))
+        ok = ok[has_normal(normals[j][idx[ok]])]
+        if not len(ok):
+            return
+        R, t = T[j, :3, :3], T[j, :3, 3]
+        a = trees[j].data[idx[ok]] @ R.T + t
+        b = q[ok] @ R.T + t
+        nrm = normals[j][idx[ok]] @ R.T
+        seg = seg[ok]
+        starts = np.flatnonzero(np.r_[True, np.diff(seg) > 0])
+        S[grp[seg[starts]]] = _plane_moments(0.5 * (a + b) - centre, b - a, nrm, starts)
+
+    if pool is not None:
+        list(pool.map(one, groups))
+    else:
+        for g in groups:
+            one(g)
+    cnt = S[:, 0].astype(np.int64)
+    dbar, info, rmse = np.zeros((E, 6)), np.zeros((E, 6, 6)), np.full(E, np.inf)
+    good = cnt >= 7
+    if good.any():
+        dbar[good], info[good], rmse[good] = _plane_estimates_from_moments(S[good], min_sigma, point_weight)
     return cnt, dbar, info, rmse
 
 
@@ -531,18 +608,7 @@ def _search(T, jk, points, trees, normals, dist, centre, min_sigma, point_weight
     (pairs (m,), D̄ (m, 6), information (m, 6, 6), rmse (m,): inf where no estimate)."""
     if normals is None:
         return _point_searches(T, [tuple(e) for e in jk], points, trees, dist, centre, min_sigma, pool)
-    m = len(jk)
-    cnt, dbar, info, rmse = np.zeros(m, np.int64), np.zeros((m, 6)), np.zeros((m, 6, 6)), np.full(m, np.inf)
-
-    def one(i):
-        j, k = int(jk[i, 0]), int(jk[i, 1])
-        a, b, nrm = correspondences(T[j], T[k], trees[j], points[k], dist, normals[j])
-        cnt[i] = len(a)
-        if len(a) >= 7:
-            dbar[i], info[i], rmse[i] = edge_estimate_plane(a, b, nrm, centre, min_sigma, point_weight)
-
-    list(pool.map(one, range(m)))
-    return cnt, dbar, info, rmse
+    return _plane_searches(T, jk, points, trees, normals, dist, centre, min_sigma, point_weight, pool)
 
 
 def _pairing_distance(it: int, max_iter: int, max_dist: float, max_dist_start: float | None) -> float:

@@ -3,7 +3,7 @@ import pytest
 
 from backend.algorithms import geometry as g
 from backend.algorithms import lum
-from backend.algorithms.icp import build_tree, voxel_reduce
+from backend.algorithms.icp import build_tree, estimate_normals, has_normal, voxel_reduce
 
 try:
     from .slam_world import make_scans, square_path, world_points
@@ -273,3 +273,28 @@ def test_plane_edge_point_weight_limits_the_sampling_bias():
     yaw = {w: abs(lum.edge_estimate_plane(a, b, nrm, centre, point_weight=w)[0][5]) for w in (1e-2, 1e-4)}
     assert yaw[1e-2] > 1e-4  # rad: the point terms turn the edge
     assert yaw[1e-4] < 0.02 * yaw[1e-2]
+
+
+def test_batched_plane_edges_match_the_per_edge_path(loop):
+    """The grouped plane searches (one query per tree, segmented sums of the plane and point
+    moments) give the same pairs, D̄, information and rmse as correspondences (with normals) +
+    edge_estimate_plane edge by edge; model points without a normal are not paired."""
+    _, T, pts, trees = _drifted(loop, [0.02, 0.01, 0.005, 0.001, -0.001, 0.003])
+    n = len(T)
+    nrms = [estimate_normals(t.data, k=10, planarity=0.05) for t in trees]
+    assert all((~has_normal(nv)).any() for nv in nrms[:3])  # the gate leaves some points without one
+    far = T[0].copy()
+    far[:3, 3] += 1000.0
+    T, pts, trees, nrms = np.concatenate([T, far[None]]), pts + [pts[0]], trees + [trees[0]], nrms + [nrms[0]]
+    jk = np.array([(i, i + 1) for i in range(n - 1)] + [(i + 1, i) for i in range(3)] + [(0, n - 1), (2, n - 3), (0, n)])
+    c = T[:, :3, 3].mean(axis=0)
+    w = 1e-3
+    cnt, dbar, info, rmse = lum._plane_searches(T, jk, pts, trees, nrms, 1.0, c, 1e-3, w)
+    assert cnt[-1] == 0 and not np.isfinite(rmse[-1])
+    for i, (j, k) in enumerate(jk[:-1]):
+        a, b, nv = lum.correspondences(T[j], T[k], trees[j], pts[k], 1.0, nrms[j])
+        assert cnt[i] == len(a) >= 7
+        d0, i0, r0 = lum.edge_estimate_plane(a, b, nv, c, 1e-3, w)
+        np.testing.assert_allclose(dbar[i], d0, rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(info[i], i0, rtol=1e-7, atol=1e-9 * np.abs(i0).max())
+        assert abs(rmse[i] - r0) < 1e-12
