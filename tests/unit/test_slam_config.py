@@ -30,7 +30,7 @@ def test_flat_dotted_and_sectioned_keys_are_the_same_setting():
 
 def test_every_key_lives_in_exactly_one_section():
     keys = [k for model in SECTIONS.values() for k in model.model_fields]
-    assert len(keys) == len(set(keys)) == len(SECTION_OF) == 66
+    assert len(keys) == len(set(keys)) == len(SECTION_OF) == 68
     assert not set(keys) & set(SECTIONS)  # no key is also a section's name
     cfg = C()
     assert all(getattr(cfg, k) == getattr(getattr(cfg, SECTION_OF[k]), k) for k in keys)
@@ -92,7 +92,7 @@ def test_the_scan_kinds_keep_their_defaults():
         return {k: v for k, v in C.for_scan_kind(kind).to_json().items() if v != base[k]}
 
     assert changed("3d") == dict(method="plane", voxel=0.5, map_voxel=0.2, max_per_voxel=2, normal_k=20,
-                                 normal_planarity=0.03, lum_normal_planarity=0.01, lum_point_weight=1e-4)
+                                 normal_planarity=0.03, lum_normal_planarity=0.01, lum_point_weight=1e-4, gate_sigma=[0.1, 1.0])
     assert changed("2d") == dict(
         voxel=0.05, model_voxel=0.0, stages=[[0.3, 50], [0.1, 50]], map_voxel=0.05, max_per_voxel=5, tile=5.0,
         margin=1.0, loop_dist=3.0, lum_max_dist=0.2, lum_voxel=0.05, lum_min_pairs=20, loop_min_gap=30,

@@ -101,6 +101,13 @@ class IcpSection(_Section):
     degeneracy: Float = 0.0  # plane ICP: eigenvalue per pair below which a direction keeps the odometry (0 = off)
     icp_robust: Float = 0.0  # point ICP: Cauchy scale of the pair weights, m (0 = all pairs within the limit weigh 1)
     min_pairs: Int = 20  # below this ICP is not trusted: keep the odometry prediction
+    # The prediction gate (plane ICP; matching.consistent_with_prediction): the prediction's 1-sigma
+    # error over one scan step, (m in x and y, deg in yaw); a match whose planar move from the
+    # prediction fails the chi-square test (3 dof, false-alarm rate gate_alpha) against that and
+    # the match's own information, and which does not lower the truncated point-to-point cost of
+    # the whole scan either, is not trusted: the prediction is kept (a sigma of 0 = off)
+    gate_sigma: Pair = (0.0, 1.0)
+    gate_alpha: Float = 0.001
 
 
 class CsmSection(_Section):
@@ -212,8 +219,10 @@ DEFAULTS_2D = dict(
     hyp_max_overlap=0.5, deskew_sweep=0.0067, deskew_fixed_period=True)
 # 3D: point-to-plane with gated normals (point-to-point is biased by the scanner's sampling),
 # a map of 2 points per 0.2 m voxel: docs/benchmarks-slam.md#why-the-defaults-are-what-they-are.
+# The prediction gate: wheel odometry with a gyro errs by a few % of a 1-2 m step and well under
+# 1 deg per step; 0.1 m / 1 deg per scan is generous (docs/benchmarks-slam-gate.md).
 DEFAULTS_3D = dict(method="plane", voxel=0.5, map_voxel=0.2, max_per_voxel=2, normal_k=20, normal_planarity=0.03,
-                   lum_normal_planarity=0.01, lum_point_weight=1e-4)
+                   lum_normal_planarity=0.01, lum_point_weight=1e-4, gate_sigma=(0.1, 1.0))
 
 
 class SlamConfig(BaseModel):

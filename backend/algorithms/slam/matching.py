@@ -9,7 +9,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .. import correlative, geometry
-from ..icp import icp
+from ..icp import has_normal, icp
 
 if TYPE_CHECKING:
     from .config import SlamConfig
@@ -41,7 +41,76 @@ def register(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, 
         T = res.transform
         its += res.iterations
     res.iterations = its
+    if min(c.gate_sigma) > 0 and c.method == "plane" and normals is not None \
+            and not consistent_with_prediction(src, tree, normals, init, T, c.stages[-1][0], cfg):
+        return None, its
     return res, its
+
+
+def planar_information(src: np.ndarray, tree: cKDTree, normals: np.ndarray, T: np.ndarray,
+                       max_dist: float) -> np.ndarray | None:
+    """(3, 3) information (m^-2, m^-1 rad^-1, rad^-2) of the pose T's x, y and yaw (in the scan's
+    own frame) from its point-to-plane pairs within max_dist; z, roll and pitch are left free
+    (marginalised), as the ground fixes them in 3D. The pairs' noise is their RMS plane
+    residual. None with fewer than 6 pairs.
+
+    Along a direction the pairs barely see (a lone facade with the ground: along the facade)
+    the information is small, and ICP slides there on whatever few pairs pull."""
+    q = moved(T, src)
+    d, idx = tree.query(q, k=1, distance_upper_bound=max_dist)
+    sel = np.flatnonzero(d < np.inf)
+    nrm = normals[idx[sel]]
+    ok = has_normal(nrm)
+    sel, nrm = sel[ok], nrm[ok]
+    if len(sel) < 6:
+        return None
+    r = np.einsum("ij,ij->i", tree.data[idx[sel]] - q[sel], nrm)
+    var = max(float(np.mean(r * r)), 1e-6)
+    n_s = nrm @ T[:3, :3]  # the normals in the scan's frame
+    A = np.hstack([np.cross(src[sel], n_s), n_s])  # d(residual) / d(omega, t), a right increment of T
+    H = A.T @ A / var
+    p, o = [3, 4, 2], [0, 1, 5]  # x, y, yaw; roll, pitch, z
+    Hpo = H[np.ix_(p, o)]
+    return H[np.ix_(p, p)] - Hpo @ np.linalg.pinv(H[np.ix_(o, o)]) @ Hpo.T
+
+
+def truncated_cost(src: np.ndarray, tree: cKDTree, T: np.ndarray, max_dist: float) -> float:
+    """Mean distance of every point of src (moved by T) to the model, at most max_dist: the
+    paper's point-to-point objective over the whole scan, points without a model normal too."""
+    d, _ = tree.query(moved(T, src), k=1, distance_upper_bound=max_dist)
+    return float(np.mean(np.minimum(d, max_dist)))
+
+
+def consistent_with_prediction(src: np.ndarray, tree: cKDTree, normals: np.ndarray, init: np.ndarray,
+                               T: np.ndarray, max_dist: float, cfg: SlamConfig) -> bool:
+    """Whether the match T may stand against the prediction init (icp.gate_*).
+
+    The planar move d = (x, y, yaw) from init to T is tested as an innovation: with the
+    prediction's covariance P (gate_sigma) and the match's J^-1 (J from
+    planar_information), d' (P + J^-1)^-1 d is chi-square with 3 dof if both are right. Past
+    its 1 - gate_alpha quantile one is wrong. A slipping wheel is a wrong prediction, and then
+    the match aligns the whole scan better than the prediction does; point-to-plane ICP sliding
+    along a weakly seen direction (it pairs only the points with a model normal: 20 % of the
+    pairs of a realistic campus scan, docs/benchmarks-slam-gate.md) aligns it worse. So the match
+    stands if it passes the test or lowers the truncated point-to-point cost of the whole scan.
+    """
+    from scipy.stats import chi2  # here: scipy.stats takes 0.3 s to import, and only 3D runs need it
+
+    c = cfg.icp
+    D = np.linalg.solve(init, T)
+    d = np.array([D[0, 3], D[1, 3], yaw_of(D)])
+    sxy, syaw = c.gate_sigma[0], np.radians(c.gate_sigma[1])
+    P = np.diag([sxy ** 2, sxy ** 2, syaw ** 2])
+    limit = chi2.ppf(1 - c.gate_alpha, 3)
+    if d @ np.linalg.solve(P, d) <= limit:  # d' P^-1 d bounds the test from above: no search needed
+        return True
+    J = planar_information(src, tree, normals, T, max_dist)
+    if J is None:
+        return True
+    nis = float(d @ np.linalg.solve(J @ P + np.eye(3), J @ d))  # d' (P + J^-1)^-1 d, J may be singular
+    if nis <= limit:
+        return True
+    return truncated_cost(src, tree, T, max_dist) < truncated_cost(src, tree, init, max_dist)
 
 
 def _yaw_seeded(src: np.ndarray, tree: cKDTree, init: np.ndarray, cfg: SlamConfig, normals=None) -> np.ndarray:
