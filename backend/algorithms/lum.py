@@ -366,17 +366,7 @@ def _point_searches(T: np.ndarray, edges: Sequence[tuple[int, int]], points: Seq
         starts = np.flatnonzero(np.r_[True, np.diff(seg) > 0])
         S[np.asarray(grp)[seg[starts]]] = _pair_moments(0.5 * (a + b) - centre, b - a, starts)
 
-    if pool is not None:
-        list(pool.map(one, groups))
-    else:
-        for g in groups:
-            one(g)
-    cnt = S[:, 0].astype(np.int64)
-    dbar, info, rmse = np.zeros((E, 6)), np.zeros((E, 6, 6)), np.full(E, np.inf)
-    good = cnt >= 7
-    if good.any():
-        dbar[good], info[good], rmse[good] = _estimates_from_moments(S[good], min_sigma)
-    return cnt, dbar, info, rmse
+    return _estimates_of_groups(one, groups, pool, S, lambda m: _estimates_from_moments(m, min_sigma))
 
 
 def _plane_moments(m: np.ndarray, Z: np.ndarray, nrm: np.ndarray, starts: np.ndarray) -> np.ndarray:
@@ -437,17 +427,8 @@ def _plane_searches(T: np.ndarray, jk: np.ndarray, points: Sequence[np.ndarray],
         starts = np.flatnonzero(np.r_[True, np.diff(seg) > 0])
         S[grp[seg[starts]]] = _plane_moments(0.5 * (a + b) - centre, b - a, nrm, starts)
 
-    if pool is not None:
-        list(pool.map(one, groups))
-    else:
-        for g in groups:
-            one(g)
-    cnt = S[:, 0].astype(np.int64)
-    dbar, info, rmse = np.zeros((E, 6)), np.zeros((E, 6, 6)), np.full(E, np.inf)
-    good = cnt >= 7
-    if good.any():
-        dbar[good], info[good], rmse[good] = _plane_estimates_from_moments(S[good], min_sigma, point_weight)
-    return cnt, dbar, info, rmse
+    return _estimates_of_groups(one, groups, pool, S,
+                                lambda m: _plane_estimates_from_moments(m, min_sigma, point_weight))
 
 
 def batch_point_estimates(T: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[np.ndarray],
@@ -781,3 +762,21 @@ def relax(poses: np.ndarray, edges: Sequence[tuple[int, int]], points: Sequence[
     res.poses = T
     res.last_estimates = _estimate_list(jk, *final) if final is not None else []
     return res
+
+
+def _estimates_of_groups(one, groups, pool, S: np.ndarray, estimate):
+    """Run one(group) over the tree groups (in the pool's threads where there is one), each
+    filling its edges' rows of the moments S; then (pairs, D-bar, information, rmse) per edge
+    from S where an edge has at least 7 pairs."""
+    if pool is not None:
+        list(pool.map(one, groups))
+    else:
+        for g in groups:
+            one(g)
+    E = len(S)
+    cnt = S[:, 0].astype(np.int64)
+    dbar, info, rmse = np.zeros((E, 6)), np.zeros((E, 6, 6)), np.full(E, np.inf)
+    good = cnt >= 7
+    if good.any():
+        dbar[good], info[good], rmse[good] = estimate(S[good])
+    return cnt, dbar, info, rmse

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .reference_scanner import manifest_setting, scanner_offsets
+from .reference_scanner import manifest_scanner, manifest_setting, scanner_offsets
 
 
 def _scan_poses(stream, timestamps) -> np.ndarray:
@@ -248,9 +248,7 @@ def scanner_yaw(ds) -> dict:
       encoder's plus the mean of the two scanners': var = A^2/3 + A^2/6. Else a simulation's
       calibration tolerances (0 without that source); else, for a rotating unit, 0.3 deg (an
       uncalibrated unit); else 0."""
-    ex, sim = ds.manifest.extra, bool(ds.manifest.simulated)
-    scanner = ex.get("scanner") if isinstance(ex.get("scanner"), dict) else None
-    realism = ex.get("realism") if isinstance(ex.get("realism"), dict) else None
+    sim, scanner, realism = manifest_scanner(ds)
     out, src = {}, {}
     if scanner is not None:
         try:

@@ -9,6 +9,15 @@ from __future__ import annotations
 import numpy as np
 
 
+def manifest_scanner(ds) -> tuple[bool, dict | None, dict | None]:
+    """(simulated, the manifest's `extra.scanner`, its `extra.realism`): the rotating unit's
+    description and a simulation's stated sources, None where the manifest has none."""
+    ex = ds.manifest.extra
+    scanner = ex.get("scanner") if isinstance(ex.get("scanner"), dict) else None
+    realism = ex.get("realism") if isinstance(ex.get("realism"), dict) else None
+    return bool(ds.manifest.simulated), scanner, realism
+
+
 def manifest_setting(ds, key: str, lo: float, unit: str) -> float | None:
     """The manifest's extra[key] as a number >= lo, None where it is not set (ValueError naming it)."""
     ex = ds.manifest.extra
@@ -120,9 +129,7 @@ def scanner_offsets(ds) -> dict:
       centre's offset per axis, uniform: sigma B / sqrt(3); else a simulation's calibration
       source's stated bounds (the horizontal ones; 0 without it); else, for a rotating unit,
       10 mm (uncalibrated); else 0."""
-    ex, sim = ds.manifest.extra, bool(ds.manifest.simulated)
-    scanner = ex.get("scanner") if isinstance(ex.get("scanner"), dict) else None
-    realism = ex.get("realism") if isinstance(ex.get("realism"), dict) else None
+    sim, scanner, realism = manifest_scanner(ds)
     out, src = {}, {}
     if scanner is not None:
         try:
