@@ -101,21 +101,28 @@ def test_report_json_puts_the_reference_error_beside_each_score(store_with_datas
     assert res.exit_code != 0 and "factor" in res.output
 
 
+def _rotating_unit_dataset(store_dir, name: str):
+    """The synthetic dataset with a described rotating unit and its LMS line sweep, stored; the store."""
+    from backend.pipelines.reference import LINE_SWEEP_KEY
+    from backend.store import Store
+
+    st = Store(store_dir / "datasets")
+    ds = _synthetic_dataset(name)
+    ds.manifest.extra.update({"scanner": {"n_lines": 180, "n_beams": 181, "beam_resolution_deg": 1.0,
+                                          "first_beam_deg": -90.0, "scan_period": 1.2, "mount_xyz": [0.0, 0.0, 0.8]},
+                              LINE_SWEEP_KEY: 0.5 / 75.0})
+    st.write_dataset(ds)
+    return st
+
+
 def test_run_mcl_takes_the_line_sweep_out_unless_switched_off(store_dir):
     """A dataset that describes its rotating unit and its line sweep: by default every point is
     turned back by its beam's delay before the virtual scans, and the scanner term of the
     predicted error is what that leaves; --no-sweep-compensation keeps the points as assembled
     and the whole sweep in the term."""
     from backend.cli import app
-    from backend.pipelines.reference import LINE_SWEEP_KEY
-    from backend.store import Store
 
-    st = Store(store_dir / "datasets")
-    ds = _synthetic_dataset("swept")
-    ds.manifest.extra.update({"scanner": {"n_lines": 180, "n_beams": 181, "beam_resolution_deg": 1.0,
-                                          "first_beam_deg": -90.0, "scan_period": 1.2, "mount_xyz": [0.0, 0.0, 0.8]},
-                              LINE_SWEEP_KEY: 0.5 / 75.0})
-    st.write_dataset(ds)
+    st = _rotating_unit_dataset(store_dir, "swept")
     # the heading check off in both: it would replace the scanner term by its own posterior
     for run_id, flags in (("on", ["--no-heading-check"]), ("off", ["--no-sweep-compensation", "--no-heading-check"])):
         res = CliRunner().invoke(app, ["run", "mcl", "swept", "--json", "--quiet", "--run-id", run_id, *flags])
@@ -137,15 +144,8 @@ def test_run_mcl_heading_check_is_on_unless_switched_off(store_dir):
     import json
 
     from backend.cli import app
-    from backend.pipelines.reference import LINE_SWEEP_KEY
-    from backend.store import Store
 
-    st = Store(store_dir / "datasets")
-    ds = _synthetic_dataset("headed")
-    ds.manifest.extra.update({"scanner": {"n_lines": 180, "n_beams": 181, "beam_resolution_deg": 1.0,
-                                          "first_beam_deg": -90.0, "scan_period": 1.2, "mount_xyz": [0.0, 0.0, 0.8]},
-                              LINE_SWEEP_KEY: 0.5 / 75.0})
-    st.write_dataset(ds)
+    st = _rotating_unit_dataset(store_dir, "headed")
     outs = {}
     for run_id, flags in (("checked", []), ("unchecked", ["--no-heading-check"])):
         res = CliRunner().invoke(app, ["run", "mcl", "headed", "--json", "--quiet", "--run-id", run_id, *flags])
