@@ -8,14 +8,15 @@ from backend.algorithms import geometry as g
 from backend.algorithms import lum
 from backend.algorithms.icp import build_tree, voxel_reduce
 
-try:
-    from .slam_world import make_scans, square_path, world_points
+try:  # the same loop and drift as test_lum's relaxation tests (`loop` is a module fixture)
+    from .test_lum import _drifted, loop
 except ImportError:  # tests/unit imported as a plain folder
-    from slam_world import make_scans, square_path, world_points
+    from test_lum import _drifted, loop  # noqa: F401
 
 
 def _dense_solve(n, ests, fixed=0):
-    """The 6(n - 1) normal equations solved densely, the reference for solve_graph."""
+    """The normal equations solved densely, the reference for solve_graph; fixed: the held
+    pose's index, or a boolean mask of the held poses."""
     G = np.zeros((6 * n, 6 * n))
     B = np.zeros(6 * n)
     for e in ests:
@@ -27,8 +28,9 @@ def _dense_solve(n, ests, fixed=0):
         h = e.info @ e.dbar
         B[sj] += h
         B[sk] -= h
-    keep = np.ones(6 * n, bool)
-    keep[6 * fixed:6 * fixed + 6] = False
+    held = np.zeros(n, bool)
+    held[fixed] = True
+    keep = np.repeat(~held, 6)
     x = np.zeros(6 * n)
     x[keep] = np.linalg.solve(G[np.ix_(keep, keep)], B[keep])
     return x.reshape(n, 6)
@@ -85,24 +87,6 @@ def test_recentring_is_exact():
     np.testing.assert_allclose(Pi.T @ i0 @ Pi, i1, rtol=1e-9, atol=1e-9 * np.abs(i1).max())
 
 
-@pytest.fixture(scope="module")
-def loop():
-    rng = np.random.default_rng(4)
-    W = world_points(rng, density=15)
-    P = square_path(16)
-    scans = make_scans(W, P, rng, keep=0.4)
-    return P, scans
-
-
-def _drifted(loop, step):
-    P, scans = loop
-    T_true = g.pose_to_matrix(P)
-    T = T_true.copy()
-    for i in range(1, len(T)):
-        T[i] = T[i] @ g.pose_to_matrix(np.asarray(step, float) * i)
-    pts = [voxel_reduce(s, 0.3) for s in scans]
-    trees = [build_tree(voxel_reduce(s, 0.1)) for s in scans]
-    return T_true, T, pts, trees
 
 
 def test_cache_carries_searches_into_the_next_relaxation(loop):
@@ -173,17 +157,4 @@ def test_free_moves_only_the_free_poses(loop):
             for j, k in edges]
     held = ~free
     delta, _ = lum.solve_graph(n, ests, fixed=held)
-    G = np.zeros((6 * n, 6 * n))
-    B = np.zeros(6 * n)
-    for e in ests:
-        sj, sk = slice(6 * e.j, 6 * e.j + 6), slice(6 * e.k, 6 * e.k + 6)
-        G[sj, sj] += e.info
-        G[sk, sk] += e.info
-        G[sj, sk] -= e.info
-        G[sk, sj] -= e.info
-        B[sj] += e.info @ e.dbar
-        B[sk] -= e.info @ e.dbar
-    keep = np.repeat(free, 6)
-    x = np.zeros(6 * n)
-    x[keep] = np.linalg.solve(G[np.ix_(keep, keep)], B[keep])
-    np.testing.assert_allclose(delta, x.reshape(n, 6), atol=1e-10)
+    np.testing.assert_allclose(delta, _dense_solve(n, ests, fixed=held), atol=1e-10)
